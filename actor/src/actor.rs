@@ -6,14 +6,18 @@
 //! counting, the oldest) until the learner's liveliness token is back.
 //!
 //! Acme's actor seams: [`Actor::select_action`], [`Actor::observe_first`],
-//! [`Actor::observe`], [`Actor::update`].
-use std::collections::VecDeque;
+//! [`Actor::observe`], [`Actor::update`]. What the network may change in
+//! the actor (its policy, its control, the run's spec) passes
+//! [`crate::inbound`] first.
+use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use maxent_proto::msg::{Control, EpisodeResult, Hello, PolicyWeights, RunInfo, TransitionBatch};
 use maxent_proto::policy::PolicyNet;
+
+use crate::inbound::{accept_control, accept_info, accept_weights, PolicyGate, Refusals};
 use maxent_proto::{codec, EnvSpec, Keys, Message};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -45,6 +49,8 @@ pub struct ActorConfig {
     pub batch_size: usize,
     /// Batches kept while the learner is away.
     pub outbox_capacity: usize,
+    /// Bytes of encoded batches kept while the learner is away (whichever bound is hit first).
+    pub outbox_bytes: usize,
     /// Model XML (default: gymnasium's).
     pub model: ModelSource,
     /// Write the actor's counters here as JSON every second (for tests and health checks).
@@ -64,6 +70,18 @@ pub struct ActorStatus {
     pub last_apply_latency_us: u64,
     pub episodes: u64,
     pub learner_alive: bool,
+    /// The learner epoch this actor accepts weights and control from.
+    #[serde(default)]
+    pub learner_epoch: u64,
+    /// Refused network messages by reason code.
+    #[serde(default)]
+    pub refused: BTreeMap<String, u64>,
+    /// Return of the last episode (the evaluator's: deterministic).
+    #[serde(default)]
+    pub last_episode_return: Option<f64>,
+    /// Bytes in the outbox.
+    #[serde(default)]
+    pub outbox_bytes: usize,
 }
 
 /// Counters of one actor (shared with the network tasks).
@@ -77,34 +95,54 @@ pub struct ActorStats {
     /// Latency from publication to application of the last weights, microseconds.
     pub last_apply_latency_us: AtomicU64,
     pub episodes: AtomicU64,
+    /// The learner's epoch (from its info reply; 0 before).
+    pub learner_epoch: AtomicU64,
+    /// Refused network messages by reason code.
+    pub refused: Refusals,
+    /// Return of the last episode, f64 bits (NaN bits: none yet).
+    pub last_episode_return: AtomicU64,
 }
 
-/// A bounded outbox of encoded batches: the oldest is dropped when full.
+/// A bounded outbox of encoded batches, bounded in count and in bytes: the
+/// oldest are dropped (and counted) to make room.
 #[derive(Debug)]
 pub struct Outbox {
-    queue: Mutex<VecDeque<Vec<u8>>>,
+    queue: Mutex<(VecDeque<Vec<u8>>, usize)>,
     capacity: usize,
+    max_bytes: usize,
 }
 
 impl Outbox {
-    pub fn new(capacity: usize) -> Outbox {
-        Outbox { queue: Mutex::new(VecDeque::new()), capacity: capacity.max(1) }
+    pub fn new(capacity: usize, max_bytes: usize) -> Outbox {
+        Outbox { queue: Mutex::new((VecDeque::new(), 0)), capacity: capacity.max(1), max_bytes }
     }
-    /// Queues a payload; returns true if an old one was dropped to make room.
-    pub fn push(&self, b: Vec<u8>) -> bool {
-        let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
-        let dropped = q.len() >= self.capacity;
-        if dropped {
-            q.pop_front();
+    /// Queues a payload; returns how many old ones were dropped to make room.
+    pub fn push(&self, b: Vec<u8>) -> usize {
+        let mut g = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+        let (q, bytes) = &mut *g;
+        let mut dropped = 0;
+        while !q.is_empty() && (q.len() >= self.capacity || *bytes + b.len() > self.max_bytes) {
+            if let Some(old) = q.pop_front() {
+                *bytes -= old.len();
+                dropped += 1;
+            }
         }
+        *bytes += b.len();
         q.push_back(b);
         dropped
     }
     pub fn pop(&self) -> Option<Vec<u8>> {
-        self.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front()
+        let mut g = self.queue.lock().unwrap_or_else(|e| e.into_inner());
+        let b = g.0.pop_front()?;
+        g.1 -= b.len();
+        Some(b)
     }
     pub fn len(&self) -> usize {
-        self.queue.lock().unwrap_or_else(|e| e.into_inner()).len()
+        self.queue.lock().unwrap_or_else(|e| e.into_inner()).0.len()
+    }
+    /// Bytes queued.
+    pub fn bytes(&self) -> usize {
+        self.queue.lock().unwrap_or_else(|e| e.into_inner()).1
     }
     pub fn is_empty(&self) -> bool {
         self.len() == 0
@@ -121,9 +159,8 @@ pub struct Actor {
     spec: EnvSpec,
     n: usize,
     policy: Option<PolicyNet>,
-    /// (learner epoch, version) of the applied weights.
-    epoch: u64,
-    version: u64,
+    /// Which weights are applied, and which may replace them.
+    gate: PolicyGate,
     rng: ChaCha8Rng,
     seq: u64,
     obs: Vec<f32>,
@@ -152,11 +189,10 @@ impl Actor {
         Actor {
             id,
             incarnation: now_us(),
-            spec,
+            spec: spec.clone(),
             n,
             policy: None,
-            epoch: 0,
-            version: 0,
+            gate: PolicyGate::new(spec.clone()),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0xac70_5eed),
             seq: 0,
             obs: vec![],
@@ -166,24 +202,30 @@ impl Actor {
         }
     }
 
-    /// Applies the newest weights received since the last call, if any (older ones are skipped).
+    /// Applies the newest weights received since the last call, if any and
+    /// if [`PolicyGate`] accepts them (the learner's epoch, newer, a finite
+    /// policy for this env).
     pub fn update(&mut self) {
         let w = self.slot.lock().unwrap_or_else(|e| e.into_inner()).take();
         let Some(w) = w else { return };
-        if !w.newer_than(self.epoch, self.version) {
+        let epoch = self.stats.learner_epoch.load(Ordering::Relaxed);
+        if !self.gate.wants(&w, epoch) {
             return;
         }
-        match PolicyNet::from_safetensors(&w.safetensors).and_then(|p| p.check_env(&self.spec).map(|_| p)) {
+        match self.gate.load(&w, epoch) {
             Ok(p) => {
                 self.policy = Some(p);
-                self.epoch = w.epoch;
-                self.version = w.version;
                 self.stats.policy_version.store(w.version, Ordering::Relaxed);
                 self.stats.weights_applied.fetch_add(1, Ordering::Relaxed);
                 self.stats.last_apply_latency_us.store(now_us().saturating_sub(w.published_us), Ordering::Relaxed);
             }
-            Err(e) => tracing::warn!(version = w.version, error = %e, "ignored policy weights"),
+            Err((code, detail)) => self.stats.refused.count(code, "policy", &detail),
         }
+    }
+
+    /// (learner epoch, version) of the applied weights.
+    pub fn applied(&self) -> (u64, u64) {
+        self.gate.applied()
     }
 
     /// Actions for the current observations: (policy space [-1, 1], env bounds).
@@ -197,7 +239,7 @@ impl Actor {
                 match p.act(&self.obs, self.n, eps.as_deref()) {
                     Ok(a) => a,
                     Err(e) => {
-                        tracing::error!(error = %e, "policy failed; acting at random");
+                        self.stats.refused.count("policy/failed_to_act", "policy", &e);
                         self.random_action()
                     }
                 }
@@ -235,7 +277,7 @@ impl Actor {
             }
             let p = &mut self.pending;
             if p.is_empty() {
-                p.policy_version = self.version;
+                p.policy_version = self.gate.applied().1;
             }
             p.obs.extend_from_slice(&self.obs[i * od..(i + 1) * od]);
             p.actions.extend_from_slice(&action[i * ad..(i + 1) * ad]);
@@ -249,7 +291,7 @@ impl Actor {
         }
         let mut b = std::mem::replace(
             &mut self.pending,
-            TransitionBatch { actor_id: self.id.clone(), seq: 0, incarnation: 0, policy_version: self.version, obs: vec![], actions: vec![], rewards: vec![], next_obs: vec![], terminated: vec![] },
+            TransitionBatch { actor_id: self.id.clone(), seq: 0, incarnation: 0, policy_version: self.gate.applied().1, obs: vec![], actions: vec![], rewards: vec![], next_obs: vec![], terminated: vec![] },
         );
         b.seq = self.seq;
         b.incarnation = self.incarnation;
@@ -275,6 +317,41 @@ fn hash(s: &str) -> u64 {
     s.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
+/// Asks the learner's `info` queryable once; returns the first reply that
+/// [`accept_info`] accepts (others are counted). Two different valid
+/// replies mean a second answerer on the network: logged (use `--tls`).
+async fn query_info(session: &zenoh::Session, keys: &Keys, refused: &Refusals) -> Option<RunInfo> {
+    let replies = session.get(keys.info()).timeout(Duration::from_secs(2)).await.ok()?;
+    let mut chosen: Option<RunInfo> = None;
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else { continue };
+        match accept_info(&sample.payload().to_bytes(), keys.run()) {
+            Ok(i) => match &chosen {
+                None => chosen = Some(i),
+                Some(c) if *c != i => refused.count("info/conflicting", "info", &"two different valid info replies: is another process answering? (use --tls)"),
+                Some(_) => {}
+            },
+            Err((code, detail)) => refused.count(code, "info", &detail),
+        }
+        if chosen.is_some() {
+            // Drain briefly for conflicts, but do not wait for the timeout.
+            match tokio::time::timeout(Duration::from_millis(50), replies.recv_async()).await {
+                Ok(Ok(reply)) => {
+                    if let Ok(sample) = reply.result() {
+                        match accept_info(&sample.payload().to_bytes(), keys.run()) {
+                            Ok(i) if Some(&i) != chosen.as_ref() => refused.count("info/conflicting", "info", &"two different valid info replies (use --tls)"),
+                            Ok(_) => {}
+                            Err((code, detail)) => refused.count(code, "info", &detail),
+                        }
+                    }
+                }
+                _ => break,
+            }
+        }
+    }
+    chosen
+}
+
 /// Runs an actor until `shutdown` resolves. Returns its counters.
 pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = ()> + Send) -> anyhow::Result<Arc<ActorStats>> {
     let keys = Keys::new(&cfg.run)?;
@@ -284,7 +361,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
     let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
     let _token = session.liveliness().declare_token(keys.alive(&id)).await.map_err(zerr)?;
-    let stats = Arc::new(ActorStats::default());
+    let stats = Arc::new(ActorStats { last_episode_return: AtomicU64::new(f64::NAN.to_bits()), ..ActorStats::default() });
 
     // Is the learner there? (its liveliness token)
     let learner_alive = Arc::new(AtomicBool::new(false));
@@ -302,25 +379,18 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         }
     });
 
-    // The run's env spec, from the learner (wait for it).
+    // The run's env spec and the learner's epoch, from the learner (wait for it).
     let info: RunInfo = loop {
-        if let Ok(replies) = session.get(keys.info()).timeout(Duration::from_secs(2)).await {
-            if let Ok(reply) = replies.recv_async().await {
-                if let Ok(sample) = reply.result() {
-                    match codec::decode(&sample.payload().to_bytes()) {
-                        Ok(Message::RunInfo(i)) => break i,
-                        Ok(m) => tracing::warn!(kind = m.kind(), "unexpected reply to the info query"),
-                        Err(e) => tracing::warn!(error = %e, "bad reply to the info query"),
-                    }
-                }
-            }
+        if let Some(i) = query_info(&session, &keys, &stats.refused).await {
+            break i;
         }
         tracing::info!(run = %cfg.run, "waiting for the learner");
         tokio::time::sleep(Duration::from_millis(500)).await;
     };
     let spec = info.spec.clone();
+    stats.learner_epoch.store(info.epoch, Ordering::Relaxed);
     let seed = cfg.seed.unwrap_or_else(|| info.seed ^ hash(&id));
-    tracing::info!(actor = %id, env = %spec.id, seed, envs = cfg.envs, eval = cfg.eval, "joined run {}", info.run);
+    tracing::info!(actor = %id, env = %spec.id, seed, envs = cfg.envs, eval = cfg.eval, epoch = info.epoch, "joined run {}", info.run);
 
     let episodes_pub = session.declare_publisher(keys.episodes()).await.map_err(zerr)?;
     episodes_pub
@@ -328,34 +398,36 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         .await
         .map_err(zerr)?;
 
-    // Newest weights: broadcast subscriber (latest only) and the queryable for joining.
+    // Newest weights of the learner's epoch: broadcast subscriber (latest
+    // only) and the queryable for joining. The env loop's PolicyGate checks
+    // the file before anything is applied.
     let slot: WeightSlot = Arc::new(Mutex::new(None));
-    let offer = |slot: &WeightSlot, bytes: &[u8]| match codec::decode(bytes) {
-        Ok(Message::Policy(w)) if w.version > 0 => {
+    let offer = |slot: &WeightSlot, stats: &ActorStats, bytes: &[u8]| match accept_weights(bytes, stats.learner_epoch.load(Ordering::Relaxed)) {
+        Ok(w) => {
             let mut s = slot.lock().unwrap_or_else(|e| e.into_inner());
-            if s.as_ref().is_none_or(|old| w.newer_than(old.epoch, old.version)) {
+            if s.as_ref().is_none_or(|old| old.epoch != w.epoch || w.version > old.version) {
                 *s = Some(w);
             }
         }
-        Ok(m) => tracing::warn!(kind = m.kind(), "unexpected message on the policy key"),
-        Err(e) => tracing::warn!(error = %e, "bad policy payload"),
+        Err((code, detail)) => stats.refused.count(code, "policy", &detail),
     };
+    // Policy files are bounded by the codec's limit; a subscriber holds one at a time.
     let policy_sub = session.declare_subscriber(keys.policy()).with(RingChannel::new(1)).await.map_err(zerr)?;
-    let s2 = slot.clone();
+    let (s2, st2) = (slot.clone(), stats.clone());
     let policy_task = tokio::spawn(async move {
         while let Ok(sample) = policy_sub.recv_async().await {
-            offer(&s2, &sample.payload().to_bytes());
+            offer(&s2, &st2, &sample.payload().to_bytes());
         }
     });
     let fetch_latest = {
-        let (session, key, slot) = (session.clone(), keys.policy_latest(), slot.clone());
+        let (session, key, slot, stats) = (session.clone(), keys.policy_latest(), slot.clone(), stats.clone());
         move || {
-            let (session, key, slot) = (session.clone(), key.clone(), slot.clone());
+            let (session, key, slot, stats) = (session.clone(), key.clone(), slot.clone(), stats.clone());
             async move {
                 if let Ok(replies) = session.get(key).timeout(Duration::from_secs(2)).await {
                     while let Ok(reply) = replies.recv_async().await {
                         if let Ok(sample) = reply.result() {
-                            offer(&slot, &sample.payload().to_bytes());
+                            offer(&slot, &stats, &sample.payload().to_bytes());
                         }
                     }
                 }
@@ -363,28 +435,45 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         }
     };
     fetch_latest().await;
-    // When the learner comes back, ask for its latest weights again.
-    let refetch_task = tokio::spawn(async move {
-        while back_rx.recv().await.is_some() {
-            tokio::time::sleep(Duration::from_millis(200)).await;
-            fetch_latest().await;
-        }
-    });
+    // When the learner comes back: learn its epoch again, then ask for its latest weights.
+    let refetch_task = {
+        let (session, keys, stats) = (session.clone(), keys.clone(), stats.clone());
+        let env_id = spec.id.clone();
+        tokio::spawn(async move {
+            while back_rx.recv().await.is_some() {
+                for _ in 0..20 {
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                    if let Some(i) = query_info(&session, &keys, &stats.refused).await {
+                        if i.spec.id != env_id {
+                            tracing::error!(env = %i.spec.id, ours = %env_id, "the learner now runs another env; its weights will be refused");
+                        }
+                        let old = stats.learner_epoch.swap(i.epoch, Ordering::Relaxed);
+                        if old != i.epoch {
+                            tracing::info!(epoch = i.epoch, old, "learner epoch changed (restarted learner)");
+                        }
+                        break;
+                    }
+                }
+                fetch_latest().await;
+            }
+        })
+    };
 
-    // Control: warm-up and pause.
-    let control = Arc::new(Mutex::new(Control { warmup: true, paused: false, policy_version: 0, inserted: 0, updates: 0 }));
+    // Control: warm-up and pause, of the learner's epoch only.
+    let control = Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: false, policy_version: 0, inserted: 0, updates: 0 }));
     let control_sub = session.declare_subscriber(keys.control()).with(RingChannel::new(1)).await.map_err(zerr)?;
-    let c2 = control.clone();
+    let (c2, st3) = (control.clone(), stats.clone());
     let control_task = tokio::spawn(async move {
         while let Ok(sample) = control_sub.recv_async().await {
-            if let Ok(Message::Control(c)) = codec::decode(&sample.payload().to_bytes()) {
-                *c2.lock().unwrap_or_else(|e| e.into_inner()) = c;
+            match accept_control(&sample.payload().to_bytes(), st3.learner_epoch.load(Ordering::Relaxed)) {
+                Ok(c) => *c2.lock().unwrap_or_else(|e| e.into_inner()) = c,
+                Err((code, detail)) => st3.refused.count(code, "control", &detail),
             }
         }
     });
 
     // Outbox -> learner, only while the learner is alive.
-    let outbox = Arc::new(Outbox::new(cfg.outbox_capacity));
+    let outbox = Arc::new(Outbox::new(cfg.outbox_capacity, cfg.outbox_bytes));
     let tx_pub = session
         .declare_publisher(keys.transitions(&id))
         .congestion_control(CongestionControl::Block)
@@ -427,7 +516,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                 let c = control.lock().unwrap_or_else(|e| e.into_inner()).clone();
                 if cfg.eval {
                     // One deterministic episode per new policy version.
-                    if (actor.epoch, actor.version) == evaluated_version || c.warmup {
+                    if actor.applied() == evaluated_version || c.warmup {
                         std::thread::sleep(Duration::from_millis(20));
                         continue;
                     }
@@ -440,17 +529,17 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                 stats.env_steps.fetch_add(n as u64, Ordering::Relaxed);
                 for &(_, ret, len) in &step.episodes {
                     stats.episodes.fetch_add(1, Ordering::Relaxed);
-                    let _ = ep_tx.send(EpisodeResult { actor_id: id.clone(), episode_return: ret, length: len, eval: cfg.eval, policy_version: actor.version });
+                    stats.last_episode_return.store(ret.to_bits(), Ordering::Relaxed);
+                    let _ = ep_tx.send(EpisodeResult { actor_id: id.clone(), episode_return: ret, length: len, eval: cfg.eval, policy_version: actor.applied().1 });
                     if cfg.eval {
-                        evaluated_version = (actor.epoch, actor.version);
+                        evaluated_version = actor.applied();
                     }
                 }
                 if cfg.eval {
                     actor.observe_first(&step.obs);
                 } else if let Some(b) = actor.observe(&unit, &step, cfg.batch_size) {
-                    if outbox.push(b) {
-                        stats.batches_dropped.fetch_add(1, Ordering::Relaxed);
-                    }
+                    let dropped = outbox.push(b);
+                    stats.batches_dropped.fetch_add(dropped as u64, Ordering::Relaxed);
                 }
             }
             Ok(())
@@ -485,6 +574,10 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                         last_apply_latency_us: stats.last_apply_latency_us.load(Ordering::Relaxed),
                         episodes: stats.episodes.load(Ordering::Relaxed),
                         learner_alive: learner_alive.load(Ordering::Relaxed),
+                        learner_epoch: stats.learner_epoch.load(Ordering::Relaxed),
+                        refused: stats.refused.snapshot(),
+                        last_episode_return: Some(f64::from_bits(stats.last_episode_return.load(Ordering::Relaxed))).filter(|r| r.is_finite()),
+                        outbox_bytes: outbox.bytes(),
                     };
                     let tmp = p.with_extension("tmp");
                     if std::fs::write(&tmp, serde_json::to_vec(&st).unwrap_or_default()).is_ok() {

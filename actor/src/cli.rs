@@ -49,6 +49,9 @@ pub struct ActorArgs {
     /// Batches kept while the learner is away (the oldest are dropped, and counted).
     #[arg(long, default_value_t = 4096)]
     pub outbox: usize,
+    /// MiB of batches kept while the learner is away (whichever of --outbox and this is hit first).
+    #[arg(long, default_value_t = 128)]
+    pub outbox_mib: usize,
     /// Write counters as JSON to this file every second.
     #[arg(long)]
     pub status: Option<PathBuf>,
@@ -122,8 +125,13 @@ fn model(xml: Option<PathBuf>) -> ModelSource {
 pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) -> anyhow::Result<()> {
     let Some(command) = cli.command else {
         let a = cli.actor;
+        let mut zenoh = zenoh::Config::try_from(&a.zenoh)?;
+        match &a.zenoh.tls {
+            Some(dir) => crate::net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
+            None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),
+        }
         let cfg = crate::actor::ActorConfig {
-            zenoh: zenoh::Config::try_from(&a.zenoh)?,
+            zenoh,
             run: a.run,
             id: a.id,
             envs: a.envs,
@@ -132,6 +140,7 @@ pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) ->
             eval: a.eval,
             batch_size: a.batch_size,
             outbox_capacity: a.outbox,
+            outbox_bytes: a.outbox_mib.saturating_mul(1 << 20),
             model: model(a.xml),
             status_file: a.status,
         };

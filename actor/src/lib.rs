@@ -19,6 +19,7 @@
 //! ```
 pub mod bench;
 pub mod actor;
+pub mod inbound;
 pub mod cli;
 pub mod net;
 pub mod env;

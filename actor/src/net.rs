@@ -1,6 +1,15 @@
 //! zenoh's command-line shape, shared by `actor` and `learner`: `--mode`,
-//! `--listen`, `--connect`, `--config`, `--multicast-scouting`, turned into
-//! a `zenoh::Config` with `From`. Multicast scouting is off unless asked for.
+//! `--listen`, `--connect`, `--config`, `--multicast-scouting`, `--tls`,
+//! turned into a `zenoh::Config` with `From`. Multicast scouting is off
+//! unless asked for; zenoh's largest message is the codec's limit.
+//!
+//! With `--tls DIR` (the files `learner certs --out DIR` makes) a session
+//! speaks TLS only, with mutual authentication: the learner
+//! ([`secure_learner`]) listens with `learner.pem` and admits only clients
+//! whose certificate the run's CA signed, and its zenoh access control
+//! ([`learner_acl`]) lets each certificate's common name do only what its
+//! role does; an actor ([`secure_actor`]) is a zenoh client presenting
+//! `actor.pem` (or `actor-<id>.pem`) and trusting only the run's CA.
 use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
@@ -31,6 +40,10 @@ pub struct ZenohArgs {
     /// Enable multicast scouting (off by default: endpoints are explicit).
     #[arg(long)]
     pub multicast_scouting: bool,
+    /// Mutual TLS with the credentials in this directory (made by `learner certs --out DIR`):
+    /// endpoints must be tls/..., and the learner enforces access control by certificate.
+    #[arg(long, env = "MAXENT_TLS")]
+    pub tls: Option<PathBuf>,
 }
 
 /// An invalid zenoh option.
@@ -65,6 +78,196 @@ impl TryFrom<&ZenohArgs> for zenoh::Config {
         // restarts, is reached when it comes (back).
         c.insert_json5("connect/exit_on_failure", "false").map_err(err)?;
         c.insert_json5("connect/retry", "{ period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2 }").map_err(err)?;
+        // No message larger than the codec accepts is reassembled (zenoh's default is 1 GiB).
+        let max = maxent_proto::codec::MAX_MESSAGE_BYTES + 1024;
+        c.insert_json5("transport/link/rx/max_message_size", &max.to_string()).map_err(err)?;
         Ok(c)
+    }
+}
+
+/// The certificate common names of the two roles.
+pub const LEARNER_CN: &str = "learner";
+pub const ACTOR_CN: &str = "actor";
+
+/// The common name of the certificate made for actor `id` (`learner certs --actor-id ID`).
+pub fn actor_cn(id: &str) -> String {
+    format!("actor-{id}")
+}
+
+/// The list of per-actor certificates a credentials directory holds (one id per line).
+pub const ACTOR_IDS_FILE: &str = "actor-ids.txt";
+
+fn need(dir: &std::path::Path, name: &str) -> Result<String, ZenohConfigError> {
+    let p = dir.join(name);
+    if !p.is_file() {
+        return Err(ZenohConfigError(format!("--tls {}: {name} is missing (make credentials with `learner certs --out {}`)", dir.display(), dir.display())));
+    }
+    // zenoh reads the files itself; paths go into the config as JSON strings.
+    let abs = std::fs::canonicalize(&p).map_err(|e| ZenohConfigError(format!("{}: {e}", p.display())))?;
+    serde_json::to_string(&abs.display().to_string()).map_err(|e| ZenohConfigError(e.to_string()))
+}
+
+fn only_tls_endpoints(c: &zenoh::Config, which: &str) -> Result<(), ZenohConfigError> {
+    let v = c.get_json(&format!("{which}/endpoints")).unwrap_or_default();
+    let eps: serde_json::Value = serde_json::from_str(&v).unwrap_or(serde_json::Value::Null);
+    let list: Vec<String> = match &eps {
+        serde_json::Value::Array(a) => a.iter().filter_map(|x| x.as_str().map(str::to_string)).collect(),
+        // Router/peer/client-specific maps: check every string inside.
+        serde_json::Value::Object(m) => m.values().filter_map(|x| x.as_array()).flatten().filter_map(|x| x.as_str().map(str::to_string)).collect(),
+        _ => vec![],
+    };
+    if let Some(bad) = list.iter().find(|e| !e.starts_with("tls/")) {
+        return Err(ZenohConfigError(format!("--tls: {which} endpoint {bad:?} is not tls/...; with --tls every endpoint must be TLS")));
+    }
+    Ok(())
+}
+
+/// The learner's side of `--tls DIR`: listen with `learner.pem`/`learner.key`,
+/// require client certificates signed by `ca.pem`, TLS only, and
+/// [`learner_acl`] for run `run`.
+pub fn secure_learner(c: &mut zenoh::Config, dir: &std::path::Path, run: &str) -> Result<(), ZenohConfigError> {
+    let err = |e: zenoh::Error| ZenohConfigError(e.to_string());
+    let tls = format!(
+        "{{ root_ca_certificate: {}, listen_certificate: {}, listen_private_key: {}, enable_mtls: true, verify_name_on_connect: true }}",
+        need(dir, "ca.pem")?,
+        need(dir, "learner.pem")?,
+        need(dir, "learner.key")?
+    );
+    c.insert_json5("transport/link/tls", &tls).map_err(err)?;
+    c.insert_json5("transport/link/protocols", "[\"tls\"]").map_err(err)?;
+    only_tls_endpoints(c, "listen")?;
+    only_tls_endpoints(c, "connect")?;
+    let ids = std::fs::read_to_string(dir.join(ACTOR_IDS_FILE)).unwrap_or_default();
+    let ids: Vec<&str> = ids.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
+    for id in &ids {
+        maxent_proto::keys::check_actor_id(id).map_err(|e| ZenohConfigError(format!("{ACTOR_IDS_FILE}: {e}")))?;
+    }
+    c.insert_json5("access_control", &learner_acl(run, &ids)).map_err(err)?;
+    Ok(())
+}
+
+/// The actor's side of `--tls DIR`: a zenoh client presenting
+/// `actor-<id>.pem` if the directory has one for `id`, else `actor.pem`,
+/// trusting only the learner certificates `ca.pem` signed.
+pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&str>) -> Result<(), ZenohConfigError> {
+    let err = |e: zenoh::Error| ZenohConfigError(e.to_string());
+    let own = id.map(actor_cn).filter(|cn| dir.join(format!("{cn}.pem")).is_file()).unwrap_or_else(|| ACTOR_CN.to_string());
+    let tls = format!(
+        "{{ root_ca_certificate: {}, connect_certificate: {}, connect_private_key: {}, enable_mtls: true, verify_name_on_connect: true }}",
+        need(dir, "ca.pem")?,
+        need(dir, &format!("{own}.pem"))?,
+        need(dir, &format!("{own}.key"))?
+    );
+    c.insert_json5("transport/link/tls", &tls).map_err(err)?;
+    c.insert_json5("transport/link/protocols", "[\"tls\"]").map_err(err)?;
+    // Actors are clients of the learner: every message passes its access control.
+    c.insert_json5("mode", "\"client\"").map_err(err)?;
+    only_tls_endpoints(c, "connect")?;
+    Ok(())
+}
+
+/// The learner's zenoh access control for run `run`, by certificate common
+/// name; everything not listed is denied.
+///
+/// - `learner` (another learner process of the run, e.g. a standby): everything under `maxent/<run>/**`.
+/// - `actor` (the shared actor certificate): put on `transitions/*` and
+///   `episodes`, a liveliness token on `alive/*`, subscribe to `policy` and
+///   `control`, query `info` and `policy/latest`, watch `alive/learner`.
+/// - `actor-<id>` (one per id in `actor-ids.txt`): the same, but
+///   `transitions/<id>` and `alive/<id>` only.
+///
+/// Actors never get `put` on `policy`/`control`, `declare_queryable` or
+/// `reply`: their weights, control and query answers never reach anyone.
+/// The egress rules let the learner's own messages and declarations reach
+/// the actors (zenoh clients only send to declared subscribers and queryables).
+pub fn learner_acl(run: &str, actor_ids: &[&str]) -> String {
+    let k = |s: &str| format!("\"maxent/{run}/{s}\"");
+    let rule = |id: &str, msgs: &[&str], flow: &str, keys: &[String]| {
+        let msgs: Vec<String> = msgs.iter().map(|m| format!("\"{m}\"")).collect();
+        format!(
+            "{{ id: \"{id}\", messages: [{}], flows: [\"{flow}\"], permission: \"allow\", key_exprs: [{}] }}",
+            msgs.join(", "),
+            keys.join(", ")
+        )
+    };
+    let all = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"];
+    let mut rules = vec![
+        rule("learner_in", &all, "ingress", &[k("**")]),
+        rule("learner_out", &all, "egress", &[k("**")]),
+        // What every actor may send.
+        rule("actor_episodes", &["put"], "ingress", &[k("episodes")]),
+        rule("actor_subscribe", &["declare_subscriber"], "ingress", &[k("policy"), k("control")]),
+        rule("actor_query", &["query"], "ingress", &[k("info"), k("policy/latest")]),
+        rule("actor_watch_learner", &["declare_liveliness_subscriber", "liveliness_query"], "ingress", &[k("alive/learner")]),
+        // What the learner sends every actor.
+        rule("to_actor_put", &["put"], "egress", &[k("policy"), k("control")]),
+        rule("to_actor_reply", &["reply"], "egress", &[k("info"), k("policy/latest"), k("alive/learner")]),
+        rule("to_actor_token", &["liveliness_token"], "egress", &[k("alive/learner")]),
+        rule("to_actor_decl_sub", &["declare_subscriber"], "egress", &[k("transitions/**"), k("episodes")]),
+        rule("to_actor_decl_qabl", &["declare_queryable"], "egress", &[k("info"), k("policy/latest")]),
+        rule("to_actor_decl_live", &["declare_liveliness_subscriber"], "egress", &[k("alive/**")]),
+        // The shared actor certificate: any id (the learner checks that key and payload agree).
+        rule("any_actor_put", &["put"], "ingress", &[k("transitions/*")]),
+        rule("any_actor_token", &["liveliness_token"], "ingress", &[k("alive/*")]),
+    ];
+    let common = ["actor_episodes", "actor_subscribe", "actor_query", "actor_watch_learner", "to_actor_put", "to_actor_reply", "to_actor_token", "to_actor_decl_sub", "to_actor_decl_qabl", "to_actor_decl_live"];
+    let quote = |v: &[String]| v.iter().map(|r| format!("\"{r}\"")).collect::<Vec<_>>().join(", ");
+    let mut subjects = vec![
+        format!("{{ id: \"learner\", cert_common_names: [\"{LEARNER_CN}\"] }}"),
+        format!("{{ id: \"actor\", cert_common_names: [\"{ACTOR_CN}\"] }}"),
+    ];
+    let mut shared: Vec<String> = common.iter().map(|s| s.to_string()).collect();
+    shared.extend(["any_actor_put".to_string(), "any_actor_token".to_string()]);
+    let mut policies = vec![
+        format!("{{ id: \"p_learner\", rules: [\"learner_in\", \"learner_out\"], subjects: [\"learner\"] }}"),
+        format!("{{ id: \"p_actor\", rules: [{}], subjects: [\"actor\"] }}", quote(&shared)),
+    ];
+    for (i, id) in actor_ids.iter().enumerate() {
+        rules.push(rule(&format!("own_put_{i}"), &["put"], "ingress", &[k(&format!("transitions/{id}"))]));
+        rules.push(rule(&format!("own_token_{i}"), &["liveliness_token"], "ingress", &[k(&format!("alive/{id}"))]));
+        subjects.push(format!("{{ id: \"actor_{i}\", cert_common_names: [\"{}\"] }}", actor_cn(id)));
+        let mut own: Vec<String> = common.iter().map(|s| s.to_string()).collect();
+        own.extend([format!("own_put_{i}"), format!("own_token_{i}")]);
+        policies.push(format!("{{ id: \"p_actor_{i}\", rules: [{}], subjects: [\"actor_{i}\"] }}", quote(&own)));
+    }
+    format!(
+        "{{ enabled: true, default_permission: \"deny\", rules: [{}], subjects: [{}], policies: [{}] }}",
+        rules.join(", "),
+        subjects.join(", "),
+        policies.join(", ")
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_acl_parses_as_zenoh_config() {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("access_control", &learner_acl("run-1", &["a1", "b.2"])).unwrap();
+        let acl = c.get_json("access_control").unwrap();
+        assert!(acl.contains("actor-a1") && acl.contains("maxent/run-1/transitions/b.2"), "{acl}");
+        assert!(!acl.contains("\"maxent/run-1/policy\"],\"messages\":[\"put\"],\"flows\":[\"ingress\"]"));
+    }
+
+    #[test]
+    fn plain_endpoints_are_refused_with_tls() {
+        let d = std::env::temp_dir().join(format!("maxent-net-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        for f in ["ca.pem", "learner.pem", "learner.key"] {
+            std::fs::write(d.join(f), "x").unwrap();
+        }
+        let a = ZenohArgs { listen: vec!["tcp/127.0.0.1:7447".into()], ..ZenohArgs::default() };
+        let mut c = zenoh::Config::try_from(&a).unwrap();
+        let e = secure_learner(&mut c, &d, "r").unwrap_err();
+        assert!(e.0.contains("not tls/"), "{}", e.0);
+        let a = ZenohArgs { listen: vec!["tls/127.0.0.1:7447".into()], ..ZenohArgs::default() };
+        let mut c = zenoh::Config::try_from(&a).unwrap();
+        secure_learner(&mut c, &d, "r").unwrap();
+        std::fs::remove_file(d.join("learner.key")).unwrap();
+        let e = secure_learner(&mut c, &d, "r").unwrap_err();
+        assert!(e.0.contains("learner.key is missing"), "{}", e.0);
+        std::fs::remove_dir_all(&d).unwrap();
     }
 }

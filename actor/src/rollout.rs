@@ -65,8 +65,7 @@ pub fn rollout(cfg: &RolloutConfig) -> anyhow::Result<Vec<EpisodeSummary>> {
     let mut random = RandomPolicy::new(&spec.act_low, &spec.act_high, cfg.seed);
     let net = match &cfg.policy {
         Some(p) => {
-            let net = maxent_proto::policy::PolicyNet::load(p)?;
-            net.check_env(&spec)?;
+            let net = maxent_proto::policy::PolicyNet::load(p, &spec)?;
             Some(net)
         }
         None => None,

@@ -151,6 +151,11 @@ impl Agent {
         v
     }
 
+    /// Whether every variable is finite (what may be broadcast or saved).
+    pub fn all_finite(&self) -> bool {
+        crate::checkpoint::first_non_finite(&self.variables()).is_none()
+    }
+
     /// Restores what [`Agent::variables`] gave (sizes checked, nothing changed on error).
     pub fn load_variables(&mut self, vars: &BTreeMap<String, Variable>) -> Result<(), StateError> {
         // Validate first, on a copy, so a bad checkpoint changes nothing.

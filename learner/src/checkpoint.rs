@@ -36,22 +36,52 @@ pub enum CheckpointError {
     State(#[from] StateError),
     #[error(transparent)]
     Replay(#[from] crate::replay::ReplayError),
+    #[error("variable {0:?} holds a NaN or an infinity: not saved / not loaded")]
+    NotFinite(String),
+}
+
+/// The first variable holding a NaN or an infinity, if any.
+pub fn first_non_finite(vars: &BTreeMap<String, Variable>) -> Option<String> {
+    vars.iter()
+        .find(|(_, v)| match v {
+            Variable::Tensor(t) => !t.iter().all(|x| x.is_finite()),
+            Variable::Scalar(s) => !s.is_finite(),
+        })
+        .map(|(k, _)| k.clone())
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     move |source| CheckpointError::Io { path: path.to_path_buf(), source }
 }
 
-/// Writes `bytes` to `path` atomically: a temp file in the same directory, fsync, rename.
+/// Writes `bytes` to `path` atomically: a temp file in the same directory
+/// (`NAME.tmp.PID`), fsync, rename, fsync of the directory. On failure the
+/// temp file is removed and `path` is untouched; a process killed in the
+/// middle leaves `path` as it was (and a temp file that
+/// [`crate::durable::remove_stale_temp_files`] clears at the next start).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
     use std::io::Write;
-    let dir = path.parent().unwrap_or(Path::new("."));
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let tmp = path.with_extension(format!("tmp.{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).map_err(io(&tmp))?;
-    f.write_all(bytes).map_err(io(&tmp))?;
-    f.sync_all().map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))?;
+    let written = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(CheckpointError::Io { path: tmp, source: e });
+    }
+    if let Err(e) = std::fs::rename(&tmp, path) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(CheckpointError::Io { path: path.to_path_buf(), source: e });
+    }
+    // The rename is durable once the directory is.
+    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))?;
     Ok(())
 }
 
@@ -120,6 +150,9 @@ pub struct CheckpointMeta {
 /// Saves `agent` (and the buffer, if given) into `dir/learner.safetensors` atomically.
 pub fn save(dir: &Path, agent: &Agent, replay: Option<&ReplayBuffer>, meta: &CheckpointMeta) -> Result<(), CheckpointError> {
     let vars = agent.variables();
+    if let Some(name) = first_non_finite(&vars) {
+        return Err(CheckpointError::NotFinite(name));
+    }
     let mut tensors: Vec<(String, Vec<usize>, &[f32])> = Vec::new();
     let mut m: HashMap<String, String> = meta.entries.clone().into_iter().collect();
     for (name, v) in &vars {
@@ -168,6 +201,9 @@ pub fn load(dir: &Path, agent: &mut Agent, replay: Option<&mut ReplayBuffer>) ->
             vars.insert(name.to_string(), Variable::Scalar(x));
         }
     }
+    if let Some(name) = first_non_finite(&vars) {
+        return Err(CheckpointError::NotFinite(name));
+    }
     let rng = rng_from_state(meta.get("rng.agent").ok_or_else(|| CheckpointError::Meta("no rng.agent".into()))?)?;
     let mut next = agent.clone();
     next.load_variables(&vars)?;
@@ -195,6 +231,9 @@ pub fn export_policy(path: &Path, agent: &Agent, env_id: &str, act_low: &[f32], 
 /// The policy export's bytes (also what crosses the wire to actors).
 pub fn policy_to_bytes(agent: &Agent, env_id: &str, act_low: &[f32], act_high: &[f32]) -> Result<Vec<u8>, CheckpointError> {
     let (policy, params) = agent.policy();
+    if !params.iter().all(|x| x.is_finite()) {
+        return Err(CheckpointError::NotFinite("pi".into()));
+    }
     let mlp = &policy.mlp;
     let mut tensors: Vec<(String, Vec<usize>, &[f32])> = Vec::new();
     for l in 0..mlp.n_layers() {

@@ -92,6 +92,18 @@ pub struct ServeArgs {
     /// Matmul threads of the update (2: the twin critics in parallel).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    /// Refuse transitions holding an observation or reward with |value| above this.
+    #[arg(long, default_value_t = maxent_proto::codec::DEFAULT_MAX_ABS_VALUE)]
+    pub max_abs_value: f32,
+    /// Transitions each actor may still insert while the rate limiter pauses the actors, per pause.
+    #[arg(long, default_value_t = 4096)]
+    pub pause_quota: u64,
+    /// Actors tracked at once (sequence numbers, quotas, liveliness).
+    #[arg(long, default_value_t = 1024)]
+    pub max_actors: usize,
+    /// MiB of payloads in flight between zenoh and the replay buffer (beyond: dropped, counted).
+    #[arg(long, default_value_t = 256)]
+    pub ingest_queue_mib: usize,
 }
 
 impl ServeArgs {
@@ -103,8 +115,18 @@ impl ServeArgs {
         anyhow::ensure!(self.updates_per_insert > 0.0 && self.updates_per_insert.is_finite(), "--updates-per-insert must be positive");
         anyhow::ensure!(self.error_buffer >= 1.0, "--error-buffer must be at least 1");
         anyhow::ensure!(self.log_every > 0.0 && self.log_every.is_finite(), "--log-every must be positive");
+        anyhow::ensure!(self.max_abs_value > 0.0 && self.max_abs_value.is_finite(), "--max-abs-value must be a positive number");
+        anyhow::ensure!(self.max_actors >= 1 && self.ingest_queue_mib >= 1, "--max-actors and --ingest-queue-mib must be at least 1");
+        let mut zenoh = zenoh::Config::try_from(&self.zenoh)?;
+        match &self.zenoh.tls {
+            Some(dir) => {
+                maxent_actor::net::secure_learner(&mut zenoh, dir, &self.run)?;
+                tracing::info!(dir = %dir.display(), "mutual TLS with access control by certificate");
+            }
+            None => tracing::warn!("plain zenoh (no --tls): anyone who reaches the endpoints can join the run; see README, Security"),
+        }
         Ok(crate::server::ServeConfig {
-            zenoh: zenoh::Config::try_from(&self.zenoh)?,
+            zenoh,
             run: self.run.clone(),
             env,
             algo: self.algo.algo()?,
@@ -123,6 +145,12 @@ impl ServeArgs {
             log_every: std::time::Duration::from_secs_f64(self.log_every),
             threads: threads(self.threads),
             verbose: true,
+            ingest: crate::ingest::IngestConfig {
+                max_abs_value: self.max_abs_value,
+                pause_quota: self.pause_quota,
+                max_actors: self.max_actors,
+                queue_bytes: self.ingest_queue_mib.saturating_mul(1 << 20),
+            },
         })
     }
 }
@@ -134,6 +162,31 @@ pub enum Command {
     Train(TrainArgs),
     /// Measure updates/s on synthetic data.
     Bench(BenchArgs),
+    /// Make a run's credentials for `--tls DIR`: a CA, the learner's and the actors' certificates.
+    Certs(CertsArgs),
+}
+
+/// `learner certs`.
+#[derive(Debug, Clone, Args)]
+pub struct CertsArgs {
+    /// Directory to write ca.pem, learner.pem/.key, actor.pem/.key (and actor-<id>.pem/.key).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A name or address the actors reach the learner by (repeatable; localhost, 127.0.0.1 and `learner` are always in).
+    #[arg(long = "san")]
+    pub san: Vec<String>,
+    /// An actor id that gets its own certificate, allowed only its own keys (repeatable).
+    #[arg(long = "actor-id")]
+    pub actor_id: Vec<String>,
+    /// Validity of the certificates, days.
+    #[arg(long, default_value_t = 365)]
+    pub days: u32,
+    /// Re-issue the certificates under the CA already in --out (rotation without redistributing ca.pem).
+    #[arg(long)]
+    pub reuse_ca: bool,
+    /// Replace existing credentials (a new CA).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// `--algo`.
@@ -336,6 +389,18 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
         return Ok(());
     };
     match command {
+        Command::Certs(c) => {
+            let files = crate::certs::make(&crate::certs::CertsConfig {
+                out: c.out.clone(),
+                learner_names: c.san,
+                actor_ids: c.actor_id,
+                days: c.days,
+                reuse_ca: c.reuse_ca,
+                force: c.force,
+            })?;
+            println!("wrote {} files to {} (the .key files are private: keep ca.key offline)", files.len(), c.out.display());
+            Ok(())
+        }
         Command::Train(t) => {
             let mut cfg = crate::train::TrainConfig::new(&t.env, t.algo.algo()?);
             t.data.check()?;

@@ -14,3 +14,6 @@ pub mod bench;
 pub mod cli;
 pub mod rate_limiter;
 pub mod server;
+pub mod ingest;
+pub mod durable;
+pub mod certs;

@@ -1,11 +1,17 @@
 //! The distributed learner (`learner --listen ...`): a zenoh session, an
-//! ingest task that validates transition batches and hands them to the
-//! training thread (never blocking it), the rate limiter, policy broadcasts
-//! every `weight_sync_period` updates with a queryable for late joiners,
-//! actor liveliness, counters, a progress line, metrics CSV, `status.json`
-//! and checkpoints.
-use std::collections::{BTreeMap, HashMap, HashSet};
-use std::io::Write;
+//! ingest task that admits transition batches through [`crate::ingest`]
+//! and hands them to the training thread (never blocking it), the rate
+//! limiter, policy broadcasts every `weight_sync_period` updates with a
+//! queryable for late joiners, actor liveliness, counters, a progress line,
+//! metrics CSV, `status.json` and checkpoints ([`crate::durable`]: a failed
+//! write never stops training).
+//!
+//! What may reach the replay buffer is decided in [`crate::ingest`]; what
+//! may reach the policy broadcast and the checkpoint is decided in
+//! [`Trainer::guard`]: an update whose losses are not finite is rolled back
+//! to the last finite variables, and non-finite parameters are never
+//! published or saved.
+use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
@@ -22,6 +28,8 @@ use zenoh::sample::SampleKind;
 use crate::agent::{Agent, Algo};
 use crate::checkpoint::{self, CheckpointMeta};
 use crate::common::Metrics;
+use crate::durable::{IoFailures, MetricsCsv, Retry};
+use crate::ingest::{admit_episode, EpisodeMsg, IngestConfig, QueueBudget, Rejections, TransitionGate, MAX_EPISODE_PAYLOAD};
 use crate::nn::Threads;
 use crate::rate_limiter::RateLimiter;
 use crate::replay::{Batch, ReplayBuffer};
@@ -67,13 +75,14 @@ pub struct ServeConfig {
     pub threads: Threads,
     /// Print the progress line.
     pub verbose: bool,
+    /// Limits of what may enter the replay buffer.
+    pub ingest: IngestConfig,
 }
 
 /// Counters shared by the tasks (all monotone).
 #[derive(Debug, Default)]
 pub struct Stats {
     pub received: AtomicU64,
-    pub rejected: AtomicU64,
     pub lost_batches: AtomicU64,
     pub inserted: AtomicU64,
     pub updates: AtomicU64,
@@ -82,26 +91,22 @@ pub struct Stats {
     pub lag_count: AtomicU64,
     pub episodes: AtomicU64,
     pub eval_episodes: AtomicU64,
-    /// Rejections by reason.
-    pub rejections: Mutex<BTreeMap<String, u64>>,
-    /// Actor ids with a live liveliness token.
+    /// Updates rolled back because a loss or a parameter was not finite.
+    pub non_finite_updates: AtomicU64,
+    /// Refused payloads, by reason code.
+    pub rejections: Rejections,
+    /// Failed writes, by what was written.
+    pub io_failures: IoFailures,
+    /// Actor ids with a live liveliness token (at most `max_actors`).
     pub alive: Mutex<HashSet<String>>,
-    /// Recent training returns and evaluation returns.
+    /// Recent training returns and evaluation returns (the last [`RECENT_RETURNS`] of each).
     pub returns: Mutex<(Vec<f64>, Vec<f64>)>,
+    /// Set while the rate limiter pauses the actors (the ingest gate enforces it).
+    pub paused: Arc<AtomicBool>,
 }
 
-impl Stats {
-    fn reject(&self, key: &str, reason: String) {
-        self.rejected.fetch_add(1, Ordering::Relaxed);
-        let mut r = self.rejections.lock().unwrap_or_else(|e| e.into_inner());
-        let n = r.entry(format!("{key}: {reason}")).or_insert(0);
-        *n += 1;
-        // Log the first of each kind, then every 1000th: rate-limited.
-        if *n == 1 || *n % 1000 == 0 {
-            tracing::warn!(key, %reason, count = *n, "rejected a payload");
-        }
-    }
-}
+/// Episode returns kept for the status.
+const RECENT_RETURNS: usize = 100;
 
 /// The learner's `status.json`: what tests and operators read.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
@@ -123,81 +128,27 @@ pub struct Status {
     pub recent_return: Option<f64>,
     pub last_eval_return: Option<f64>,
     pub best_eval_return: Option<f64>,
+    /// Refusals by reason code (a fixed set: `decode/*`, `invalid/*`, `key/*`, `seq/*`, `rate/*`, `queue/*`).
     pub rejections: BTreeMap<String, u64>,
     pub resumed_from_updates: u64,
     pub paused: bool,
     pub warmup: bool,
+    /// Updates rolled back because a loss or parameter was not finite.
+    #[serde(default)]
+    pub non_finite_updates: u64,
+    /// Failed writes by what was written (`checkpoint`, `status`, `metrics`).
+    #[serde(default)]
+    pub io_failures: BTreeMap<String, u64>,
+    /// Checkpoints written by this process.
+    #[serde(default)]
+    pub checkpoints: u64,
+    /// The learner process's epoch (what actors accept weights from).
+    #[serde(default)]
+    pub epoch: u64,
 }
 
 fn now_us() -> u64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0)
-}
-
-/// Tracks per-actor sequence numbers: a gap is lost batches.
-#[derive(Debug, Default)]
-pub struct Sequences {
-    next: HashMap<(String, u64), u64>,
-}
-
-impl Sequences {
-    /// Returns how many batches were lost before this one.
-    pub fn observe(&mut self, actor: &str, incarnation: u64, seq: u64) -> u64 {
-        let e = self.next.entry((actor.to_string(), incarnation)).or_insert(seq);
-        let lost = seq.saturating_sub(*e);
-        *e = (*e).max(seq + 1);
-        lost
-    }
-}
-
-/// Decodes and validates one transitions payload; counts what it rejects (the ingest path, public for the benchmark).
-pub fn ingest_payload(bytes: &[u8], key: &str, spec: &EnvSpec, stats: &Stats, seqs: &mut Sequences) -> Option<TransitionBatch> {
-    stats.received.fetch_add(1, Ordering::Relaxed);
-    let msg = match codec::decode(bytes) {
-        Ok(m) => m,
-        Err(e) => {
-            stats.reject(key, e.to_string());
-            return None;
-        }
-    };
-    let Message::Transitions(b) = msg else {
-        stats.reject(key, codec::Invalid::Kind { got: msg.kind(), expected: "transitions" }.to_string());
-        return None;
-    };
-    if let Err(e) = codec::validate_transitions(&b, spec) {
-        stats.reject(key, e.to_string());
-        return None;
-    }
-    let lost = seqs.observe(&b.actor_id, b.incarnation, b.seq);
-    stats.lost_batches.fetch_add(lost, Ordering::Relaxed);
-    Some(b)
-}
-
-fn handle_episode_payload(bytes: &[u8], key: &str, spec: &EnvSpec, stats: &Stats) {
-    stats.received.fetch_add(1, Ordering::Relaxed);
-    let msg = match codec::decode(bytes) {
-        Ok(m) => m,
-        Err(e) => return stats.reject(key, e.to_string()),
-    };
-    if let Err(e) = codec::validate(&msg, spec) {
-        return stats.reject(key, e.to_string());
-    }
-    match msg {
-        Message::Hello(h) => tracing::info!(actor = %h.actor_id, envs = h.n_envs, eval = h.eval, "actor said hello"),
-        Message::Episode(EpisodeResult { episode_return, eval, .. }) => {
-            let mut r = stats.returns.lock().unwrap_or_else(|e| e.into_inner());
-            if eval {
-                stats.eval_episodes.fetch_add(1, Ordering::Relaxed);
-                r.1.push(episode_return);
-            } else {
-                stats.episodes.fetch_add(1, Ordering::Relaxed);
-                r.0.push(episode_return);
-                if r.0.len() > 100 {
-                    r.0.drain(..50);
-                }
-            }
-        }
-        other => stats.reject(key, codec::Invalid::Kind { got: other.kind(), expected: "hello or episode" }.to_string()),
-    }
 }
 
 /// What the training thread hands the network tasks.
@@ -217,6 +168,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let keys = Keys::new(&cfg.run)?;
     let spec = EnvSpec::lookup(&cfg.env)?;
     std::fs::create_dir_all(&cfg.out_dir)?;
+    crate::durable::remove_stale_temp_files(&cfg.out_dir);
     // Everything that can fail on bad input fails before the network starts.
     let mut agent = Agent::new(&cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed);
     agent.set_threads(cfg.threads);
@@ -240,27 +192,58 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         tracing::info!(dir = %dir.display(), updates = resumed_from, version, buffer = replay.len(), "resumed from checkpoint");
     }
     stats.policy_version.store(version, Ordering::Relaxed);
+    // This process's epoch: actors learn it from the info reply.
+    let epoch = now_us();
 
     let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
     let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
     let _token = session.liveliness().declare_token(keys.alive("learner")).await.map_err(zerr)?;
 
-    // Network -> training thread.
-    let (batch_tx, batch_rx) = mpsc::channel::<TransitionBatch>();
+    // Network -> training thread: admitted batches with their payload size
+    // (released from the byte budget once inserted).
+    let budget = Arc::new(QueueBudget::new(cfg.ingest.queue_bytes));
+    let (batch_tx, batch_rx) = mpsc::channel::<(TransitionBatch, usize)>();
     let (weights_tx, weights_rx) = watch::channel::<Option<Arc<Vec<u8>>>>(None);
-    let (control_tx, control_rx) = watch::channel(Control { warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0 });
+    let first_control = Control { epoch, warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0 };
+    let (control_tx, control_rx) = watch::channel(first_control);
 
-    // Ingest: decode, validate, count, hand over (never waits on training).
-    let transitions = session.declare_subscriber(keys.transitions_all()).with(flume::bounded(8192)).await.map_err(zerr)?;
+    // Ingest: the byte budget in zenoh's callback, then the gate (never waits on training).
+    let (raw_tx, raw_rx) = flume::unbounded::<zenoh::sample::Sample>();
+    let transitions = {
+        let (stats, budget) = (stats.clone(), budget.clone());
+        session
+            .declare_subscriber(keys.transitions_all())
+            .callback(move |sample| {
+                stats.received.fetch_add(1, Ordering::Relaxed);
+                let n = sample.payload().len();
+                if budget.try_acquire(n) {
+                    if raw_tx.send(sample).is_err() {
+                        budget.release(n);
+                    }
+                } else {
+                    stats.rejections.count("queue/full", sample.key_expr().as_str(), &format!("{n} bytes do not fit the ingest budget"));
+                }
+            })
+            .await
+            .map_err(zerr)?
+    };
     let ingest = {
-        let (stats, spec) = (stats.clone(), spec.clone());
+        let (stats, budget) = (stats.clone(), budget.clone());
+        let mut gate = TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone());
         tokio::spawn(async move {
-            let mut seqs = Sequences::default();
-            while let Ok(sample) = transitions.recv_async().await {
-                let bytes = sample.payload().to_bytes();
-                if let Some(b) = ingest_payload(&bytes, sample.key_expr().as_str(), &spec, &stats, &mut seqs) {
-                    if batch_tx.send(b).is_err() {
-                        break;
+            while let Ok(sample) = raw_rx.recv_async().await {
+                let n = sample.payload().len();
+                let key = sample.key_expr().as_str();
+                match gate.admit(key, &sample.payload().to_bytes()) {
+                    Ok(a) => {
+                        stats.lost_batches.fetch_add(a.lost, Ordering::Relaxed);
+                        if batch_tx.send((a.batch, n)).is_err() {
+                            break;
+                        }
+                    }
+                    Err((code, detail)) => {
+                        budget.release(n);
+                        stats.rejections.count(code, key, &detail);
                     }
                 }
             }
@@ -268,18 +251,31 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     };
     let episodes = session.declare_subscriber(keys.episodes()).with(flume::bounded(1024)).await.map_err(zerr)?;
     let episodes_task = {
-        let (stats, spec) = (stats.clone(), spec.clone());
+        let (stats, spec, bound) = (stats.clone(), spec.clone(), cfg.ingest.max_abs_value);
         tokio::spawn(async move {
             while let Ok(sample) = episodes.recv_async().await {
-                handle_episode_payload(&sample.payload().to_bytes(), sample.key_expr().as_str(), &spec, &stats);
+                stats.received.fetch_add(1, Ordering::Relaxed);
+                let key = sample.key_expr().as_str();
+                // Size first: a huge payload is never copied out of zenoh's buffers.
+                let admitted = if sample.payload().len() > MAX_EPISODE_PAYLOAD {
+                    Err(("decode/too_large", format!("{} bytes", sample.payload().len())))
+                } else {
+                    admit_episode(&sample.payload().to_bytes(), &spec, bound)
+                };
+                match admitted {
+                    Ok(EpisodeMsg::Hello(h)) => tracing::info!(actor = %h.actor_id, envs = h.n_envs, eval = h.eval, "actor said hello"),
+                    Ok(EpisodeMsg::Episode(e)) => record_episode(&stats, &e),
+                    Err((code, detail)) => stats.rejections.count(code, key, &detail),
+                }
             }
         })
     };
-    // Liveliness of actors.
+    // Liveliness of actors (bounded: at most max_actors ids are tracked).
     let alive_sub = session.liveliness().declare_subscriber(keys.alive_all()).history(true).await.map_err(zerr)?;
     let alive_task = {
-        let stats = stats.clone();
+        let (stats, max) = (stats.clone(), cfg.ingest.max_actors);
         tokio::spawn(async move {
+            let mut warned = false;
             while let Ok(sample) = alive_sub.recv_async().await {
                 let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
                 if id == "learner" {
@@ -287,12 +283,18 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
                 }
                 let mut a = stats.alive.lock().unwrap_or_else(|e| e.into_inner());
                 match sample.kind() {
+                    SampleKind::Put if a.len() >= max && !a.contains(&id) => {
+                        if !warned {
+                            tracing::warn!(max, "more live actors than --max-actors; not tracking the rest");
+                            warned = true;
+                        }
+                    }
                     SampleKind::Put => {
-                        tracing::info!(actor = %id, "actor alive");
+                        tracing::info!(actor = %codec::short(&id, 64), "actor alive");
                         a.insert(id);
                     }
                     SampleKind::Delete => {
-                        tracing::info!(actor = %id, "actor gone");
+                        tracing::info!(actor = %codec::short(&id, 64), "actor gone");
                         a.remove(&id);
                     }
                 }
@@ -300,12 +302,14 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         })
     };
     // Run info queryable.
+    let sizes = agent.policy().0.mlp.sizes().to_vec();
     let info = codec::encode(&Message::RunInfo(RunInfo {
         run: cfg.run.clone(),
         spec: spec.clone(),
         algo: cfg.algo.name().into(),
-        hidden: agent.policy().0.mlp.sizes()[1..agent.policy().0.mlp.sizes().len() - 1].iter().map(|&h| h as u32).collect(),
+        hidden: sizes[1..sizes.len() - 1].iter().map(|&h| h as u32).collect(),
         seed: cfg.seed,
+        epoch,
     }));
     let info_q = session.declare_queryable(keys.info()).await.map_err(zerr)?;
     let info_task = tokio::spawn(async move {
@@ -350,11 +354,22 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     // The training thread.
     let stop = Arc::new(AtomicBool::new(false));
     let train = {
-        let (stats, stop, cfg, spec) = (stats.clone(), stop.clone(), cfg.clone(), spec.clone());
-        let out = Outputs { weights: weights_tx, control: control_tx };
-        std::thread::Builder::new().name("train".into()).spawn(move || {
-            training_loop(cfg, spec, agent, replay, replay_rng, version, resumed_from, batch_rx, out, stats, stop)
-        })?
+        let trainer = Trainer::new(TrainerParts {
+            cfg: cfg.clone(),
+            spec: spec.clone(),
+            agent,
+            replay,
+            replay_rng,
+            epoch,
+            version,
+            resumed_from,
+            batches: batch_rx,
+            budget,
+            out: Outputs { weights: weights_tx, control: control_tx },
+            stats: stats.clone(),
+            stop: stop.clone(),
+        });
+        std::thread::Builder::new().name("train".into()).spawn(move || trainer.run())?
     };
     let stop2 = stop.clone();
     let train_done = tokio::task::spawn_blocking(move || train.join());
@@ -375,197 +390,357 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     for t in [ingest, episodes_task, alive_task, info_task, broadcast_task, latest_task, control_task] {
         t.abort();
     }
+    drop(transitions);
     let _ = session.close().await;
     Ok(ServeSummary { status })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn training_loop(
+fn record_episode(stats: &Stats, e: &EpisodeResult) {
+    let mut r = stats.returns.lock().unwrap_or_else(|e| e.into_inner());
+    let list = if e.eval {
+        stats.eval_episodes.fetch_add(1, Ordering::Relaxed);
+        &mut r.1
+    } else {
+        stats.episodes.fetch_add(1, Ordering::Relaxed);
+        &mut r.0
+    };
+    list.push(e.episode_return);
+    if list.len() > RECENT_RETURNS {
+        list.drain(..RECENT_RETURNS / 2);
+    }
+}
+
+/// Everything the training thread starts with.
+struct TrainerParts {
     cfg: ServeConfig,
     spec: EnvSpec,
-    mut agent: Agent,
-    mut replay: ReplayBuffer,
-    mut replay_rng: ChaCha8Rng,
-    mut version: u64,
+    agent: Agent,
+    replay: ReplayBuffer,
+    replay_rng: ChaCha8Rng,
+    epoch: u64,
+    version: u64,
     resumed_from: u64,
-    batches: mpsc::Receiver<TransitionBatch>,
+    batches: mpsc::Receiver<(TransitionBatch, usize)>,
+    budget: Arc<QueueBudget>,
     out: Outputs,
     stats: Arc<Stats>,
     stop: Arc<AtomicBool>,
-) -> anyhow::Result<Status> {
-    let limiter = RateLimiter { ratio: cfg.updates_per_insert, min_size: cfg.start_steps, error_buffer: cfg.error_buffer };
-    let mut updates = stats.updates.load(Ordering::Relaxed);
-    let mut inserted = stats.inserted.load(Ordering::Relaxed);
-    // The rate limiter counts from a baseline: the start of the run, or a
-    // resume whose checkpoint had no replay buffer (then the buffer must fill
-    // to `start_steps` again before updates resume, instead of the learner
-    // waiting forever on counters whose transitions are gone).
-    let (base_inserted, base_updates) =
-        if (replay.len() as u64) < inserted.min(cfg.start_steps) { (inserted, updates) } else { (0, 0) };
-    if base_inserted > 0 {
-        tracing::info!(inserted, updates, "resumed without a replay buffer: refilling {} transitions before updating", cfg.start_steps);
-    }
-    let epoch = now_us();
-    let publish = |agent: &Agent, version: u64, updates: u64| -> anyhow::Result<()> {
-        let bytes = checkpoint::policy_to_bytes(agent, &spec.id, &spec.act_low, &spec.act_high)?;
-        let msg = Message::Policy(PolicyWeights { epoch, version, updates, published_us: now_us(), safetensors: bytes });
-        let _ = out.weights.send(Some(Arc::new(codec::encode(&msg))));
-        stats.policy_version.store(version, Ordering::Relaxed);
-        Ok(())
-    };
-    version += 1;
-    publish(&agent, version, updates)?;
-    let mut batch = Batch::default();
-    let mut metrics = Metrics::default();
-    let csv_path = cfg.out_dir.join("metrics.csv");
-    let fresh = cfg.resume.is_none() || !csv_path.exists();
-    let mut csv = std::fs::OpenOptions::new().create(true).write(true).append(!fresh).truncate(fresh).open(&csv_path)?;
-    if fresh {
-        writeln!(csv, "time_s,global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,charts/policy_version,charts/policy_lag,charts/actors,counters/received,counters/rejected,counters/lost_batches,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q")?;
-    }
-    let started = Instant::now();
-    let (mut last_log, mut last_updates, mut last_inserted) = (Instant::now(), updates, inserted);
-    let mut last_control: Option<Control> = None;
-    let mut best_eval: Option<f64> = None;
-    let insert = |b: TransitionBatch, replay: &mut ReplayBuffer, inserted: &mut u64, version: u64| {
-        let (o, a) = (spec.obs_dim, spec.act_dim);
-        for k in 0..b.len() {
-            // Validated at ingest: sizes and finiteness hold.
-            if replay.push(&b.obs[k * o..(k + 1) * o], &b.actions[k * a..(k + 1) * a], b.rewards[k], &b.next_obs[k * o..(k + 1) * o], b.terminated[k]).is_ok() {
-                *inserted += 1;
-            }
+}
+
+/// Take a finite snapshot of the variables at most this often, updates.
+const SNAPSHOT_EVERY: u64 = 100;
+
+/// The training thread: inserts admitted batches, updates under the rate
+/// limiter, guards against non-finite values, publishes, checkpoints, logs.
+struct Trainer {
+    p: TrainerParts,
+    limiter: RateLimiter,
+    updates: u64,
+    inserted: u64,
+    /// Rate-limiter baseline (a resume without a buffer refills first).
+    base: (u64, u64),
+    /// The last variables known finite, and the update count they are from.
+    last_good: (Agent, u64),
+    metrics: Metrics,
+    csv: MetricsCsv,
+    status_retry: Retry,
+    checkpoint_retry: Retry,
+    checkpoint_pending: bool,
+    checkpoints: u64,
+    best_eval: Option<f64>,
+    last_control: Option<Control>,
+}
+
+const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,charts/policy_version,charts/policy_lag,charts/actors,counters/received,counters/rejected,counters/lost_batches,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q";
+
+impl Trainer {
+    fn new(p: TrainerParts) -> Trainer {
+        let limiter = RateLimiter { ratio: p.cfg.updates_per_insert, min_size: p.cfg.start_steps, error_buffer: p.cfg.error_buffer };
+        let updates = p.stats.updates.load(Ordering::Relaxed);
+        let inserted = p.stats.inserted.load(Ordering::Relaxed);
+        // The rate limiter counts from a baseline: the start of the run, or a
+        // resume whose checkpoint had no replay buffer (then the buffer must fill
+        // to `start_steps` again before updates resume, instead of the learner
+        // waiting forever on counters whose transitions are gone).
+        let base = if (p.replay.len() as u64) < inserted.min(p.cfg.start_steps) { (inserted, updates) } else { (0, 0) };
+        if base.0 > 0 {
+            tracing::info!(inserted, updates, "resumed without a replay buffer: refilling {} transitions before updating", p.cfg.start_steps);
         }
-        stats.lag_sum.fetch_add(version.saturating_sub(b.policy_version) * b.len() as u64, Ordering::Relaxed);
-        stats.lag_count.fetch_add(b.len() as u64, Ordering::Relaxed);
-        stats.inserted.store(*inserted, Ordering::Relaxed);
-    };
-    loop {
-        if stop.load(Ordering::Relaxed) || cfg.max_updates.is_some_and(|m| updates >= m) {
-            break;
-        }
-        while let Ok(b) = batches.try_recv() {
-            insert(b, &mut replay, &mut inserted, version);
-        }
-        if limiter.can_update(inserted - base_inserted, updates - base_updates) && !replay.is_empty() {
-            replay.sample_into(cfg.batch_size, &mut replay_rng, &mut batch);
-            metrics = agent.update(&batch);
-            updates += 1;
-            stats.updates.store(updates, Ordering::Relaxed);
-            if updates % cfg.weight_sync_period.max(1) == 0 {
-                version += 1;
-                publish(&agent, version, updates)?;
-            }
-            if cfg.checkpoint_every > 0 && updates % cfg.checkpoint_every == 0 {
-                save(&cfg, &agent, &replay, &replay_rng, updates, inserted, version)?;
-            }
-        } else if let Ok(b) = batches.recv_timeout(Duration::from_millis(2)) {
-            insert(b, &mut replay, &mut inserted, version);
-        }
-        let control = Control {
-            warmup: inserted < cfg.start_steps,
-            paused: limiter.should_pause_inserts(inserted - base_inserted, updates - base_updates),
-            policy_version: version,
-            inserted,
+        let csv_path = p.cfg.out_dir.join("metrics.csv");
+        let fresh = p.cfg.resume.is_none() || !csv_path.exists();
+        let csv = MetricsCsv::new(&csv_path, CSV_HEADER, fresh);
+        let last_good = (p.agent.clone(), updates);
+        Trainer {
+            limiter,
             updates,
+            inserted,
+            base,
+            last_good,
+            metrics: Metrics::default(),
+            csv,
+            status_retry: Retry::new("status"),
+            checkpoint_retry: Retry::new("checkpoint"),
+            checkpoint_pending: false,
+            checkpoints: 0,
+            best_eval: None,
+            last_control: None,
+            p,
+        }
+    }
+
+    fn run(mut self) -> anyhow::Result<Status> {
+        self.p.version += 1;
+        self.publish();
+        let mut batch = Batch::default();
+        let started = Instant::now();
+        let (mut last_log, mut last_updates, mut last_inserted) = (Instant::now(), self.updates, self.inserted);
+        loop {
+            if self.p.stop.load(Ordering::Relaxed) || self.p.cfg.max_updates.is_some_and(|m| self.updates >= m) {
+                break;
+            }
+            while let Ok(b) = self.p.batches.try_recv() {
+                self.insert(b);
+            }
+            let (ins, upd) = (self.inserted - self.base.0, self.updates - self.base.1);
+            if self.limiter.can_update(ins, upd) && !self.p.replay.is_empty() {
+                self.p.replay.sample_into(self.p.cfg.batch_size, &mut self.p.replay_rng, &mut batch);
+                self.metrics = self.p.agent.update(&batch);
+                self.updates += 1;
+                self.p.stats.updates.store(self.updates, Ordering::Relaxed);
+                self.guard();
+                if self.updates % self.p.cfg.weight_sync_period.max(1) == 0 {
+                    self.p.version += 1;
+                    self.publish();
+                }
+                if self.p.cfg.checkpoint_every > 0 && self.updates % self.p.cfg.checkpoint_every == 0 {
+                    self.checkpoint_pending = true;
+                }
+            } else if let Ok(b) = self.p.batches.recv_timeout(Duration::from_millis(2)) {
+                self.insert(b);
+            }
+            if self.checkpoint_pending && self.checkpoint_retry.due() {
+                self.save();
+            }
+            let control = self.control();
+            if last_log.elapsed() >= self.p.cfg.log_every {
+                let dt = last_log.elapsed().as_secs_f64();
+                let ups = (self.updates - last_updates) as f64 / dt;
+                let ips = (self.inserted - last_inserted) as f64 / dt;
+                (last_log, last_updates, last_inserted) = (Instant::now(), self.updates, self.inserted);
+                let status = self.status(ups, ips, &control);
+                self.write_status(&status);
+                if self.p.cfg.verbose {
+                    self.print_progress(&status, ups, ips, &control);
+                }
+                let row = self.metrics_row(&status, started.elapsed().as_secs_f64(), ups, ips);
+                self.csv.push(row, &self.p.stats.io_failures);
+            }
+        }
+        // At shutdown: one last checkpoint, status and metrics (tried once each; failures counted).
+        self.save();
+        self.csv.flush(&self.p.stats.io_failures);
+        let control = self.last_control.clone().unwrap_or(Control {
+            epoch: self.p.epoch,
+            warmup: true,
+            paused: false,
+            policy_version: self.p.version,
+            inserted: self.inserted,
+            updates: self.updates,
+        });
+        let status = self.status(0.0, 0.0, &control);
+        self.status_retry = Retry::new("status");
+        self.write_status(&status);
+        Ok(status)
+    }
+
+    /// Inserts an admitted batch (sizes and finiteness were checked at ingest).
+    fn insert(&mut self, (b, bytes): (TransitionBatch, usize)) {
+        let (o, a) = (self.p.spec.obs_dim, self.p.spec.act_dim);
+        for k in 0..b.len() {
+            let pushed = self.p.replay.push(&b.obs[k * o..(k + 1) * o], &b.actions[k * a..(k + 1) * a], b.rewards[k], &b.next_obs[k * o..(k + 1) * o], b.terminated[k]);
+            if pushed.is_ok() {
+                self.inserted += 1;
+            }
+        }
+        self.p.budget.release(bytes);
+        let s = &self.p.stats;
+        s.lag_sum.fetch_add(self.p.version.saturating_sub(b.policy_version).saturating_mul(b.len() as u64), Ordering::Relaxed);
+        s.lag_count.fetch_add(b.len() as u64, Ordering::Relaxed);
+        s.inserted.store(self.inserted, Ordering::Relaxed);
+    }
+
+    /// What may reach the broadcast and the checkpoint: after each update,
+    /// a non-finite loss rolls the agent back to the last finite variables
+    /// (that update, and those since the snapshot, are skipped and counted);
+    /// every [`SNAPSHOT_EVERY`] updates the variables are checked and, if
+    /// finite, become the new snapshot.
+    fn guard(&mut self) {
+        let finite_losses = self.metrics.named().iter().all(|(_, v)| v.is_finite());
+        if !finite_losses {
+            self.roll_back("a loss");
+        } else if self.updates - self.last_good.1 >= SNAPSHOT_EVERY {
+            if self.p.agent.all_finite() {
+                self.last_good = (self.p.agent.clone(), self.updates);
+            } else {
+                self.roll_back("a parameter");
+            }
+        }
+    }
+
+    fn roll_back(&mut self, what: &str) {
+        let n = self.p.stats.non_finite_updates.fetch_add(1, Ordering::Relaxed) + 1;
+        if n == 1 || n % 100 == 0 {
+            tracing::error!(update = self.updates, snapshot = self.last_good.1, count = n, "{what} is not finite: rolled back to the last finite variables");
+        }
+        self.p.agent = self.last_good.0.clone();
+        self.metrics = Metrics::default();
+    }
+
+    /// Broadcasts the current policy (never non-finite weights).
+    fn publish(&mut self) {
+        if !self.p.agent.all_finite() {
+            self.roll_back("a parameter");
+        }
+        let spec = &self.p.spec;
+        match checkpoint::policy_to_bytes(&self.p.agent, &spec.id, &spec.act_low, &spec.act_high) {
+            Ok(bytes) => {
+                let msg = Message::Policy(PolicyWeights { epoch: self.p.epoch, version: self.p.version, updates: self.updates, published_us: now_us(), safetensors: bytes });
+                let _ = self.p.out.weights.send(Some(Arc::new(codec::encode(&msg))));
+                self.p.stats.policy_version.store(self.p.version, Ordering::Relaxed);
+            }
+            Err(e) => tracing::error!(error = %e, "policy not published"),
+        }
+    }
+
+    /// The control message, sent when it changes; also sets the pause the ingest gate enforces.
+    fn control(&mut self) -> Control {
+        let (ins, upd) = (self.inserted - self.base.0, self.updates - self.base.1);
+        let control = Control {
+            epoch: self.p.epoch,
+            warmup: self.inserted < self.p.cfg.start_steps,
+            paused: self.limiter.should_pause_inserts(ins, upd),
+            policy_version: self.p.version,
+            inserted: self.inserted,
+            updates: self.updates,
         };
-        let changed = last_control.as_ref().is_none_or(|c| c.warmup != control.warmup || c.paused != control.paused || c.policy_version != control.policy_version);
+        self.p.stats.paused.store(control.paused, Ordering::Relaxed);
+        let changed = self.last_control.as_ref().is_none_or(|c| c.warmup != control.warmup || c.paused != control.paused || c.policy_version != control.policy_version);
         if changed {
-            let _ = out.control.send(control.clone());
-            last_control = Some(control.clone());
+            let _ = self.p.out.control.send(control.clone());
+            self.last_control = Some(control.clone());
         }
-        if last_log.elapsed() >= cfg.log_every {
-            let dt = last_log.elapsed().as_secs_f64();
-            let ups = (updates - last_updates) as f64 / dt;
-            let ips = (inserted - last_inserted) as f64 / dt;
-            (last_log, last_updates, last_inserted) = (Instant::now(), updates, inserted);
-            let status = make_status(&cfg, &stats, updates, inserted, version, ups, ips, &mut best_eval, resumed_from, &control);
-            write_status(&cfg, &status)?;
-            let fmt = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
-            if cfg.verbose {
-                println!(
-                    "updates {:>8} | updates/s {:>6.0} | SPS {:>7.0} | buffer {:>8} | actors {} | policy v{} lag {:.1} | recv {} rej {} lost {} | return {} | eval {}{}",
-                    updates,
-                    ups,
-                    ips,
-                    replay.len(),
-                    status.actors_alive.len(),
-                    version,
-                    status.mean_policy_lag,
-                    status.received,
-                    status.rejected,
-                    status.lost_batches,
-                    fmt(status.recent_return),
-                    fmt(status.last_eval_return),
-                    if control.warmup { " | warm-up" } else if control.paused { " | actors paused" } else { "" },
-                );
-            }
-            let opt = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
-            let mut row = format!(
-                "{:.2},{inserted},{ips:.1},{ups:.1},{},{},{version},{:.3},{},{},{},{}",
-                started.elapsed().as_secs_f64(),
-                opt(status.recent_return),
-                opt(status.last_eval_return),
-                status.mean_policy_lag,
-                status.actors_alive.len(),
-                status.received,
-                status.rejected,
-                status.lost_batches
-            );
-            for (_, v) in metrics.named() {
-                row.push_str(&format!(",{v}"));
-            }
-            writeln!(csv, "{row}")?;
+        control
+    }
+
+    /// Writes the checkpoint and the policy file (the last finite variables;
+    /// a failure is retried with backoff, training goes on).
+    fn save(&mut self) {
+        if !self.p.agent.all_finite() {
+            self.roll_back("a parameter");
+        }
+        let r = save(&self.p.cfg, &self.p.agent, &self.p.replay, &self.p.replay_rng, self.updates, self.inserted, self.p.version);
+        if self.checkpoint_retry.record(r, &self.p.stats.io_failures) {
+            self.checkpoint_pending = false;
+            self.checkpoints += 1;
+        } else {
+            self.checkpoint_pending = true;
         }
     }
-    save(&cfg, &agent, &replay, &replay_rng, updates, inserted, version)?;
-    let control = last_control.unwrap_or(Control { warmup: true, paused: false, policy_version: version, inserted, updates });
-    let status = make_status(&cfg, &stats, updates, inserted, version, 0.0, 0.0, &mut best_eval, resumed_from, &control);
-    write_status(&cfg, &status)?;
-    Ok(status)
-}
 
-#[allow(clippy::too_many_arguments)]
-fn make_status(cfg: &ServeConfig, stats: &Stats, updates: u64, inserted: u64, version: u64, ups: f64, ips: f64, best_eval: &mut Option<f64>, resumed_from: u64, control: &Control) -> Status {
-    let (recent, last_eval) = {
-        let r = stats.returns.lock().unwrap_or_else(|e| e.into_inner());
-        let recent: Vec<f64> = r.0.iter().rev().take(10).copied().collect();
-        let mean = (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
-        (mean, r.1.last().copied())
-    };
-    if let Some(e) = last_eval {
-        *best_eval = Some(best_eval.map_or(e, |b: f64| b.max(e)));
+    fn write_status(&mut self, s: &Status) {
+        if !self.status_retry.due() {
+            return;
+        }
+        let r = serde_json::to_vec_pretty(s)
+            .map_err(anyhow::Error::from)
+            .and_then(|b| checkpoint::write_atomic(&self.p.cfg.out_dir.join("status.json"), &b).map_err(anyhow::Error::from));
+        self.status_retry.record(r, &self.p.stats.io_failures);
     }
-    let lag_n = stats.lag_count.load(Ordering::Relaxed);
-    let mut alive: Vec<String> = stats.alive.lock().unwrap_or_else(|e| e.into_inner()).iter().cloned().collect();
-    alive.sort();
-    Status {
-        run: cfg.run.clone(),
-        env: cfg.env.clone(),
-        updates,
-        inserted,
-        policy_version: version,
-        actors_alive: alive,
-        received: stats.received.load(Ordering::Relaxed),
-        rejected: stats.rejected.load(Ordering::Relaxed),
-        lost_batches: stats.lost_batches.load(Ordering::Relaxed),
-        mean_policy_lag: if lag_n == 0 { 0.0 } else { stats.lag_sum.load(Ordering::Relaxed) as f64 / lag_n as f64 },
-        updates_per_s: ups,
-        inserts_per_s: ips,
-        episodes: stats.episodes.load(Ordering::Relaxed),
-        eval_episodes: stats.eval_episodes.load(Ordering::Relaxed),
-        recent_return: recent,
-        last_eval_return: last_eval,
-        best_eval_return: *best_eval,
-        rejections: stats.rejections.lock().unwrap_or_else(|e| e.into_inner()).clone(),
-        resumed_from_updates: resumed_from,
-        paused: control.paused,
-        warmup: control.warmup,
-    }
-}
 
-fn write_status(cfg: &ServeConfig, s: &Status) -> anyhow::Result<()> {
-    checkpoint::write_atomic(&cfg.out_dir.join("status.json"), &serde_json::to_vec_pretty(s)?)?;
-    Ok(())
+    fn status(&mut self, ups: f64, ips: f64, control: &Control) -> Status {
+        let stats = &self.p.stats;
+        let (recent, last_eval) = {
+            let r = stats.returns.lock().unwrap_or_else(|e| e.into_inner());
+            let recent: Vec<f64> = r.0.iter().rev().take(10).copied().collect();
+            let mean = (!recent.is_empty()).then(|| recent.iter().sum::<f64>() / recent.len() as f64);
+            (mean, r.1.last().copied())
+        };
+        if let Some(e) = last_eval {
+            self.best_eval = Some(self.best_eval.map_or(e, |b: f64| b.max(e)));
+        }
+        let lag_n = stats.lag_count.load(Ordering::Relaxed);
+        let mut alive: Vec<String> = stats.alive.lock().unwrap_or_else(|e| e.into_inner()).iter().cloned().collect();
+        alive.sort();
+        Status {
+            run: self.p.cfg.run.clone(),
+            env: self.p.cfg.env.clone(),
+            updates: self.updates,
+            inserted: self.inserted,
+            policy_version: self.p.version,
+            actors_alive: alive,
+            received: stats.received.load(Ordering::Relaxed),
+            rejected: stats.rejections.total(),
+            lost_batches: stats.lost_batches.load(Ordering::Relaxed),
+            mean_policy_lag: if lag_n == 0 { 0.0 } else { stats.lag_sum.load(Ordering::Relaxed) as f64 / lag_n as f64 },
+            updates_per_s: ups,
+            inserts_per_s: ips,
+            episodes: stats.episodes.load(Ordering::Relaxed),
+            eval_episodes: stats.eval_episodes.load(Ordering::Relaxed),
+            recent_return: recent,
+            last_eval_return: last_eval,
+            best_eval_return: self.best_eval,
+            rejections: stats.rejections.by_reason(),
+            resumed_from_updates: self.p.resumed_from,
+            paused: control.paused,
+            warmup: control.warmup,
+            non_finite_updates: stats.non_finite_updates.load(Ordering::Relaxed),
+            io_failures: stats.io_failures.snapshot(),
+            checkpoints: self.checkpoints,
+            epoch: self.p.epoch,
+        }
+    }
+
+    fn print_progress(&self, status: &Status, ups: f64, ips: f64, control: &Control) {
+        let fmt = |x: Option<f64>| x.map(|v| format!("{v:.2}")).unwrap_or_else(|| "-".into());
+        let io = if status.io_failures.is_empty() { String::new() } else { format!(" | write failures {:?}", status.io_failures) };
+        println!(
+            "updates {:>8} | updates/s {:>6.0} | SPS {:>7.0} | buffer {:>8} | actors {} | policy v{} lag {:.1} | recv {} rej {} lost {} | return {} | eval {}{}{}",
+            status.updates,
+            ups,
+            ips,
+            self.p.replay.len(),
+            status.actors_alive.len(),
+            status.policy_version,
+            status.mean_policy_lag,
+            status.received,
+            status.rejected,
+            status.lost_batches,
+            fmt(status.recent_return),
+            fmt(status.last_eval_return),
+            if control.warmup { " | warm-up" } else if control.paused { " | actors paused" } else { "" },
+            io,
+        );
+    }
+
+    fn metrics_row(&self, status: &Status, elapsed_s: f64, ups: f64, ips: f64) -> String {
+        let opt = |x: Option<f64>| x.map(|v| v.to_string()).unwrap_or_default();
+        let mut row = format!(
+            "{elapsed_s:.2},{},{ips:.1},{ups:.1},{},{},{},{:.3},{},{},{},{}",
+            status.inserted,
+            opt(status.recent_return),
+            opt(status.last_eval_return),
+            status.policy_version,
+            status.mean_policy_lag,
+            status.actors_alive.len(),
+            status.received,
+            status.rejected,
+            status.lost_batches
+        );
+        for (_, v) in self.metrics.named() {
+            row.push_str(&format!(",{v}"));
+        }
+        row
+    }
 }
 
 fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &ChaCha8Rng, updates: u64, inserted: u64, version: u64) -> anyhow::Result<()> {

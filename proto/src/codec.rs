@@ -1,14 +1,17 @@
 //! The one codec: `MAGIC` (4 bytes), the protocol version (u16 little
 //! endian), then the [`Message`] in bincode 2 (standard config, a size
 //! limit). Decoding never panics (property-tested on arbitrary bytes) and
-//! [`validate`] checks dimensions against the env spec, finiteness and sizes.
-use crate::msg::{Message, TransitionBatch};
+//! [`validate`] checks dimensions against the env spec, finiteness, value
+//! bounds and sizes. Every refusal has a fixed reason code
+//! ([`DecodeError::code`], [`Invalid::code`]) so counters stay bounded.
+use crate::keys::Keys;
+use crate::msg::{Message, RunInfo, TransitionBatch};
 use crate::spec::EnvSpec;
 
 /// The first bytes of every payload.
 pub const MAGIC: [u8; 4] = *b"MXNT";
 /// The wire protocol version; a peer with another version is rejected.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 /// The largest payload accepted, bytes.
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 /// The most transitions one batch may carry.
@@ -44,6 +47,8 @@ pub enum Invalid {
     Dims { field: &'static str, got: usize, expected: usize },
     #[error("{0} holds a NaN or an infinity")]
     NotFinite(&'static str),
+    #[error("{field} holds a value beyond +-{bound:e}")]
+    OutOfBounds { field: &'static str, bound: f32 },
     #[error("action outside [-1, 1]")]
     ActionRange,
     #[error("batch of {0} transitions (limit {MAX_BATCH})")]
@@ -56,7 +61,49 @@ pub enum Invalid {
     Kind { got: &'static str, expected: &'static str },
     #[error("policy version must be at least 1")]
     Version,
+    #[error("episode of {got} steps (the env's limit is {limit})")]
+    Length { got: u32, limit: u32 },
+    #[error("run info's env spec differs from the spec table's row for {0}")]
+    Spec(String),
 }
+
+impl DecodeError {
+    /// A fixed reason code, for counters (never the sender's text).
+    pub fn code(&self) -> &'static str {
+        match self {
+            DecodeError::TooShort(_) => "decode/too_short",
+            DecodeError::BadMagic => "decode/bad_magic",
+            DecodeError::Version { .. } => "decode/protocol_version",
+            DecodeError::TooLarge(_) => "decode/too_large",
+            DecodeError::Malformed(_) => "decode/malformed",
+            DecodeError::Trailing(_) => "decode/trailing_bytes",
+        }
+    }
+}
+
+impl Invalid {
+    /// A fixed reason code, for counters (never the sender's text).
+    pub fn code(&self) -> &'static str {
+        match self {
+            Invalid::Dims { .. } => "invalid/dims",
+            Invalid::NotFinite(_) => "invalid/not_finite",
+            Invalid::OutOfBounds { .. } => "invalid/out_of_bounds",
+            Invalid::ActionRange => "invalid/action_range",
+            Invalid::TooMany(_) => "invalid/too_many",
+            Invalid::Empty => "invalid/empty",
+            Invalid::Name(_) => "invalid/name",
+            Invalid::Kind { .. } => "invalid/kind",
+            Invalid::Version => "invalid/policy_version",
+            Invalid::Length { .. } => "invalid/episode_length",
+            Invalid::Spec(_) => "invalid/spec",
+        }
+    }
+}
+
+/// The default bound on every |value| of a transition (observations and
+/// rewards): generous for every Gymnasium MuJoCo task, far below where the
+/// critics' f32 losses overflow.
+pub const DEFAULT_MAX_ABS_VALUE: f32 = 1e6;
 
 /// Encodes a message.
 pub fn encode(msg: &Message) -> Vec<u8> {
@@ -100,16 +147,20 @@ fn dims(field: &'static str, got: usize, expected: usize) -> Result<(), Invalid>
     Ok(())
 }
 
-fn finite(field: &'static str, v: &[f32]) -> Result<(), Invalid> {
-    if v.iter().all(|x| x.is_finite()) {
-        Ok(())
-    } else {
-        Err(Invalid::NotFinite(field))
+/// Every value finite and within `+-bound`.
+fn bounded(field: &'static str, v: &[f32], bound: f32) -> Result<(), Invalid> {
+    if !v.iter().all(|x| x.is_finite()) {
+        return Err(Invalid::NotFinite(field));
     }
+    if v.iter().any(|x| x.abs() > bound) {
+        return Err(Invalid::OutOfBounds { field, bound });
+    }
+    Ok(())
 }
 
-/// Checks a transition batch against the run's env spec.
-pub fn validate_transitions(b: &TransitionBatch, spec: &EnvSpec) -> Result<(), Invalid> {
+/// Checks a transition batch against the run's env spec: sizes, finiteness,
+/// every observation and reward within `+-max_abs`, actions in [-1, 1].
+pub fn validate_transitions(b: &TransitionBatch, spec: &EnvSpec, max_abs: f32) -> Result<(), Invalid> {
     crate::keys::check_actor_id(&b.actor_id)?;
     let n = b.rewards.len();
     if n == 0 {
@@ -122,31 +173,65 @@ pub fn validate_transitions(b: &TransitionBatch, spec: &EnvSpec) -> Result<(), I
     dims("next_obs", b.next_obs.len(), n * spec.obs_dim)?;
     dims("actions", b.actions.len(), n * spec.act_dim)?;
     dims("terminated", b.terminated.len(), n)?;
-    finite("obs", &b.obs)?;
-    finite("next_obs", &b.next_obs)?;
-    finite("actions", &b.actions)?;
-    finite("rewards", &b.rewards)?;
+    bounded("obs", &b.obs, max_abs)?;
+    bounded("next_obs", &b.next_obs, max_abs)?;
+    bounded("rewards", &b.rewards, max_abs)?;
+    bounded("actions", &b.actions, f32::MAX)?;
     if b.actions.iter().any(|a| a.abs() > 1.0) {
         return Err(Invalid::ActionRange);
     }
     Ok(())
 }
 
-/// Checks any decoded message against the run's env spec.
-pub fn validate(msg: &Message, spec: &EnvSpec) -> Result<(), Invalid> {
+/// Checks any decoded message against the run's env spec (`max_abs`: the
+/// bound on transition values; episode returns may reach it times the
+/// episode length).
+pub fn validate(msg: &Message, spec: &EnvSpec, max_abs: f32) -> Result<(), Invalid> {
     match msg {
-        Message::Transitions(b) => validate_transitions(b, spec),
+        Message::Transitions(b) => validate_transitions(b, spec, max_abs),
         Message::Hello(h) => crate::keys::check_actor_id(&h.actor_id),
         Message::Episode(e) => {
             crate::keys::check_actor_id(&e.actor_id)?;
-            if e.episode_return.is_finite() {
-                Ok(())
-            } else {
+            if e.length > spec.max_episode_steps {
+                return Err(Invalid::Length { got: e.length, limit: spec.max_episode_steps });
+            }
+            let bound = max_abs as f64 * spec.max_episode_steps as f64;
+            if !e.episode_return.is_finite() {
                 Err(Invalid::NotFinite("episode_return"))
+            } else if e.episode_return.abs() > bound {
+                Err(Invalid::OutOfBounds { field: "episode_return", bound: bound as f32 })
+            } else {
+                Ok(())
             }
         }
         Message::Policy(p) if p.version == 0 => Err(Invalid::Version),
-        Message::RunInfo(_) | Message::Policy(_) | Message::Control(_) => Ok(()),
+        Message::RunInfo(i) => validate_run_info(i),
+        Message::Policy(_) | Message::Control(_) => Ok(()),
+    }
+}
+
+/// A run info is valid only when its spec is exactly the spec table's row
+/// for its env id (sizes and bounds never come from the wire).
+pub fn validate_run_info(i: &RunInfo) -> Result<(), Invalid> {
+    Keys::new(&i.run)?;
+    match EnvSpec::lookup(&i.spec.id) {
+        Ok(row) if row == i.spec => {}
+        _ => return Err(Invalid::Spec(short(&i.spec.id, 32))),
+    }
+    if i.hidden.is_empty() || i.hidden.len() > 16 || i.hidden.iter().any(|&h| h == 0 || h > 65_536) {
+        return Err(Invalid::Name("run info's hidden widths are out of range".into()));
+    }
+    Ok(())
+}
+
+/// At most `n` characters of `s` (for logs: a sender's text never floods them).
+pub fn short(s: &str, n: usize) -> String {
+    if s.chars().count() <= n {
+        s.to_string()
+    } else {
+        let mut t: String = s.chars().take(n).collect();
+        t.push('…');
+        t
     }
 }
 
@@ -175,30 +260,30 @@ mod tests {
         let spec = EnvSpec::lookup("Hopper-v5").unwrap();
         let msgs = vec![
             Message::Hello(Hello { actor_id: "x".into(), n_envs: 4, eval: false }),
-            Message::RunInfo(RunInfo { run: "r".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![256, 256], seed: 1 }),
+            Message::RunInfo(RunInfo { run: "r".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![256, 256], seed: 1, epoch: 5 }),
             Message::Transitions(batch(&spec, 7)),
             Message::Policy(PolicyWeights { epoch: 11, version: 1, updates: 5, published_us: 7, safetensors: vec![1, 2, 3] }),
             Message::Episode(EpisodeResult { actor_id: "x".into(), episode_return: 12.5, length: 100, eval: true, policy_version: 3 }),
-            Message::Control(Control { warmup: true, paused: false, policy_version: 0, inserted: 10, updates: 0 }),
+            Message::Control(Control { epoch: 5, warmup: true, paused: false, policy_version: 0, inserted: 10, updates: 0 }),
         ];
         for m in msgs {
             let b = encode(&m);
             assert_eq!(&b[..4], b"MXNT");
             assert_eq!(decode(&b).unwrap(), m);
-            assert!(validate(&m, &spec).is_ok());
+            assert!(validate(&m, &spec, DEFAULT_MAX_ABS_VALUE).is_ok());
         }
     }
 
     #[test]
     fn header_problems_are_named() {
-        let m = encode(&Message::Control(Control { warmup: false, paused: false, policy_version: 1, inserted: 0, updates: 0 }));
+        let m = encode(&Message::Control(Control { epoch: 1, warmup: false, paused: false, policy_version: 1, inserted: 0, updates: 0 }));
         assert_eq!(decode(&m[..3]), Err(DecodeError::TooShort(3)));
         let mut bad = m.clone();
         bad[0] = b'X';
         assert_eq!(decode(&bad), Err(DecodeError::BadMagic));
         let mut v2 = m.clone();
-        v2[4] = 2;
-        assert_eq!(decode(&v2), Err(DecodeError::Version { got: 2 }));
+        v2[4] = 1;
+        assert_eq!(decode(&v2), Err(DecodeError::Version { got: 1 }));
         let mut long = m.clone();
         long.push(0);
         assert_eq!(decode(&long), Err(DecodeError::Trailing(1)));
@@ -210,18 +295,62 @@ mod tests {
         let spec = EnvSpec::lookup("Hopper-v5").unwrap();
         let mut b = batch(&spec, 4);
         b.obs.pop();
-        assert!(matches!(validate_transitions(&b, &spec), Err(Invalid::Dims { field: "obs", .. })));
+        assert!(matches!(validate_transitions(&b, &spec, DEFAULT_MAX_ABS_VALUE), Err(Invalid::Dims { field: "obs", .. })));
         let mut b = batch(&spec, 4);
         b.rewards[2] = f32::NAN;
-        assert_eq!(validate_transitions(&b, &spec), Err(Invalid::NotFinite("rewards")));
+        assert_eq!(validate_transitions(&b, &spec, DEFAULT_MAX_ABS_VALUE), Err(Invalid::NotFinite("rewards")));
         let mut b = batch(&spec, 4);
         b.actions[0] = 1.5;
-        assert_eq!(validate_transitions(&b, &spec), Err(Invalid::ActionRange));
+        assert_eq!(validate_transitions(&b, &spec, DEFAULT_MAX_ABS_VALUE), Err(Invalid::ActionRange));
         let other = EnvSpec::lookup("Walker2d-v5").unwrap();
-        assert!(matches!(validate_transitions(&batch(&other, 2), &spec), Err(Invalid::Dims { .. })));
+        assert!(matches!(validate_transitions(&batch(&other, 2), &spec, DEFAULT_MAX_ABS_VALUE), Err(Invalid::Dims { .. })));
+        let mut b = batch(&spec, 4);
+        b.rewards[1] = 3e38; // finite, but it would overflow the critics' losses
+        assert_eq!(validate_transitions(&b, &spec, DEFAULT_MAX_ABS_VALUE), Err(Invalid::OutOfBounds { field: "rewards", bound: 1e6 }));
+        let mut b = batch(&spec, 4);
+        b.next_obs[5] = -2e6;
+        assert_eq!(validate_transitions(&b, &spec, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/out_of_bounds"));
+        assert!(validate_transitions(&b, &spec, 1e7).is_ok(), "the bound is configurable");
         let mut b = batch(&spec, 1);
         b.actor_id = "../x".into();
-        assert!(matches!(validate_transitions(&b, &spec), Err(Invalid::Name(_))));
+        assert!(matches!(validate_transitions(&b, &spec, DEFAULT_MAX_ABS_VALUE), Err(Invalid::Name(_))));
+    }
+
+    #[test]
+    fn run_info_must_be_the_spec_tables_row() {
+        let spec = EnvSpec::lookup("Hopper-v5").unwrap();
+        let good = RunInfo { run: "r".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![256, 256], seed: 1, epoch: 5 };
+        assert!(validate_run_info(&good).is_ok());
+        let mut wide = good.clone();
+        wide.spec.act_high = vec![3e38; 3];
+        assert_eq!(validate_run_info(&wide).map_err(|e| e.code()), Err("invalid/spec"));
+        let mut short_act = good.clone();
+        short_act.spec.act_dim = 2; // would index past the bounds in the actor
+        assert!(validate_run_info(&short_act).is_err());
+        let mut unknown = good.clone();
+        unknown.spec.id = "Nope-v0".into();
+        assert!(validate_run_info(&unknown).is_err());
+        let mut huge = good;
+        huge.hidden = vec![1 << 30];
+        assert!(validate_run_info(&huge).is_err());
+    }
+
+    #[test]
+    fn episodes_are_bounded_by_the_env() {
+        let spec = EnvSpec::lookup("Reacher-v5").unwrap();
+        let e = |ret: f64, length: u32| Message::Episode(EpisodeResult { actor_id: "a".into(), episode_return: ret, length, eval: true, policy_version: 1 });
+        assert!(validate(&e(-3.5, 50), &spec, DEFAULT_MAX_ABS_VALUE).is_ok());
+        assert_eq!(validate(&e(1.0, 51), &spec, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/episode_length"));
+        assert_eq!(validate(&e(1e300, 10), &spec, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/out_of_bounds"));
+        assert_eq!(validate(&e(f64::NAN, 10), &spec, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/not_finite"));
+    }
+
+    #[test]
+    fn reasons_never_quote_a_long_sender_text() {
+        let long = "x".repeat(10_000);
+        let e = crate::keys::check_actor_id(&long).unwrap_err();
+        assert!(e.to_string().len() < 200, "{}", e.to_string().len());
+        assert_eq!(e.code(), "invalid/name");
     }
 
     /// Property: no input makes the decoder panic (random bytes, and random
@@ -251,7 +380,7 @@ mod tests {
                 }
             };
             if let Ok(m) = decode(&bytes) {
-                let _ = validate(&m, &spec);
+                let _ = validate(&m, &spec, DEFAULT_MAX_ABS_VALUE);
             }
         }
     }

@@ -12,7 +12,7 @@ impl Keys {
     /// Keys for run `run` (letters, digits, `-` and `_` only).
     pub fn new(run: &str) -> Result<Keys, Invalid> {
         if run.is_empty() || run.len() > 64 || !run.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-            return Err(Invalid::Name(format!("run name {run:?}: use 1-64 letters, digits, '-' or '_'")));
+            return Err(Invalid::Name(format!("run name {:?}: use 1-64 letters, digits, '-' or '_'", crate::codec::short(run, 32))));
         }
         Ok(Keys { run: run.to_string() })
     }
@@ -52,6 +52,10 @@ impl Keys {
     pub fn alive(&self, id: &str) -> String {
         format!("maxent/{}/alive/{id}", self.run)
     }
+    /// The actor id a `transitions/<id>` key names (None for any other key).
+    pub fn actor_of_transitions_key<'a>(&self, key: &'a str) -> Option<&'a str> {
+        key.strip_prefix("maxent/")?.strip_prefix(self.run.as_str())?.strip_prefix("/transitions/")
+    }
     /// What the learner watches for actor liveliness.
     pub fn alive_all(&self) -> String {
         format!("maxent/{}/alive/*", self.run)
@@ -61,7 +65,7 @@ impl Keys {
 /// Checks an actor id (one key chunk: letters, digits, `-`, `_`, `.`).
 pub fn check_actor_id(id: &str) -> Result<(), Invalid> {
     if id.is_empty() || id.len() > 64 || !id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')) {
-        return Err(Invalid::Name(format!("actor id {id:?}: use 1-64 letters, digits, '-', '_' or '.'")));
+        return Err(Invalid::Name(format!("actor id {:?}: use 1-64 letters, digits, '-', '_' or '.'", crate::codec::short(id, 32))));
     }
     Ok(())
 }

@@ -24,6 +24,11 @@ pub struct RunInfo {
     pub hidden: Vec<u32>,
     /// Seed of the run (actors derive theirs from it and their index).
     pub seed: u64,
+    /// The learner process's incarnation ([`PolicyWeights::epoch`]): actors
+    /// accept weights and control of this epoch only, and learn it again
+    /// from this reply whenever the learner's liveliness token returns, so a
+    /// forged future epoch cannot lock them out of the real learner.
+    pub epoch: u64,
 }
 
 /// Actor -> learner, on `transitions/<actor_id>`: a batch of transitions.
@@ -48,13 +53,6 @@ pub struct TransitionBatch {
     pub next_obs: Vec<f32>,
     /// `[n]`
     pub terminated: Vec<bool>,
-}
-
-impl PolicyWeights {
-    /// Whether these weights are newer than `(epoch, version)`: a newer epoch always is.
-    pub fn newer_than(&self, epoch: u64, version: u64) -> bool {
-        (self.epoch, self.version) > (epoch, version)
-    }
 }
 
 impl TransitionBatch {
@@ -100,6 +98,8 @@ pub struct EpisodeResult {
 /// Learner -> actors, on `control`, periodically and on change.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Control {
+    /// The learner's epoch (as in [`RunInfo::epoch`]); actors ignore other epochs.
+    pub epoch: u64,
     /// Act uniformly at random (the learner has not reached `start_steps`).
     pub warmup: bool,
     /// The rate limiter asks actors to stop sending for now.

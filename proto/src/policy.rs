@@ -22,6 +22,8 @@ pub enum PolicyError {
     Mismatch { policy: String, obs_dim: usize, act_dim: usize, env: String, env_obs: usize, env_act: usize },
     #[error("observation has {got} values, the policy takes {expected}")]
     Obs { got: usize, expected: usize },
+    #[error("the policy's output holds a NaN or an infinity")]
+    NotFinite,
 }
 
 /// The policy's shape and action space.
@@ -84,17 +86,26 @@ impl PolicyNet {
             act_low: arr("act_low")?,
             act_high: arr("act_high")?,
         };
-        if cfg.act_low.len() != cfg.act_dim || cfg.act_high.len() != cfg.act_dim {
-            return Err(PolicyError::Format("action bounds do not match act_dim".into()));
-        }
+        check_config(&cfg)?;
+        check_tensors(bytes)?;
         let vb = VarBuilder::from_buffered_safetensors(bytes.to_vec(), DType::F32, &Device::Cpu)?;
         Ok(PolicyNet::new(cfg, vb)?)
     }
 
-    /// Loads a policy file.
-    pub fn load(path: &std::path::Path) -> Result<PolicyNet, PolicyError> {
+    /// Loads a policy for an env of this spec: sizes must match, and the
+    /// action bounds are the spec's (a file's bounds are never trusted).
+    pub fn for_env(bytes: &[u8], spec: &crate::EnvSpec) -> Result<PolicyNet, PolicyError> {
+        let mut p = Self::from_safetensors(bytes)?;
+        p.check_env(spec)?;
+        p.cfg.act_low = spec.act_low.clone();
+        p.cfg.act_high = spec.act_high.clone();
+        Ok(p)
+    }
+
+    /// Loads a policy file (for an env of `spec`: see [`PolicyNet::for_env`]).
+    pub fn load(path: &std::path::Path, spec: &crate::EnvSpec) -> Result<PolicyNet, PolicyError> {
         let bytes = std::fs::read(path).map_err(|e| PolicyError::Format(format!("{}: {e}", path.display())))?;
-        Self::from_safetensors(&bytes)
+        Self::for_env(&bytes, spec)
     }
 
     /// Checks that the policy fits an env of this spec.
@@ -136,6 +147,9 @@ impl PolicyNet {
                     }
                     None => mu,
                 };
+                if !u.is_finite() {
+                    return Err(PolicyError::NotFinite);
+                }
                 let a = u.tanh();
                 let (lo, hi) = (self.cfg.act_low[i], self.cfg.act_high[i]);
                 unit.push(a);
@@ -144,6 +158,47 @@ impl PolicyNet {
         }
         Ok((unit, scaled))
     }
+}
+
+/// The most hidden layers, and the widest layer, a policy file may declare.
+const MAX_LAYERS: usize = 16;
+const MAX_WIDTH: usize = 65_536;
+
+/// Metadata a policy may carry: sizes in range, log-std limits finite with
+/// `min < max`, action bounds finite with `low < high`.
+fn check_config(c: &PolicyConfig) -> Result<(), PolicyError> {
+    let bad = |m: &str| Err(PolicyError::Format(m.to_string()));
+    if c.obs_dim == 0 || c.act_dim == 0 || c.obs_dim > MAX_WIDTH || c.act_dim > MAX_WIDTH {
+        return bad("obs_dim/act_dim out of range");
+    }
+    if c.hidden.len() > MAX_LAYERS || c.hidden.iter().any(|&h| h == 0 || h > MAX_WIDTH) {
+        return bad("hidden widths out of range");
+    }
+    if !(c.log_std_min.is_finite() && c.log_std_max.is_finite() && c.log_std_min < c.log_std_max) {
+        return bad("log_std_min/log_std_max must be finite with min < max");
+    }
+    if c.act_low.len() != c.act_dim || c.act_high.len() != c.act_dim {
+        return bad("action bounds do not match act_dim");
+    }
+    if !c.act_low.iter().zip(&c.act_high).all(|(l, h)| l.is_finite() && h.is_finite() && l < h) {
+        return bad("action bounds must be finite with low < high");
+    }
+    Ok(())
+}
+
+/// Every tensor is f32 and finite.
+fn check_tensors(bytes: &[u8]) -> Result<(), PolicyError> {
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
+    for (name, view) in st.tensors() {
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(PolicyError::Format(format!("tensor {} is not f32", crate::codec::short(&name, 32))));
+        }
+        let finite = view.data().chunks_exact(4).all(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite());
+        if !finite {
+            return Err(PolicyError::Format(format!("tensor {} holds a NaN or an infinity", crate::codec::short(&name, 32))));
+        }
+    }
+    Ok(())
 }
 
 impl Module for PolicyNet {

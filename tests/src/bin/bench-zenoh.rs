@@ -18,7 +18,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use maxent_learner::agent::{Agent, Algo};
 use maxent_learner::replay::ReplayBuffer;
 use maxent_learner::sac_v2::SacV2Config;
-use maxent_learner::server::{ingest_payload, Sequences, Stats};
+use maxent_learner::ingest::{IngestConfig, TransitionGate};
 use maxent_proto::msg::{PolicyWeights, TransitionBatch};
 use maxent_proto::policy::PolicyNet;
 use maxent_proto::{codec, EnvSpec, Keys, Message};
@@ -56,20 +56,22 @@ async fn throughput(seconds: f64, batch: usize) -> anyhow::Result<()> {
     let ins = inserted.clone();
     let spec2 = spec.clone();
     let consumer = std::thread::spawn(move || {
-        let stats = Stats::default();
-        let mut seqs = Sequences::default();
+        let mut gate = TransitionGate::new(Keys::new("bench").expect("run name"), spec2.clone(), IngestConfig::default(), Default::default());
+        let mut lost = 0u64;
         let mut replay = ReplayBuffer::new(1_000_000, spec2.obs_dim, spec2.act_dim).expect("buffer");
         let (o, a) = (spec2.obs_dim, spec2.act_dim);
         while let Ok(sample) = sub.recv() {
             let bytes = sample.payload().to_bytes();
-            if let Some(b) = ingest_payload(&bytes, sample.key_expr().as_str(), &spec2, &stats, &mut seqs) {
+            if let Ok(adm) = gate.admit(sample.key_expr().as_str(), &bytes) {
+                let b = adm.batch;
+                lost += adm.lost;
                 for k in 0..b.len() {
                     let _ = replay.push(&b.obs[k * o..(k + 1) * o], &b.actions[k * a..(k + 1) * a], b.rewards[k], &b.next_obs[k * o..(k + 1) * o], b.terminated[k]);
                 }
                 ins.fetch_add(b.len() as u64, Ordering::Relaxed);
             }
         }
-        stats.lost_batches.load(Ordering::Relaxed)
+        lost
     });
     let actor = zenoh::open(config(None, Some(port))).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     let publ = actor

@@ -1,0 +1,164 @@
+//! `learner certs --out DIR`: a run's credentials for mutual TLS.
+//!
+//! | file | what | who needs it |
+//! |---|---|---|
+//! | `ca.pem` | the run's certificate authority | everyone |
+//! | `ca.key` | its private key (only to issue more certificates: keep it offline) | `learner certs --reuse-ca` |
+//! | `learner.pem`, `learner.key` | the learner's certificate (CN `learner`, server and client auth, SANs from `--san`) | the learner host |
+//! | `actor.pem`, `actor.key` | the shared actor certificate (CN `actor`: any actor id) | actor hosts |
+//! | `actor-<id>.pem`, `actor-<id>.key` | per-actor certificates (CN `actor-<id>`: that id only) | the actor `--id <id>` |
+//! | `actor-ids.txt` | the ids with their own certificate (the learner's access control reads it) | the learner host |
+//!
+//! Keys are ECDSA P-256 (rustls/ring verifies them), PKCS#8 PEM, written
+//! with mode 0600. Nothing here is ever committed or put in an image.
+use std::path::{Path, PathBuf};
+
+use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose as Eku, IsCa, Issuer, KeyPair, KeyUsagePurpose as Ku, PKCS_ECDSA_P256_SHA256};
+
+use maxent_actor::net::{actor_cn, ACTOR_CN, ACTOR_IDS_FILE, LEARNER_CN};
+
+/// What to make.
+#[derive(Debug, Clone)]
+pub struct CertsConfig {
+    /// Output directory.
+    pub out: PathBuf,
+    /// Names the learner is reached by (DNS names or IP addresses), its certificate's SANs.
+    pub learner_names: Vec<String>,
+    /// Actor ids that get their own certificate.
+    pub actor_ids: Vec<String>,
+    /// Validity of every certificate, days.
+    pub days: u32,
+    /// Issue new leaf certificates with the CA already in `out` (`ca.pem` + `ca.key`) instead of a new CA.
+    pub reuse_ca: bool,
+    /// Overwrite existing files.
+    pub force: bool,
+}
+
+/// Errors making credentials.
+#[derive(Debug, thiserror::Error)]
+pub enum CertsError {
+    #[error("certificate: {0}")]
+    Rcgen(#[from] rcgen::Error),
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{0}")]
+    Usage(String),
+}
+
+fn write_file(path: &Path, text: &str, private: bool) -> Result<(), CertsError> {
+    use std::io::Write;
+    let io = |source| CertsError::Io { path: path.to_path_buf(), source };
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).create(true).truncate(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        o.mode(if private { 0o600 } else { 0o644 });
+    }
+    let mut f = o.open(path).map_err(io)?;
+    f.write_all(text.as_bytes()).map_err(io)?;
+    f.sync_all().map_err(io)
+}
+
+fn validity(p: &mut CertificateParams, days: u32) {
+    let now = time::OffsetDateTime::now_utc();
+    p.not_before = now - time::Duration::hours(1);
+    p.not_after = now + time::Duration::days(days as i64);
+}
+
+/// Makes the credentials; returns the files written.
+pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
+    if cfg.days == 0 {
+        return Err(CertsError::Usage("--days must be at least 1".into()));
+    }
+    for id in &cfg.actor_ids {
+        maxent_proto::keys::check_actor_id(id).map_err(|e| CertsError::Usage(e.to_string()))?;
+    }
+    std::fs::create_dir_all(&cfg.out).map_err(|source| CertsError::Io { path: cfg.out.clone(), source })?;
+    let learner_pem = cfg.out.join("learner.pem");
+    if learner_pem.exists() && !cfg.force && !cfg.reuse_ca {
+        return Err(CertsError::Usage(format!("{} exists: pass --force to replace the credentials, or --reuse-ca to re-issue certificates under the same CA", learner_pem.display())));
+    }
+    let mut written = Vec::new();
+    let issuer = if cfg.reuse_ca {
+        let read = |n: &str| std::fs::read_to_string(cfg.out.join(n)).map_err(|source| CertsError::Io { path: cfg.out.join(n), source });
+        let key = KeyPair::from_pem(&read("ca.key")?)?;
+        Issuer::from_ca_cert_pem(&read("ca.pem")?, key)?
+    } else {
+        let key = KeyPair::generate_for(&PKCS_ECDSA_P256_SHA256)?;
+        let mut ca = CertificateParams::new(Vec::<String>::new())?;
+        ca.distinguished_name.push(DnType::CommonName, "maxent run CA");
+        ca.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+        ca.key_usages = vec![Ku::KeyCertSign, Ku::CrlSign, Ku::DigitalSignature];
+        validity(&mut ca, cfg.days);
+        let pem = ca.self_signed(&key)?.pem();
+        write_file(&cfg.out.join("ca.pem"), &pem, false)?;
+        write_file(&cfg.out.join("ca.key"), &key.serialize_pem(), true)?;
+        written.extend([cfg.out.join("ca.pem"), cfg.out.join("ca.key")]);
+        Issuer::new(ca, key)
+    };
+    let mut leaf = |name: &str, cn: &str, sans: Vec<String>, ekus: Vec<Eku>| -> Result<(), CertsError> {
+        let key = KeyPair::generate_for(&PKCS_ECDSA_P256_SHA256)?;
+        let mut p = CertificateParams::new(sans)?;
+        p.distinguished_name.push(DnType::CommonName, cn);
+        p.key_usages = vec![Ku::DigitalSignature];
+        p.extended_key_usages = ekus;
+        validity(&mut p, cfg.days);
+        let cert = p.signed_by(&key, &issuer)?;
+        write_file(&cfg.out.join(format!("{name}.pem")), &cert.pem(), false)?;
+        write_file(&cfg.out.join(format!("{name}.key")), &key.serialize_pem(), true)?;
+        written.extend([cfg.out.join(format!("{name}.pem")), cfg.out.join(format!("{name}.key"))]);
+        Ok(())
+    };
+    let mut names = vec!["localhost".to_string(), "127.0.0.1".to_string(), LEARNER_CN.to_string()];
+    for n in &cfg.learner_names {
+        if !names.contains(n) {
+            names.push(n.clone());
+        }
+    }
+    leaf("learner", LEARNER_CN, names, vec![Eku::ServerAuth, Eku::ClientAuth])?;
+    leaf("actor", ACTOR_CN, vec![], vec![Eku::ClientAuth])?;
+    for id in &cfg.actor_ids {
+        let cn = actor_cn(id);
+        leaf(&cn, &cn, vec![], vec![Eku::ClientAuth])?;
+    }
+    let ids_path = cfg.out.join(ACTOR_IDS_FILE);
+    let mut ids = cfg.actor_ids.join("\n");
+    if !ids.is_empty() {
+        ids.push('\n');
+    }
+    write_file(&ids_path, &ids, false)?;
+    written.push(ids_path);
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn makes_a_ca_and_leaves_and_refuses_to_overwrite() {
+        let d = std::env::temp_dir().join(format!("maxent-certs-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let cfg = CertsConfig { out: d.clone(), learner_names: vec!["10.0.0.1".into(), "learner.lan".into()], actor_ids: vec!["a1".into()], days: 30, reuse_ca: false, force: false };
+        let files = make(&cfg).unwrap();
+        assert_eq!(files.len(), 9);
+        for f in ["ca.pem", "learner.pem", "actor.pem", "actor-a1.pem"] {
+            assert!(std::fs::read_to_string(d.join(f)).unwrap().starts_with("-----BEGIN CERTIFICATE-----"), "{f}");
+        }
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            assert_eq!(std::fs::metadata(d.join("learner.key")).unwrap().permissions().mode() & 0o777, 0o600);
+        }
+        assert_eq!(std::fs::read_to_string(d.join(ACTOR_IDS_FILE)).unwrap(), "a1\n");
+        assert!(matches!(make(&cfg), Err(CertsError::Usage(_))), "no silent overwrite");
+        let ca = std::fs::read_to_string(d.join("ca.pem")).unwrap();
+        let old_actor = std::fs::read_to_string(d.join("actor.pem")).unwrap();
+        make(&CertsConfig { reuse_ca: true, ..cfg.clone() }).unwrap();
+        assert_eq!(std::fs::read_to_string(d.join("ca.pem")).unwrap(), ca, "--reuse-ca keeps the CA");
+        assert_ne!(std::fs::read_to_string(d.join("actor.pem")).unwrap(), old_actor, "and re-issues the leaves");
+        assert!(make(&CertsConfig { actor_ids: vec!["a/b".into()], force: true, ..cfg }).is_err());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+}

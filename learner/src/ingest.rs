@@ -1,0 +1,379 @@
+//! What may reach the replay buffer, in one place.
+//!
+//! Every payload that arrives on `maxent/<run>/transitions/<id>` passes
+//! [`TransitionGate::admit`] before the training thread sees it, and every
+//! payload on `maxent/<run>/episodes` passes [`admit_episode`]:
+//!
+//! ```text
+//!   zenoh sample ──▶ byte budget ──▶ decode ──▶ kind ──▶ validate ──▶ key id = payload id
+//!   (QueueBudget: in-flight bytes)   (codec)            (sizes, finite, |v| <= bound)
+//!        ──▶ sequence (duplicates, stale incarnations, checked arithmetic)
+//!        ──▶ pause quota (the rate limiter, enforced) ──▶ training thread ──▶ replay
+//! ```
+//!
+//! Each refusal is counted under a fixed reason code ([`Rejections`]), so no
+//! sender can grow the learner's memory by choosing what it sends: the
+//! sequence table and the pause quotas are bounded by [`IngestConfig::max_actors`],
+//! the queue between zenoh and the training thread by
+//! [`IngestConfig::queue_bytes`].
+use std::collections::{BTreeMap, HashMap};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+use maxent_proto::codec::{self, short, Invalid};
+use maxent_proto::msg::{EpisodeResult, Hello, TransitionBatch};
+use maxent_proto::{EnvSpec, Keys, Message};
+
+/// Limits of the ingest layer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IngestConfig {
+    /// Largest |value| of an observation or reward accepted (rewards, obs, next_obs).
+    pub max_abs_value: f32,
+    /// Transitions each actor may still insert after the rate limiter has
+    /// paused the actors (covers batches already in flight), per pause.
+    pub pause_quota: u64,
+    /// Actors tracked at once (sequence numbers, pause quotas, liveliness);
+    /// the least recently seen is forgotten beyond this.
+    pub max_actors: usize,
+    /// Bytes of payloads in flight between zenoh and the replay buffer; a
+    /// payload that does not fit is dropped and counted (`queue/full`).
+    pub queue_bytes: usize,
+}
+
+impl Default for IngestConfig {
+    fn default() -> Self {
+        IngestConfig { max_abs_value: codec::DEFAULT_MAX_ABS_VALUE, pause_quota: 4096, max_actors: 1024, queue_bytes: 256 << 20 }
+    }
+}
+
+/// Refusals counted by fixed reason code (`decode/*`, `invalid/*`, `key/*`, `seq/*`, `rate/*`, `queue/*`).
+#[derive(Debug, Default)]
+pub struct Rejections {
+    total: AtomicU64,
+    by_reason: Mutex<BTreeMap<&'static str, u64>>,
+}
+
+impl Rejections {
+    /// Counts one refusal; logs the first of each reason and every 1000th
+    /// (the key and the detail shortened: a sender's text never floods the log).
+    pub fn count(&self, code: &'static str, key: &str, detail: &dyn std::fmt::Display) {
+        self.total.fetch_add(1, Ordering::Relaxed);
+        let mut m = self.by_reason.lock().unwrap_or_else(|e| e.into_inner());
+        let n = m.entry(code).or_insert(0);
+        *n += 1;
+        if *n == 1 || *n % 1000 == 0 {
+            tracing::warn!(key = %short(key, 96), reason = code, detail = %short(&detail.to_string(), 160), count = *n, "rejected a payload");
+        }
+    }
+    /// Refusals in all.
+    pub fn total(&self) -> u64 {
+        self.total.load(Ordering::Relaxed)
+    }
+    /// Refusals by reason code.
+    pub fn by_reason(&self) -> BTreeMap<String, u64> {
+        self.by_reason.lock().unwrap_or_else(|e| e.into_inner()).iter().map(|(k, v)| (k.to_string(), *v)).collect()
+    }
+}
+
+/// Bytes in flight between zenoh and the replay buffer, with a cap.
+#[derive(Debug)]
+pub struct QueueBudget {
+    used: AtomicUsize,
+    cap: usize,
+}
+
+impl QueueBudget {
+    pub fn new(cap: usize) -> QueueBudget {
+        QueueBudget { used: AtomicUsize::new(0), cap }
+    }
+    /// Takes `n` bytes of the budget if they fit.
+    pub fn try_acquire(&self, n: usize) -> bool {
+        self.used
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |u| u.checked_add(n).filter(|&t| t <= self.cap))
+            .is_ok()
+    }
+    /// Gives `n` bytes back.
+    pub fn release(&self, n: usize) {
+        let _ = self.used.fetch_update(Ordering::AcqRel, Ordering::Acquire, |u| Some(u.saturating_sub(n)));
+    }
+    /// Bytes in flight now.
+    pub fn used(&self) -> usize {
+        self.used.load(Ordering::Acquire)
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct SeqState {
+    incarnation: u64,
+    next: u64,
+    last_seen: u64,
+}
+
+/// Per-actor sequence numbers, bounded to `max_actors` entries (the least
+/// recently seen is evicted). One entry per actor id: a newer incarnation
+/// (a restarted actor) replaces the old one, an older one is refused.
+#[derive(Debug)]
+pub struct Sequences {
+    actors: HashMap<String, SeqState>,
+    max_actors: usize,
+    clock: u64,
+}
+
+impl Sequences {
+    pub fn new(max_actors: usize) -> Sequences {
+        Sequences { actors: HashMap::new(), max_actors: max_actors.max(1), clock: 0 }
+    }
+
+    /// Checks batch `seq` of `(actor, incarnation)` without recording it:
+    /// `Ok(lost)` is the number of batches missing before it.
+    pub fn check(&self, actor: &str, incarnation: u64, seq: u64) -> Result<u64, &'static str> {
+        seq.checked_add(1).ok_or("seq/overflow")?;
+        match self.actors.get(actor) {
+            None => Ok(0),
+            Some(s) if incarnation > s.incarnation => Ok(0),
+            Some(s) if incarnation < s.incarnation => Err("seq/stale_incarnation"),
+            Some(s) if seq < s.next => Err("seq/duplicate"),
+            Some(s) => Ok(seq - s.next),
+        }
+    }
+
+    /// Records batch `seq` (after [`Sequences::check`] accepted it).
+    pub fn record(&mut self, actor: &str, incarnation: u64, seq: u64) {
+        self.clock += 1;
+        let state = SeqState { incarnation, next: seq.saturating_add(1), last_seen: self.clock };
+        if let Some(s) = self.actors.get_mut(actor) {
+            *s = state;
+            return;
+        }
+        if self.actors.len() >= self.max_actors {
+            if let Some(oldest) = self.actors.iter().min_by_key(|(_, s)| s.last_seen).map(|(k, _)| k.clone()) {
+                self.actors.remove(&oldest);
+            }
+        }
+        self.actors.insert(actor.to_string(), state);
+    }
+
+    /// Actors tracked.
+    pub fn len(&self) -> usize {
+        self.actors.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.actors.is_empty()
+    }
+}
+
+/// A batch that passed the gate.
+#[derive(Debug)]
+pub struct Admitted {
+    pub batch: TransitionBatch,
+    /// Batches of this actor missing before this one.
+    pub lost: u64,
+}
+
+/// The gate of `transitions/<id>`: decode, validate, match the key, order,
+/// and the rate limiter's pause.
+#[derive(Debug)]
+pub struct TransitionGate {
+    keys: Keys,
+    spec: EnvSpec,
+    cfg: IngestConfig,
+    seqs: Sequences,
+    /// Set by the training thread while the rate limiter pauses the actors.
+    paused: Arc<AtomicBool>,
+    was_paused: bool,
+    quota_used: HashMap<String, u64>,
+}
+
+impl TransitionGate {
+    pub fn new(keys: Keys, spec: EnvSpec, cfg: IngestConfig, paused: Arc<AtomicBool>) -> TransitionGate {
+        let seqs = Sequences::new(cfg.max_actors);
+        TransitionGate { keys, spec, cfg, seqs, paused, was_paused: false, quota_used: HashMap::new() }
+    }
+
+    /// Admits one payload that arrived on `key`, or says why not (a reason code).
+    pub fn admit(&mut self, key: &str, bytes: &[u8]) -> Result<Admitted, (&'static str, String)> {
+        let msg = codec::decode(bytes).map_err(|e| (e.code(), e.to_string()))?;
+        let Message::Transitions(b) = msg else {
+            let e = Invalid::Kind { got: msg.kind(), expected: "transitions" };
+            return Err((e.code(), e.to_string()));
+        };
+        codec::validate_transitions(&b, &self.spec, self.cfg.max_abs_value).map_err(|e| (e.code(), e.to_string()))?;
+        if self.keys.actor_of_transitions_key(key) != Some(b.actor_id.as_str()) {
+            return Err(("key/actor_mismatch", format!("payload says actor {:?}", short(&b.actor_id, 32))));
+        }
+        let lost = self.seqs.check(&b.actor_id, b.incarnation, b.seq).map_err(|c| (c, format!("seq {} incarnation {}", b.seq, b.incarnation)))?;
+        self.seqs.record(&b.actor_id, b.incarnation, b.seq);
+        let paused = self.paused.load(Ordering::Relaxed);
+        if paused != self.was_paused {
+            self.quota_used.clear();
+            self.was_paused = paused;
+        }
+        if paused {
+            if !self.quota_used.contains_key(&b.actor_id) && self.quota_used.len() >= self.cfg.max_actors {
+                return Err(("rate/paused_quota", "too many actors while paused".into()));
+            }
+            let used = self.quota_used.entry(b.actor_id.clone()).or_insert(0);
+            let after = used.saturating_add(b.len() as u64);
+            if after > self.cfg.pause_quota {
+                return Err(("rate/paused_quota", format!("{after} transitions while paused (quota {})", self.cfg.pause_quota)));
+            }
+            *used = after;
+        }
+        Ok(Admitted { batch: b, lost })
+    }
+}
+
+/// What may arrive on `episodes`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EpisodeMsg {
+    Hello(Hello),
+    Episode(EpisodeResult),
+}
+
+/// The largest payload accepted on `episodes` (a hello or an episode result is tens of bytes).
+pub const MAX_EPISODE_PAYLOAD: usize = 4096;
+
+/// Admits one payload of the `episodes` key, or says why not.
+pub fn admit_episode(bytes: &[u8], spec: &EnvSpec, max_abs_value: f32) -> Result<EpisodeMsg, (&'static str, String)> {
+    if bytes.len() > MAX_EPISODE_PAYLOAD {
+        return Err(("decode/too_large", format!("{} bytes on the episodes key", bytes.len())));
+    }
+    let msg = codec::decode(bytes).map_err(|e| (e.code(), e.to_string()))?;
+    codec::validate(&msg, spec, max_abs_value).map_err(|e| (e.code(), e.to_string()))?;
+    match msg {
+        Message::Hello(h) => Ok(EpisodeMsg::Hello(h)),
+        Message::Episode(e) => Ok(EpisodeMsg::Episode(e)),
+        other => {
+            let e = Invalid::Kind { got: other.kind(), expected: "hello or episode" };
+            Err((e.code(), e.to_string()))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec() -> EnvSpec {
+        EnvSpec::lookup("InvertedPendulum-v5").unwrap()
+    }
+
+    fn batch(id: &str, incarnation: u64, seq: u64, n: usize) -> TransitionBatch {
+        TransitionBatch {
+            actor_id: id.into(),
+            seq,
+            incarnation,
+            policy_version: 1,
+            obs: vec![0.1; n * 4],
+            actions: vec![0.5; n],
+            rewards: vec![1.0; n],
+            next_obs: vec![0.2; n * 4],
+            terminated: vec![false; n],
+        }
+    }
+
+    fn gate(cfg: IngestConfig) -> (TransitionGate, Arc<AtomicBool>) {
+        let paused = Arc::new(AtomicBool::new(false));
+        (TransitionGate::new(Keys::new("r").unwrap(), spec(), cfg, paused.clone()), paused)
+    }
+
+    fn put(g: &mut TransitionGate, key_id: &str, b: &TransitionBatch) -> Result<u64, &'static str> {
+        g.admit(&format!("maxent/r/transitions/{key_id}"), &codec::encode(&Message::Transitions(b.clone()))).map(|a| a.lost).map_err(|e| e.0)
+    }
+
+    #[test]
+    fn the_key_must_name_the_payloads_actor() {
+        let (mut g, _) = gate(IngestConfig::default());
+        assert_eq!(put(&mut g, "a1", &batch("a2", 1, 0, 4)), Err("key/actor_mismatch"));
+        assert_eq!(put(&mut g, "a1", &batch("a1", 1, 0, 4)), Ok(0));
+        assert!(g.admit("maxent/other/transitions/a1", &codec::encode(&Message::Transitions(batch("a1", 1, 1, 4)))).is_err());
+    }
+
+    #[test]
+    fn old_duplicate_and_overflowing_sequence_numbers_are_dropped() {
+        let (mut g, _) = gate(IngestConfig::default());
+        assert_eq!(put(&mut g, "a", &batch("a", 5, 0, 4)), Ok(0));
+        assert_eq!(put(&mut g, "a", &batch("a", 5, 0, 4)), Err("seq/duplicate"));
+        assert_eq!(put(&mut g, "a", &batch("a", 5, 3, 4)), Ok(2), "a gap is loss");
+        assert_eq!(put(&mut g, "a", &batch("a", 5, 1, 4)), Err("seq/duplicate"), "older than the newest");
+        assert_eq!(put(&mut g, "a", &batch("a", 4, 9, 4)), Err("seq/stale_incarnation"));
+        assert_eq!(put(&mut g, "a", &batch("a", 5, u64::MAX, 4)), Err("seq/overflow"));
+        assert_eq!(put(&mut g, "a", &batch("a", 6, 0, 4)), Ok(0), "a restarted actor starts over");
+    }
+
+    #[test]
+    fn poisoned_values_are_refused() {
+        let (mut g, _) = gate(IngestConfig::default());
+        let mut b = batch("a", 1, 0, 4);
+        b.rewards[2] = 3e38;
+        assert_eq!(put(&mut g, "a", &b), Err("invalid/out_of_bounds"));
+        let (mut g, _) = gate(IngestConfig { max_abs_value: 1e39_f64 as f32, ..IngestConfig::default() });
+        assert_eq!(put(&mut g, "a", &b), Ok(0), "the bound is the configured one");
+    }
+
+    #[test]
+    fn the_pause_is_enforced_with_a_per_actor_quota() {
+        let (mut g, paused) = gate(IngestConfig { pause_quota: 10, ..IngestConfig::default() });
+        assert!(put(&mut g, "a", &batch("a", 1, 0, 8)).is_ok());
+        paused.store(true, Ordering::Relaxed);
+        assert!(put(&mut g, "a", &batch("a", 1, 1, 8)).is_ok(), "in flight when the pause began");
+        assert_eq!(put(&mut g, "a", &batch("a", 1, 2, 8)), Err("rate/paused_quota"));
+        assert!(put(&mut g, "b", &batch("b", 1, 0, 8)).is_ok(), "the quota is per actor");
+        paused.store(false, Ordering::Relaxed);
+        assert!(put(&mut g, "a", &batch("a", 1, 3, 8)).is_ok());
+        paused.store(true, Ordering::Relaxed);
+        assert!(put(&mut g, "a", &batch("a", 1, 4, 8)).is_ok(), "a new pause, a new quota");
+    }
+
+    #[test]
+    fn tracked_actors_are_bounded() {
+        let (mut g, _) = gate(IngestConfig { max_actors: 8, ..IngestConfig::default() });
+        for i in 0..1000 {
+            let id = format!("a{i}");
+            assert!(put(&mut g, &id, &batch(&id, i, 0, 1)).is_ok());
+        }
+        assert_eq!(g.seqs.len(), 8);
+        let mut s = Sequences::new(2);
+        s.record("x", 1, 0);
+        s.record("y", 1, 0);
+        s.record("x", 1, 1);
+        s.record("z", 1, 0); // evicts y, the least recently seen
+        assert_eq!(s.check("x", 1, 1), Err("seq/duplicate"));
+        assert_eq!(s.check("y", 1, 0), Ok(0));
+    }
+
+    #[test]
+    fn rejections_are_keyed_by_a_fixed_set_of_codes() {
+        let (mut g, _) = gate(IngestConfig::default());
+        let r = Rejections::default();
+        for i in 0..500 {
+            let id = format!("intruder-{i}-{}", "x".repeat(40));
+            if let Err((code, detail)) = put(&mut g, "a", &batch(&id, 1, 0, 1)).map_err(|c| (c, String::new())) {
+                r.count(code, "k", &detail);
+            }
+        }
+        assert_eq!(r.total(), 500);
+        assert_eq!(r.by_reason().len(), 1, "{:?}", r.by_reason());
+    }
+
+    #[test]
+    fn the_byte_budget_caps_what_is_in_flight() {
+        let q = QueueBudget::new(100);
+        assert!(q.try_acquire(60));
+        assert!(!q.try_acquire(41));
+        assert!(q.try_acquire(40));
+        q.release(60);
+        assert_eq!(q.used(), 40);
+        assert!(!q.try_acquire(usize::MAX));
+    }
+
+    #[test]
+    fn episodes_gate() {
+        let e = |m: Message| admit_episode(&codec::encode(&m), &spec(), 1e6).map_err(|e| e.0);
+        let ok = EpisodeResult { actor_id: "a".into(), episode_return: 1000.0, length: 1000, eval: true, policy_version: 3 };
+        assert!(e(Message::Episode(ok.clone())).is_ok());
+        assert_eq!(e(Message::Episode(EpisodeResult { length: 5000, ..ok.clone() })), Err("invalid/episode_length"));
+        assert_eq!(e(Message::Transitions(batch("a", 1, 0, 1))), Err("invalid/kind"));
+        assert_eq!(admit_episode(&vec![0u8; 10_000], &spec(), 1e6).map_err(|e| e.0), Err("decode/too_large"));
+    }
+}
