@@ -459,8 +459,9 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         })
     };
 
-    // Control: warm-up and pause, of the learner's epoch only.
-    let control = Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: false, policy_version: 0, inserted: 0, updates: 0 }));
+    // Control: warm-up and pause, of the learner's epoch only. Paused until
+    // the learner's first control arrives (it may be pausing everyone).
+    let control = Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0 }));
     let control_sub = session.declare_subscriber(keys.control()).with(RingChannel::new(1)).await.map_err(zerr)?;
     let (c2, st3) = (control.clone(), stats.clone());
     let control_task = tokio::spawn(async move {

@@ -95,9 +95,12 @@ pub struct ServeArgs {
     /// Refuse transitions holding an observation or reward with |value| above this.
     #[arg(long, default_value_t = maxent_proto::codec::DEFAULT_MAX_ABS_VALUE)]
     pub max_abs_value: f32,
-    /// Transitions each actor may still insert while the rate limiter pauses the actors, per pause.
+    /// Transitions each actor may insert while the rate limiter pauses the actors, per pause, after --pause-grace.
     #[arg(long, default_value_t = 4096)]
     pub pause_quota: u64,
+    /// Seconds after a pause begins during which batches are still admitted (in flight).
+    #[arg(long, default_value_t = 2.0)]
+    pub pause_grace: f64,
     /// Actors tracked at once (sequence numbers, quotas, liveliness).
     #[arg(long, default_value_t = 1024)]
     pub max_actors: usize,
@@ -115,6 +118,7 @@ impl ServeArgs {
         anyhow::ensure!(self.updates_per_insert > 0.0 && self.updates_per_insert.is_finite(), "--updates-per-insert must be positive");
         anyhow::ensure!(self.error_buffer >= 1.0, "--error-buffer must be at least 1");
         anyhow::ensure!(self.log_every > 0.0 && self.log_every.is_finite(), "--log-every must be positive");
+        anyhow::ensure!(self.pause_grace >= 0.0 && self.pause_grace.is_finite(), "--pause-grace must be a non-negative number of seconds");
         anyhow::ensure!(self.max_abs_value > 0.0 && self.max_abs_value.is_finite(), "--max-abs-value must be a positive number");
         anyhow::ensure!(self.max_actors >= 1 && self.ingest_queue_mib >= 1, "--max-actors and --ingest-queue-mib must be at least 1");
         let mut zenoh = zenoh::Config::try_from(&self.zenoh)?;
@@ -148,6 +152,7 @@ impl ServeArgs {
             ingest: crate::ingest::IngestConfig {
                 max_abs_value: self.max_abs_value,
                 pause_quota: self.pause_quota,
+                pause_grace: std::time::Duration::from_secs_f64(self.pause_grace),
                 max_actors: self.max_actors,
                 queue_bytes: self.ingest_queue_mib.saturating_mul(1 << 20),
             },

@@ -29,9 +29,12 @@ use maxent_proto::{EnvSpec, Keys, Message};
 pub struct IngestConfig {
     /// Largest |value| of an observation or reward accepted (rewards, obs, next_obs).
     pub max_abs_value: f32,
-    /// Transitions each actor may still insert after the rate limiter has
-    /// paused the actors (covers batches already in flight), per pause.
+    /// Transitions each actor may still insert once the rate limiter has
+    /// paused the actors for longer than `pause_grace`, per pause.
     pub pause_quota: u64,
+    /// How long after a pause begins batches are still admitted freely
+    /// (those in flight, and actors that have not heard of the pause yet).
+    pub pause_grace: std::time::Duration,
     /// Actors tracked at once (sequence numbers, pause quotas, liveliness);
     /// the least recently seen is forgotten beyond this.
     pub max_actors: usize,
@@ -42,7 +45,13 @@ pub struct IngestConfig {
 
 impl Default for IngestConfig {
     fn default() -> Self {
-        IngestConfig { max_abs_value: codec::DEFAULT_MAX_ABS_VALUE, pause_quota: 4096, max_actors: 1024, queue_bytes: 256 << 20 }
+        IngestConfig {
+            max_abs_value: codec::DEFAULT_MAX_ABS_VALUE,
+            pause_quota: 4096,
+            pause_grace: std::time::Duration::from_secs(2),
+            max_actors: 1024,
+            queue_bytes: 256 << 20,
+        }
     }
 }
 
@@ -180,14 +189,15 @@ pub struct TransitionGate {
     seqs: Sequences,
     /// Set by the training thread while the rate limiter pauses the actors.
     paused: Arc<AtomicBool>,
-    was_paused: bool,
+    /// When the current pause was first seen (None: not paused).
+    pause_began: Option<std::time::Instant>,
     quota_used: HashMap<String, u64>,
 }
 
 impl TransitionGate {
     pub fn new(keys: Keys, spec: EnvSpec, cfg: IngestConfig, paused: Arc<AtomicBool>) -> TransitionGate {
         let seqs = Sequences::new(cfg.max_actors);
-        TransitionGate { keys, spec, cfg, seqs, paused, was_paused: false, quota_used: HashMap::new() }
+        TransitionGate { keys, spec, cfg, seqs, paused, pause_began: None, quota_used: HashMap::new() }
     }
 
     /// Admits one payload that arrived on `key`, or says why not (a reason code).
@@ -204,11 +214,12 @@ impl TransitionGate {
         let lost = self.seqs.check(&b.actor_id, b.incarnation, b.seq).map_err(|c| (c, format!("seq {} incarnation {}", b.seq, b.incarnation)))?;
         self.seqs.record(&b.actor_id, b.incarnation, b.seq);
         let paused = self.paused.load(Ordering::Relaxed);
-        if paused != self.was_paused {
+        if paused != self.pause_began.is_some() {
             self.quota_used.clear();
-            self.was_paused = paused;
+            self.pause_began = paused.then(std::time::Instant::now);
         }
-        if paused {
+        let enforced = self.pause_began.is_some_and(|t| t.elapsed() >= self.cfg.pause_grace);
+        if enforced {
             if !self.quota_used.contains_key(&b.actor_id) && self.quota_used.len() >= self.cfg.max_actors {
                 return Err(("rate/paused_quota", "too many actors while paused".into()));
             }
@@ -313,7 +324,7 @@ mod tests {
 
     #[test]
     fn the_pause_is_enforced_with_a_per_actor_quota() {
-        let (mut g, paused) = gate(IngestConfig { pause_quota: 10, ..IngestConfig::default() });
+        let (mut g, paused) = gate(IngestConfig { pause_quota: 10, pause_grace: std::time::Duration::ZERO, ..IngestConfig::default() });
         assert!(put(&mut g, "a", &batch("a", 1, 0, 8)).is_ok());
         paused.store(true, Ordering::Relaxed);
         assert!(put(&mut g, "a", &batch("a", 1, 1, 8)).is_ok(), "in flight when the pause began");
@@ -323,6 +334,15 @@ mod tests {
         assert!(put(&mut g, "a", &batch("a", 1, 3, 8)).is_ok());
         paused.store(true, Ordering::Relaxed);
         assert!(put(&mut g, "a", &batch("a", 1, 4, 8)).is_ok(), "a new pause, a new quota");
+    }
+
+    #[test]
+    fn batches_in_flight_when_a_pause_begins_are_admitted() {
+        let (mut g, paused) = gate(IngestConfig { pause_quota: 10, pause_grace: std::time::Duration::from_secs(3600), ..IngestConfig::default() });
+        paused.store(true, Ordering::Relaxed);
+        for seq in 0..100 {
+            assert!(put(&mut g, "a", &batch("a", 1, seq, 8)).is_ok(), "within the grace period");
+        }
     }
 
     #[test]

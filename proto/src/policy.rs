@@ -93,10 +93,14 @@ impl PolicyNet {
     }
 
     /// Loads a policy for an env of this spec: sizes must match, and the
-    /// action bounds are the spec's (a file's bounds are never trusted).
+    /// file's action bounds must be the spec's (acting uses the spec's: a
+    /// file's bounds are never trusted).
     pub fn for_env(bytes: &[u8], spec: &crate::EnvSpec) -> Result<PolicyNet, PolicyError> {
         let mut p = Self::from_safetensors(bytes)?;
         p.check_env(spec)?;
+        if p.cfg.act_low != spec.act_low || p.cfg.act_high != spec.act_high {
+            return Err(PolicyError::Format(format!("action bounds differ from {}'s", spec.id)));
+        }
         p.cfg.act_low = spec.act_low.clone();
         p.cfg.act_high = spec.act_high.clone();
         Ok(p)

@@ -47,6 +47,13 @@ impl Proc {
     }
 }
 
+impl Proc {
+    /// Whether the process is still running.
+    pub fn alive(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+}
+
 impl Drop for Proc {
     fn drop(&mut self) {
         self.kill();
@@ -68,10 +75,20 @@ fn spawn(bin: &str, args: &[String], log: &Path) -> Proc {
 
 /// Starts `learner --listen tcp/127.0.0.1:<port> --run <run> --out <dir> extra...`.
 pub fn learner(port: u16, run: &str, out: &Path, extra: &[&str]) -> Proc {
+    learner_at(&format!("tcp/127.0.0.1:{port}"), run, out, extra)
+}
+
+/// Starts `learner --listen <endpoint> --run <run> --out <dir> extra...`.
+pub fn learner_at(endpoint: &str, run: &str, out: &Path, extra: &[&str]) -> Proc {
+    learner_logged(endpoint, run, out, out, extra)
+}
+
+/// [`learner_at`] with its log in `log_dir` (e.g. when `out` is a tiny disk).
+pub fn learner_logged(endpoint: &str, run: &str, out: &Path, log_dir: &Path, extra: &[&str]) -> Proc {
     std::fs::create_dir_all(out).expect("out dir");
     let mut args: Vec<String> = vec![
         "--listen".into(),
-        format!("tcp/127.0.0.1:{port}"),
+        endpoint.into(),
         "--run".into(),
         run.into(),
         "--out".into(),
@@ -80,15 +97,20 @@ pub fn learner(port: u16, run: &str, out: &Path, extra: &[&str]) -> Proc {
         "0.5".into(),
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
-    spawn("learner", &args, &out.join(format!("learner-{}.log", std::process::id())))
+    spawn("learner", &args, &log_dir.join(format!("learner-{}.log", std::process::id())))
 }
 
 /// Starts `actor --connect tcp/127.0.0.1:<port> --run <run> --id <id> --status <dir>/<id>.json extra...`.
 pub fn actor(port: u16, run: &str, id: &str, dir: &Path, extra: &[&str]) -> Proc {
+    actor_at(&format!("tcp/127.0.0.1:{port}"), run, id, dir, extra)
+}
+
+/// Starts `actor --connect <endpoint> --run <run> --id <id> --status <dir>/<id>.json extra...`.
+pub fn actor_at(endpoint: &str, run: &str, id: &str, dir: &Path, extra: &[&str]) -> Proc {
     std::fs::create_dir_all(dir).expect("dir");
     let mut args: Vec<String> = vec![
         "--connect".into(),
-        format!("tcp/127.0.0.1:{port}"),
+        endpoint.into(),
         "--run".into(),
         run.into(),
         "--id".into(),

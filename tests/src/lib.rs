@@ -39,3 +39,4 @@ pub fn temp_dir(name: &str) -> PathBuf {
     d
 }
 pub mod cluster;
+pub mod hostile;

@@ -1,0 +1,131 @@
+//! Mutual TLS and access control on loopback: credentials from
+//! `learner certs`, a learner listening on `tls/...` with `--tls`, actors
+//! and an evaluator connecting as zenoh clients with the actor certificate.
+//! A client without a certificate, or with one from another CA, cannot open
+//! a session; a client holding the actor certificate cannot put on `policy`
+//! or `control` nor answer `info` / `policy/latest` (nothing it sends there
+//! reaches the actors); the run learns as before.
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use maxent_proto::msg::RunInfo;
+use maxent_proto::{EnvSpec, Keys};
+use maxent_tests::cluster::{actor_at, actor_status, bin_dir, free_port, learner_at, learner_status, wait_for};
+use maxent_tests::hostile::{control_msg, info_msg, policy_file, policy_msg};
+use maxent_tests::temp_dir;
+
+fn certs(out: &Path, extra: &[&str]) {
+    let st = Command::new(bin_dir().join("learner")).arg("certs").arg("--out").arg(out).args(extra).status().expect("learner certs");
+    assert!(st.success(), "learner certs failed");
+}
+
+/// A zenoh client of `endpoint` with `cert` (name in `pki`, e.g. `actor`) or none.
+fn client(endpoint: &str, pki: &Path, cert: Option<&str>) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    let path = |n: &str| serde_json::to_string(&pki.join(n).display().to_string()).unwrap();
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).unwrap_or_else(|e| panic!("{k}: {e}"));
+    set(&mut c, "mode", "\"client\"");
+    set(&mut c, "connect/endpoints", &format!("[\"{endpoint}\"]"));
+    set(&mut c, "connect/timeout_ms", "3000");
+    set(&mut c, "connect/exit_on_failure", "true");
+    set(&mut c, "scouting/multicast/enabled", "false");
+    let tls = match cert {
+        Some(n) => format!(
+            "{{ root_ca_certificate: {}, connect_certificate: {}, connect_private_key: {}, enable_mtls: true }}",
+            path("ca.pem"),
+            path(&format!("{n}.pem")),
+            path(&format!("{n}.key"))
+        ),
+        None => format!("{{ root_ca_certificate: {} }}", path("ca.pem")),
+    };
+    set(&mut c, "transport/link/tls", &tls);
+    c
+}
+
+#[test]
+fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_the_learner() {
+    let dir = temp_dir("tls");
+    let pki = dir.join("pki");
+    certs(&pki, &["--actor-id", "a1"]);
+    let other = dir.join("other-pki");
+    certs(&other, &[]);
+    let port = free_port();
+    let ep = format!("tls/127.0.0.1:{port}");
+    let run = "tls";
+    let tls = pki.display().to_string();
+    let _l = learner_at(
+        &ep,
+        run,
+        &dir,
+        &["--tls", &tls, "--env", "InvertedPendulum-v5", "--seed", "3", "--start-steps", "5000", "--weight-sync-period", "50", "--checkpoint-every", "0"],
+    );
+    // a1 has its own certificate (CN actor-a1: its own keys only); a2 and the evaluator share `actor`.
+    let _a1 = actor_at(&ep, run, "a1", &dir, &["--tls", &tls, "--envs", "1"]);
+    let _a2 = actor_at(&ep, run, "a2", &dir, &["--tls", &tls, "--envs", "1"]);
+    let _ev = actor_at(&ep, run, "eval", &dir, &["--tls", &tls, "--eval"]);
+    let st = wait_for("three TLS actors alive and training under way", Duration::from_secs(120), &dir, || {
+        learner_status(&dir).filter(|s| s.actors_alive.len() >= 3 && s.updates > 100)
+    });
+    let epoch = st.epoch;
+
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let _late = rt.block_on(async {
+        // No certificate, another CA's certificate, plain TCP on the TLS port: no session.
+        assert!(zenoh::open(client(&ep, &pki, None)).await.is_err(), "a client without a certificate opened a session");
+        assert!(zenoh::open(client(&ep, &other, Some("actor"))).await.is_err(), "a certificate of another CA was accepted");
+        let mut plain = client(&format!("tcp/127.0.0.1:{port}"), &pki, None);
+        plain.insert_json5("transport/link/tls", "{}").unwrap();
+        assert!(zenoh::open(plain).await.is_err(), "plain TCP reached the TLS port");
+
+        // The actor certificate: a session, but none of the learner's powers.
+        let z = zenoh::open(client(&ep, &pki, Some("actor"))).await.expect("the actor certificate opens a session");
+        let keys = Keys::new(run).unwrap();
+        let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
+        let forged_info = info_msg(RunInfo { run: run.into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![8], seed: 0, epoch: 1 });
+        let qi = z.declare_queryable(keys.info()).await.unwrap();
+        let ql = z.declare_queryable(keys.policy_latest()).await.unwrap();
+        // A well-formed policy of the real epoch with the highest version: if it
+        // reached an actor, the actor would follow it and ignore the learner.
+        let forged = policy_msg(epoch, u64::MAX, policy_file(&spec, &[8], 0.0, &[]));
+        let f2 = forged.clone();
+        tokio::spawn(async move {
+            while let Ok(q) = qi.recv_async().await {
+                let _ = q.reply(q.key_expr().clone(), forged_info.clone()).await;
+            }
+        });
+        tokio::spawn(async move {
+            while let Ok(q) = ql.recv_async().await {
+                let _ = q.reply(q.key_expr().clone(), f2.clone()).await;
+            }
+        });
+        for _ in 0..20 {
+            let _ = z.put(keys.policy(), forged.clone()).await;
+            let _ = z.put(keys.control(), control_msg(epoch, true)).await;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        // Keep the intruder's queryables up while an actor joins late.
+        let late = actor_at(&ep, run, "late", &dir, &["--tls", &tls, "--envs", "1"]);
+        wait_for("a late actor joins through the real info reply", Duration::from_secs(60), &dir, || {
+            actor_status(&dir, "late").filter(|a| a.learner_epoch == epoch && a.weights_applied >= 1)
+        });
+        let _ = z.close().await;
+        late
+    });
+    let before = learner_status(&dir).unwrap();
+    let s = wait_for("every actor keeps following the learner", Duration::from_secs(120), &dir, || {
+        let s = learner_status(&dir)?;
+        ["a1", "a2", "eval", "late"]
+            .iter()
+            .all(|id| actor_status(&dir, id).is_some_and(|a| a.learner_epoch == epoch && a.policy_version > before.policy_version && a.policy_version <= s.policy_version))
+            .then_some(s)
+    });
+    for id in ["a1", "a2", "eval", "late"] {
+        let a = actor_status(&dir, id).unwrap();
+        assert!(!a.refused.contains_key("info/conflicting"), "{id} heard the intruder's info reply: {:?}", a.refused);
+    }
+    assert!(s.actors_alive.contains(&"a1".to_string()), "the per-actor certificate works: {:?}", s.actors_alive);
+    wait_for("deterministic evaluation return >= 950 over TLS", Duration::from_secs(600), &dir, || {
+        actor_status(&dir, "eval").filter(|a| a.last_episode_return.is_some_and(|r| r >= 950.0))
+    });
+}
