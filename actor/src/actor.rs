@@ -359,7 +359,12 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     maxent_proto::keys::check_actor_id(&id)?;
     anyhow::ensure!(cfg.envs >= 1 && cfg.batch_size >= 1, "--envs and --batch-size must be at least 1");
     let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-    let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
+    tokio::pin!(shutdown);
+    // A client waits for the learner's endpoint: let a shutdown interrupt that.
+    let session = tokio::select! {
+        s = zenoh::open(cfg.zenoh.clone()) => s.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?,
+        _ = &mut shutdown => return Ok(Arc::new(ActorStats::default())),
+    };
     let _token = session.liveliness().declare_token(keys.alive(&id)).await.map_err(zerr)?;
     let stats = Arc::new(ActorStats { last_episode_return: AtomicU64::new(f64::NAN.to_bits()), ..ActorStats::default() });
 
@@ -552,7 +557,6 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     let started = Instant::now();
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     let mut ticks = 0u64;
-    tokio::pin!(shutdown);
     let result = loop {
         tokio::select! {
             _ = &mut shutdown => break Ok(()),

@@ -77,6 +77,8 @@ impl TryFrom<&ZenohArgs> for zenoh::Config {
         // Keep retrying the connect endpoints: a peer that is not up yet, or
         // restarts, is reached when it comes (back).
         c.insert_json5("connect/exit_on_failure", "false").map_err(err)?;
+        // A client waits for its endpoint too (zenoh's client default is to give up at once).
+        c.insert_json5("connect/timeout_ms", "{ router: -1, peer: -1, client: -1 }").map_err(err)?;
         c.insert_json5("connect/retry", "{ period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2 }").map_err(err)?;
         // No message larger than the codec accepts is reassembled (zenoh's default is 1 GiB).
         let max = maxent_proto::codec::MAX_MESSAGE_BYTES + 1024;

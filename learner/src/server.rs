@@ -758,3 +758,96 @@ fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &Ch
     checkpoint::export_policy(&cfg.out_dir.join("policy.safetensors"), agent, &spec.id, &spec.act_low, &spec.act_high)?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agent::Variable;
+    use crate::sac_v2::SacV2Config;
+
+    fn trainer(dir: &std::path::Path) -> (Trainer, watch::Receiver<Option<Arc<Vec<u8>>>>) {
+        let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
+        let algo = Algo::Sac(SacV2Config { hidden: vec![8, 8], ..SacV2Config::default() });
+        let cfg = ServeConfig {
+            zenoh: zenoh::Config::default(),
+            run: "t".into(),
+            env: spec.id.clone(),
+            algo: algo.clone(),
+            seed: 1,
+            start_steps: 0,
+            batch_size: 4,
+            buffer_size: 100,
+            updates_per_insert: 1.0,
+            error_buffer: 10.0,
+            weight_sync_period: 1,
+            max_updates: None,
+            out_dir: dir.to_path_buf(),
+            checkpoint_every: 0,
+            checkpoint_buffer: false,
+            resume: None,
+            log_every: Duration::from_secs(3600),
+            threads: Threads::One,
+            verbose: false,
+            ingest: IngestConfig::default(),
+        };
+        let (_tx, rx) = mpsc::channel();
+        let (wtx, wrx) = watch::channel(None);
+        let (ctx, _crx) = watch::channel(Control { epoch: 1, warmup: true, paused: false, policy_version: 0, inserted: 0, updates: 0 });
+        let parts = TrainerParts {
+            agent: Agent::new(&algo, spec.obs_dim, spec.act_dim, 1),
+            replay: ReplayBuffer::new(100, spec.obs_dim, spec.act_dim).unwrap(),
+            replay_rng: ChaCha8Rng::seed_from_u64(1),
+            spec,
+            cfg,
+            epoch: 1,
+            version: 1,
+            resumed_from: 0,
+            batches: rx,
+            budget: Arc::new(QueueBudget::new(1 << 20)),
+            out: Outputs { weights: wtx, control: ctx },
+            stats: Arc::new(Stats::default()),
+            stop: Arc::new(AtomicBool::new(false)),
+        };
+        (Trainer::new(parts), wrx)
+    }
+
+    fn poison(agent: &mut Agent) {
+        let mut vars = agent.variables();
+        if let Some(Variable::Tensor(t)) = vars.get_mut("pi") {
+            t[0] = f32::NAN;
+        }
+        agent.load_variables(&vars).unwrap();
+        assert!(!agent.all_finite());
+    }
+
+    #[test]
+    fn a_non_finite_loss_rolls_the_agent_back_and_is_counted() {
+        let dir = std::env::temp_dir().join(format!("maxent-guard-{}", std::process::id()));
+        let (mut t, _w) = trainer(&dir);
+        let good = t.p.agent.variables();
+        poison(&mut t.p.agent);
+        t.metrics.qf1_loss = f32::INFINITY;
+        t.guard();
+        assert!(t.p.agent.all_finite());
+        assert_eq!(t.p.agent.variables(), good, "back to the last finite variables");
+        assert_eq!(t.p.stats.non_finite_updates.load(Ordering::Relaxed), 1);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn non_finite_weights_are_never_published_or_saved() {
+        let dir = std::env::temp_dir().join(format!("maxent-guard-pub-{}", std::process::id()));
+        let (mut t, w) = trainer(&dir);
+        poison(&mut t.p.agent);
+        t.publish();
+        let bytes = w.borrow().clone().expect("published the last finite weights");
+        let Ok(Message::Policy(p)) = codec::decode(&bytes) else { panic!("a policy message") };
+        assert!(maxent_proto::policy::PolicyNet::from_safetensors(&p.safetensors).is_ok(), "finite weights");
+        poison(&mut t.p.agent);
+        t.save();
+        assert!(t.checkpoints == 1 && !t.checkpoint_pending);
+        assert!(checkpoint::load(&dir, &mut t.p.agent.clone(), None).is_ok(), "the saved checkpoint is finite");
+        assert!(t.p.stats.non_finite_updates.load(Ordering::Relaxed) >= 2);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

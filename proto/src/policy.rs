@@ -219,3 +219,63 @@ impl Module for PolicyNet {
         Ok(x)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashMap;
+
+    /// A policy file for InvertedPendulum-v5 (obs 4, act 1, hidden [3]), weights `w`, metadata overridden.
+    fn file(w: f32, overrides: &[(&str, &str)]) -> Vec<u8> {
+        let sizes = [4usize, 3, 2];
+        let mut bufs = Vec::new();
+        for (i, s) in sizes.windows(2).enumerate() {
+            bufs.push((format!("l{i}.weight"), vec![s[1], s[0]], vec![w; s[0] * s[1]]));
+            bufs.push((format!("l{i}.bias"), vec![s[1]], vec![w; s[1]]));
+        }
+        let raw: Vec<(String, Vec<usize>, Vec<u8>)> =
+            bufs.into_iter().map(|(n, s, v)| (n, s, v.iter().flat_map(|x: &f32| x.to_le_bytes()).collect())).collect();
+        let views: Vec<(String, safetensors::tensor::TensorView)> =
+            raw.iter().map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap())).collect();
+        let mut m: HashMap<String, String> = [
+            ("format", "maxent-policy-v1"),
+            ("env_id", "InvertedPendulum-v5"),
+            ("obs_dim", "4"),
+            ("act_dim", "1"),
+            ("hidden", "3"),
+            ("log_std_min", "-5"),
+            ("log_std_max", "2"),
+            ("act_low", "[-3.0]"),
+            ("act_high", "[3.0]"),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        for (k, v) in overrides {
+            m.insert(k.to_string(), v.to_string());
+        }
+        safetensors::serialize(views, Some(m)).unwrap()
+    }
+
+    #[test]
+    fn a_policy_must_fit_the_spec_and_be_finite() {
+        let spec = crate::EnvSpec::lookup("InvertedPendulum-v5").unwrap();
+        let p = PolicyNet::for_env(&file(0.1, &[]), &spec).unwrap();
+        let (_, scaled) = p.act(&[0.1, 0.2, 0.3, 0.4], 1, Some(&[0.5])).unwrap();
+        assert!(scaled[0].abs() <= 3.0);
+        for bad in [
+            vec![("act_low", "[-3e38]"), ("act_high", "[3e38]")],
+            vec![("log_std_min", "NaN")],
+            vec![("log_std_min", "2"), ("log_std_max", "-5")],
+            vec![("act_low", "[1.0]"), ("act_high", "[-1.0]")],
+            vec![("hidden", "1000000")],
+        ] {
+            assert!(PolicyNet::for_env(&file(0.1, &bad), &spec).is_err(), "{bad:?}");
+        }
+        assert!(PolicyNet::for_env(&file(f32::NAN, &[]), &spec).is_err(), "non-finite weights");
+        assert!(PolicyNet::for_env(&file(0.1, &[]), &crate::EnvSpec::lookup("Hopper-v5").unwrap()).is_err(), "another env's sizes");
+        // Finite but huge weights give non-finite outputs: an error, never a NaN action.
+        let huge = PolicyNet::for_env(&file(3e38, &[]), &spec).unwrap();
+        assert!(matches!(huge.act(&[1.0, 1.0, 1.0, 1.0], 1, Some(&[0.5])), Err(PolicyError::NotFinite)));
+    }
+}

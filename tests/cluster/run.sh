@@ -6,8 +6,10 @@
 #   tests/cluster/run.sh --no-build   # use the images already built
 #
 # Steps, each with its own deadline, each outcome printed (PASS/FAIL):
-#   build; up with 2 actors and wait for training progress (learner
-#   updates > 0) and both actors on policy version >= 1; scale to 4 actors,
+#   build; up with 2 actors (mutual TLS + access control, credentials made
+#   by the one-shot certs service) and wait for training progress (learner
+#   updates > 0) and both actors on policy version >= 1; intruders on the
+#   compose network without valid credentials get nothing through; scale to 4 actors,
 #   the learner sees 4; docker kill one actor, training continues; one
 #   actor off the compose network for 30 s, it recovers by itself (learner
 #   alive again, batches sent again); restart the learner container, it
@@ -113,6 +115,43 @@ if wait_for 240 progress; then
   outcome up-2-actors PASS "updates>0 and both actors on policy >=1 after ${t_progress} s; both on policy >=2 ${first_v2:-never} s after up (learner updates $(L updates), policy $(L policy_version), actors_alive $(L 'len(actors_alive)'))"
 else
   outcome up-2-actors FAIL "after 240 s: learner updates '$(L updates)', min actor policy '$(min_actor_version)', actors running $(actor_ids | wc -l)"
+fi
+
+# --- 1b. intruders on the compose network -----------------------------------
+# The cluster runs mutual TLS + access control: a container on its network
+# without the run's credentials gets nothing through. Three tries, 20 s each:
+# plain zenoh to the TLS port, TLS without a client certificate, and an
+# actor certificate of a CA the learner does not trust (made here).
+net=$(docker inspect -f '{{range $k, $v := .NetworkSettings.Networks}}{{$k}} {{end}}' "$(learner_id)" | awk '{print $1}')
+fake=$(mktemp -d)
+target/release/learner certs --out "$fake/pki" >/dev/null && chmod -R a+rX "$fake" && chmod a+r "$fake"/pki/*.key
+intruder() { # NAME ARGS...: an actor container on the network for 20 s
+  local name=$1; shift
+  docker run -d --name "$project-$name" --network "$net" --entrypoint timeout \
+    -v "$fake/pki:/fake:ro" "maxent-actor:${MAXENT_TAG:-local}" 20 actor --run cluster-test --id "$name" "$@" >/dev/null
+}
+intruder intruder-plain --connect tcp/learner:7447
+intruder intruder-nocert --connect tls/learner:7447 --mode client
+intruder intruder-fakeca --connect tls/learner:7447 --tls /fake
+epoch0=$(L epoch)
+seen_intruder=0
+for _ in $(seq 1 10); do
+  case "$(L 'actors_alive')" in *intruder*) seen_intruder=1 ;; esac
+  sleep 2
+done
+intruder_log=0
+for n in intruder-plain intruder-nocert intruder-fakeca; do
+  logs=$(docker logs "$project-$n" 2>&1 | sed 's/\x1b\[[0-9;]*m//g')
+  if echo "$logs" | grep -q "joined run"; then intruder_log=$((intruder_log + 1)); fi
+  say "$n (20 s): $(echo "$logs" | grep -v '^ *$' | tail -1 | cut -c1-220)"
+done
+tls_on=$(compose logs --no-color learner 2>/dev/null | grep -c "mutual TLS with access control" || true)
+docker rm -f "$project-intruder-plain" "$project-intruder-nocert" "$project-intruder-fakeca" >/dev/null 2>&1 || true
+rm -rf "$fake"
+if [ "$seen_intruder" = 0 ] && [ "${intruder_log:-0}" = 0 ] && ge "${tls_on:-0}" 1 && [ "$(L epoch)" = "$epoch0" ] && ge "$(min_actor_version)" 1; then
+  outcome intruders PASS "the learner runs mutual TLS + access control; no credentials, no certificate, another CA's certificate: none reached the learner in 20 s (actors_alive $(L 'actors_alive'))"
+else
+  outcome intruders FAIL "seen in actors_alive: $seen_intruder, intruders that joined: ${intruder_log:-?}, TLS log lines: ${tls_on:-0}, actors_alive $(L 'actors_alive')"
 fi
 
 # --- 2. scale to 4 ---------------------------------------------------------

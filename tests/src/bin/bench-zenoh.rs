@@ -10,6 +10,11 @@
 //!    each subscriber decodes it and builds the candle policy (what an actor
 //!    does to apply it); latency is publish -> applied.
 //!
+//! Each runs twice, in one process: on plain TCP (peers, as the loopback
+//! main job), then on mutual TLS with the learner's access control (the
+//! learner's and actors' real `--tls` configuration, credentials from
+//! `learner certs` in a temp directory): the cost of TLS, side by side.
+//!
 //! `cargo run --release -p maxent-tests --bin bench-zenoh [-- --seconds S --batch B]`
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -24,15 +29,28 @@ use maxent_proto::policy::PolicyNet;
 use maxent_proto::{codec, EnvSpec, Keys, Message};
 use zenoh::qos::CongestionControl;
 
+/// Plain TCP or mutual TLS with the credentials in this directory.
+static TLS: std::sync::OnceLock<Option<std::path::PathBuf>> = std::sync::OnceLock::new();
+
+fn tls() -> Option<&'static std::path::Path> {
+    TLS.get().and_then(|t| t.as_deref())
+}
+
+/// A learner-side (listen) or actor-side (connect) session config, built as the binaries build theirs.
 fn config(listen: Option<u16>, connect: Option<u16>) -> zenoh::Config {
-    let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"peer\"").unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false").unwrap();
-    if let Some(p) = listen {
-        c.insert_json5("listen/endpoints", &format!("[\"tcp/127.0.0.1:{p}\"]")).unwrap();
-    }
-    if let Some(p) = connect {
-        c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{p}\"]")).unwrap();
+    let scheme = if tls().is_some() { "tls" } else { "tcp" };
+    let args = maxent_actor::net::ZenohArgs {
+        listen: listen.map(|p| vec![format!("{scheme}/127.0.0.1:{p}")]).unwrap_or_default(),
+        connect: connect.map(|p| vec![format!("{scheme}/127.0.0.1:{p}")]).unwrap_or_default(),
+        ..Default::default()
+    };
+    let mut c = zenoh::Config::try_from(&args).expect("zenoh config");
+    if let Some(dir) = tls() {
+        if listen.is_some() {
+            maxent_actor::net::secure_learner(&mut c, dir, "bench").expect("tls learner");
+        } else {
+            maxent_actor::net::secure_actor(&mut c, dir, None).expect("tls actor");
+        }
     }
     c
 }
@@ -171,14 +189,41 @@ async fn broadcast(n_subs: usize, rounds: usize) -> anyhow::Result<()> {
 }
 
 fn main() -> anyhow::Result<()> {
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
     let seconds = arg("--seconds", 5.0);
     let batch = arg("--batch", 256.0) as usize;
-    rt.block_on(async {
-        throughput(seconds, batch).await?;
-        for n in [1, 4, 8] {
-            broadcast(n, 100).await?;
+    // One pass per child process (each sets the transport once): tcp, then tls.
+    if let Ok(pass) = std::env::var("MAXENT_BENCH_PASS") {
+        let _ = TLS.set(std::env::var_os("MAXENT_BENCH_PKI").filter(|_| pass == "tls").map(std::path::PathBuf::from));
+        println!("== {pass} ==");
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+        return rt.block_on(async {
+            throughput(seconds, batch).await?;
+            for n in [1, 4, 8] {
+                broadcast(n, 100).await?;
+            }
+            anyhow::Ok(())
+        });
+    }
+    let pki = std::env::temp_dir().join(format!("maxent-bench-pki-{}", std::process::id()));
+    maxent_learner::certs::make(&maxent_learner::certs::CertsConfig {
+        out: pki.clone(),
+        learner_names: vec![],
+        actor_ids: vec![],
+        days: 1,
+        reuse_ca: false,
+        force: true,
+    })?;
+    let mut result = Ok(());
+    for pass in ["tcp", "tls"] {
+        let st = std::process::Command::new(std::env::current_exe()?)
+            .args(std::env::args().skip(1))
+            .env("MAXENT_BENCH_PASS", pass)
+            .env("MAXENT_BENCH_PKI", &pki)
+            .status()?;
+        if !st.success() {
+            result = Err(anyhow::anyhow!("the {pass} pass failed"));
         }
-        anyhow::Ok(())
-    })
+    }
+    let _ = std::fs::remove_dir_all(&pki);
+    result
 }
