@@ -129,11 +129,15 @@ impl ServeArgs {
             }
             None => tracing::warn!("plain zenoh (no --tls): anyone who reaches the endpoints can join the run; see README, Security"),
         }
+        let algo = self.algo.algo()?;
+        if matches!(&algo, crate::agent::Algo::Tac(c) if c.schedule.is_some()) && self.max_updates.is_none() {
+            anyhow::bail!("--q-schedule needs --max-updates in the distributed learner: the schedule ramps q over that many updates");
+        }
         Ok(crate::server::ServeConfig {
             zenoh,
             run: self.run.clone(),
             env,
-            algo: self.algo.algo()?,
+            algo,
             seed: self.data.seed,
             start_steps: self.data.start_steps,
             batch_size: self.data.batch_size,
@@ -282,7 +286,8 @@ impl AlgoArgs {
                 policy_lr: self.lr,
                 q_lr: self.lr,
                 alpha_lr: self.lr,
-                alpha_init: self.alpha.unwrap_or(1.0),
+                // CleanRL's fixed alpha is 0.2; a learned one starts at 1.
+                alpha_init: self.alpha.unwrap_or(if self.no_autotune { 0.2 } else { 1.0 }),
                 autotune: !self.no_autotune,
                 target_entropy: None,
                 hidden: self.hidden.clone(),

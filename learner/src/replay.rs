@@ -206,6 +206,10 @@ impl ReplayBuffer {
         if n > self.capacity || len != n || head >= self.capacity.max(1) {
             return Err(bad("rewards", n, len));
         }
+        // A partly full ring has written slots 0..len in order: its head is len.
+        if len < self.capacity && head != len {
+            return Err(bad("head", head, len));
+        }
         if obs.len() != n * self.obs_dim || next_obs.len() != n * self.obs_dim {
             return Err(bad("obs", obs.len(), n * self.obs_dim));
         }
@@ -222,6 +226,16 @@ impl ReplayBuffer {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    #[test]
+    fn restore_refuses_a_head_that_breaks_fifo_order() {
+        let mut b = ReplayBuffer::new(4, 1, 1).unwrap();
+        let arrays = || [vec![0.0; 2], vec![0.0; 2], vec![0.0; 2], vec![0.0; 2], vec![0.0; 2]];
+        assert!(b.restore(arrays(), 0, 2, 2).is_err(), "partly full: the head must be len");
+        assert!(b.restore(arrays(), 2, 2, 2).is_ok());
+        let full = || [vec![0.0; 4], vec![0.0; 4], vec![0.0; 4], vec![0.0; 4], vec![0.0; 4]];
+        assert!(b.restore(full(), 3, 4, 9).is_ok(), "full: any head");
+    }
 
     #[test]
     fn ring_overwrites_the_oldest() {

@@ -503,18 +503,7 @@ impl Trainer {
             }
             let (ins, upd) = (self.inserted - self.base.0, self.updates - self.base.1);
             if self.limiter.can_update(ins, upd) && !self.p.replay.is_empty() {
-                self.p.replay.sample_into(self.p.cfg.batch_size, &mut self.p.replay_rng, &mut batch);
-                self.metrics = self.p.agent.update(&batch);
-                self.updates += 1;
-                self.p.stats.updates.store(self.updates, Ordering::Relaxed);
-                self.guard();
-                if self.updates % self.p.cfg.weight_sync_period.max(1) == 0 {
-                    self.p.version += 1;
-                    self.publish();
-                }
-                if self.p.cfg.checkpoint_every > 0 && self.updates % self.p.cfg.checkpoint_every == 0 {
-                    self.checkpoint_pending = true;
-                }
+                self.step(&mut batch);
             } else if let Ok(b) = self.p.batches.recv_timeout(Duration::from_millis(2)) {
                 self.insert(b);
             }
@@ -551,6 +540,26 @@ impl Trainer {
         self.status_retry = Retry::new("status");
         self.write_status(&status);
         Ok(status)
+    }
+
+    /// One learner step: sample, update, guard, and publish / checkpoint when due.
+    fn step(&mut self, batch: &mut Batch) {
+        self.p.replay.sample_into(self.p.cfg.batch_size, &mut self.p.replay_rng, batch);
+        if let Some(m) = self.p.cfg.max_updates {
+            // TAC's q schedule runs over --max-updates (a no-op for the other algorithms).
+            self.p.agent.set_progress(self.updates as f32 / m.max(1) as f32);
+        }
+        self.metrics = self.p.agent.update(batch);
+        self.updates += 1;
+        self.p.stats.updates.store(self.updates, Ordering::Relaxed);
+        self.guard();
+        if self.updates % self.p.cfg.weight_sync_period.max(1) == 0 {
+            self.p.version += 1;
+            self.publish();
+        }
+        if self.p.cfg.checkpoint_every > 0 && self.updates % self.p.cfg.checkpoint_every == 0 {
+            self.checkpoint_pending = true;
+        }
     }
 
     /// Inserts an admitted batch (sizes and finiteness were checked at ingest).
@@ -766,8 +775,11 @@ mod tests {
     use crate::sac_v2::SacV2Config;
 
     fn trainer(dir: &std::path::Path) -> (Trainer, watch::Receiver<Option<Arc<Vec<u8>>>>) {
+        trainer_with(dir, Algo::Sac(SacV2Config { hidden: vec![8, 8], ..SacV2Config::default() }), None)
+    }
+
+    fn trainer_with(dir: &std::path::Path, algo: Algo, max_updates: Option<u64>) -> (Trainer, watch::Receiver<Option<Arc<Vec<u8>>>>) {
         let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
-        let algo = Algo::Sac(SacV2Config { hidden: vec![8, 8], ..SacV2Config::default() });
         let cfg = ServeConfig {
             zenoh: zenoh::Config::default(),
             run: "t".into(),
@@ -780,7 +792,7 @@ mod tests {
             updates_per_insert: 1.0,
             error_buffer: 10.0,
             weight_sync_period: 1,
-            max_updates: None,
+            max_updates,
             out_dir: dir.to_path_buf(),
             checkpoint_every: 0,
             checkpoint_buffer: false,
@@ -818,6 +830,28 @@ mod tests {
         }
         agent.load_variables(&vars).unwrap();
         assert!(!agent.all_finite());
+    }
+
+    #[test]
+    fn the_q_schedule_runs_over_max_updates_in_the_distributed_learner() {
+        use crate::sac_v1::VSacConfig;
+        use crate::tac::{LogQForm, QSchedule, TacConfig};
+        let dir = std::env::temp_dir().join(format!("maxent-qsched-{}", std::process::id()));
+        let tac = TacConfig { q: 2.0, form: LogQForm::Factorised, schedule: Some(QSchedule::default()), base: VSacConfig { hidden: vec![8], ..VSacConfig::default() } };
+        let (mut t, _w) = trainer_with(&dir, Algo::Tac(tac), Some(100));
+        for i in 0..50 {
+            let x = i as f32 * 0.01;
+            t.p.replay.push(&[x, -x, x, 0.0], &[0.1], 1.0, &[x, x, -x, 0.1], false).unwrap();
+        }
+        let mut batch = Batch::default();
+        let mut qs = vec![];
+        for _ in 0..100 {
+            t.step(&mut batch);
+            qs.push(t.metrics.q);
+        }
+        assert!((qs[0] - 1.0).abs() < 1e-6, "q starts at 1: {}", qs[0]);
+        assert!(qs[99] > 1.9, "and ramps to --q by the end: {}", qs[99]);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -36,20 +36,24 @@ pub struct TsallisTerm {
 }
 
 impl TsallisTerm {
-    /// `log_q(p)` of `p = exp(log_p)` and its derivative w.r.t. `log_p`.
+    /// `log_q(p)` of `p = exp(log_p)` and its derivative w.r.t. `log_p`,
+    /// computed in log space without forming `p`: `log_q(p) = (p^(q-1) - 1)/(q-1)
+    /// = expm1((q-1) log p)/(q-1)`, exact as q approaches 1 and finite for
+    /// any `log_p` the clamp admits (forming `p = exp(log_p)` overflows to
+    /// inf for `log_p > ~88.7`). The density is clamped to
+    /// [`DENSITY_FLOOR`, `DENSITY_CAP` for q >= 2], i.e. `log_p` to their logs.
     fn log_q_of_exp(&self, log_p: f32) -> (f32, f32) {
         let q = self.q;
         if q == 1.0 {
             return (log_p, 1.0);
         }
-        let p = log_p.exp();
-        let lo = DENSITY_FLOOR;
-        let hi = if q >= 2.0 { DENSITY_CAP } else { f32::INFINITY };
-        let clamped = p.clamp(lo, hi);
-        let pq = clamped.powf(q - 1.0);
-        // d/d(log p) of (p^(q-1) - 1)/(q-1) = p^(q-1) inside the clamp, 0 outside.
-        let d = if p > lo && p < hi { pq } else { 0.0 };
-        ((pq - 1.0) / (q - 1.0), d)
+        let lo = DENSITY_FLOOR.ln();
+        let hi = if q >= 2.0 { DENSITY_CAP.ln() } else { f32::INFINITY };
+        let clamped = log_p.clamp(lo, hi);
+        let e = (q - 1.0) * clamped;
+        // d/d(log p) of expm1((q-1) log p)/(q-1) = p^(q-1) inside the clamp, 0 outside.
+        let d = if log_p > lo && log_p < hi { e.exp() } else { 0.0 };
+        (e.exp_m1() / (q - 1.0), d)
     }
 
     /// Per sample: the term and d(term)/d(log pi_i).
@@ -161,6 +165,23 @@ mod tests {
                 assert!((fd - d).abs() < 1e-2 * (1.0 + d.abs()), "q {q} lp {lp}: {fd} vs {d}");
             }
         }
+    }
+
+    #[test]
+    fn log_densities_past_the_f32_exp_range_stay_finite() {
+        // Forming p = exp(log_p) overflowed past ~88.7 for every 1 < q < 2;
+        // in log space the limit is 88.7 / (q - 1) (and q >= 2 is capped).
+        for (q, lps) in [(0.5f32, &[88.0f32, 89.0, 150.0, 1e4][..]), (1.5, &[88.0, 89.0, 95.0, 150.0]), (1.999, &[88.0, 88.6]), (2.0, &[89.0, 1e4]), (3.0, &[89.0, 1e4])] {
+            let t = TsallisTerm { q, form: LogQForm::Joint };
+            for &lp in lps {
+                let (v, d) = t.log_q_of_exp(lp);
+                assert!(v.is_finite() && d.is_finite(), "q {q} log_p {lp}: {v} {d}");
+            }
+        }
+        // Near q = 1 the term tends to log p (no cancellation in p^(q-1) - 1).
+        let t = TsallisTerm { q: 1.0 + 1e-4, form: LogQForm::Joint };
+        let (v, _) = t.log_q_of_exp(-2.0);
+        assert!((v - (-2.0)).abs() < 1e-3, "{v}");
     }
 
     #[test]
