@@ -9,6 +9,9 @@
 //! - [`rollout`]: the `actor rollout` and `actor replay` commands.
 //! - [`bench`](mod@bench): the `actor bench-env` benchmark (env steps/s vs bare `mj_step`).
 //! - [`cli`]: the command line (`main.rs` only parses it and calls [`cli::run`]).
+//! - [`actor`](mod@actor): the distributed actor ([`actor::run`]), its outbox and counters.
+//! - [`inbound`]: what may reach the actor's policy (the `info` reply, weights, control).
+//! - [`net`]: zenoh's CLI shape, and `--tls`: mutual TLS and the learner's access control.
 //!
 //! # Data flow
 //! ```text
