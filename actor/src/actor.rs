@@ -321,7 +321,14 @@ fn hash(s: &str) -> u64 {
 /// [`accept_info`] accepts (others are counted). Two different valid
 /// replies mean a second answerer on the network: logged (use `--tls`).
 async fn query_info(session: &zenoh::Session, keys: &Keys, refused: &Refusals) -> Option<RunInfo> {
-    let replies = session.get(keys.info()).timeout(Duration::from_secs(2)).await.ok()?;
+    // Every reply, unconsolidated: a second answerer must not silently replace the learner's.
+    let replies = session
+        .get(keys.info())
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .target(zenoh::query::QueryTarget::All)
+        .timeout(Duration::from_secs(2))
+        .await
+        .ok()?;
     let mut chosen: Option<RunInfo> = None;
     while let Ok(reply) = replies.recv_async().await {
         let Ok(sample) = reply.result() else { continue };
@@ -372,6 +379,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     let learner_alive = Arc::new(AtomicBool::new(false));
     let learner_sub = session.liveliness().declare_subscriber(keys.alive("learner")).history(true).await.map_err(zerr)?;
     let (back_tx, mut back_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
+    let back_tx2 = back_tx.clone();
     let la = learner_alive.clone();
     let learner_task = tokio::spawn(async move {
         while let Ok(s) = learner_sub.recv_async().await {
@@ -429,7 +437,8 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         move || {
             let (session, key, slot, stats) = (session.clone(), key.clone(), slot.clone(), stats.clone());
             async move {
-                if let Ok(replies) = session.get(key).timeout(Duration::from_secs(2)).await {
+                let get = session.get(key).consolidation(zenoh::query::ConsolidationMode::None).target(zenoh::query::QueryTarget::All);
+                if let Ok(replies) = get.timeout(Duration::from_secs(2)).await {
                     while let Ok(reply) = replies.recv_async().await {
                         if let Ok(sample) = reply.result() {
                             offer(&slot, &stats, &sample.payload().to_bytes());
@@ -444,9 +453,11 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     let refetch_task = {
         let (session, keys, stats) = (session.clone(), keys.clone(), stats.clone());
         let env_id = spec.id.clone();
+        let la = learner_alive.clone();
         tokio::spawn(async move {
             while back_rx.recv().await.is_some() {
-                for _ in 0..20 {
+                // Until the learner answers (or goes away again): never stay on an old epoch.
+                while la.load(Ordering::Relaxed) {
                     tokio::time::sleep(Duration::from_millis(200)).await;
                     if let Some(i) = query_info(&session, &keys, &stats.refused).await {
                         if i.spec.id != env_id {
@@ -468,12 +479,25 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     // the learner's first control arrives (it may be pausing everyone).
     let control = Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0 }));
     let control_sub = session.declare_subscriber(keys.control()).with(RingChannel::new(1)).await.map_err(zerr)?;
-    let (c2, st3) = (control.clone(), stats.clone());
+    let (c2, st3, relearn) = (control.clone(), stats.clone(), back_tx2);
     let control_task = tokio::spawn(async move {
+        let mut other_epoch = 0u32;
         while let Ok(sample) = control_sub.recv_async().await {
             match accept_control(&sample.payload().to_bytes(), st3.learner_epoch.load(Ordering::Relaxed)) {
-                Ok(c) => *c2.lock().unwrap_or_else(|e| e.into_inner()) = c,
-                Err((code, detail)) => st3.refused.count(code, "control", &detail),
+                Ok(c) => {
+                    other_epoch = 0;
+                    *c2.lock().unwrap_or_else(|e| e.into_inner()) = c;
+                }
+                Err((code, detail)) => {
+                    st3.refused.count(code, "control", &detail);
+                    // Controls of another epoch keep coming (the learner restarted
+                    // and its token's return was missed): learn the epoch again.
+                    other_epoch += u32::from(code == "epoch/other");
+                    if other_epoch >= 10 {
+                        other_epoch = 0;
+                        let _ = relearn.send(());
+                    }
+                }
             }
         }
     });

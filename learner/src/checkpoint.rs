@@ -127,7 +127,7 @@ pub fn rng_from_state(s: &str) -> Result<ChaCha8Rng, CheckpointError> {
     let bad = || CheckpointError::Meta(format!("bad RNG state {s:?}"));
     let mut parts = s.split(':');
     let (hex, stream, pos) = (parts.next().ok_or_else(bad)?, parts.next().ok_or_else(bad)?, parts.next().ok_or_else(bad)?);
-    if hex.len() != 64 {
+    if hex.len() != 64 || !hex.is_ascii() {
         return Err(bad());
     }
     let mut seed = [0u8; 32];

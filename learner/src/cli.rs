@@ -150,13 +150,13 @@ impl ServeArgs {
             checkpoint_every: self.checkpoint_every,
             checkpoint_buffer: self.checkpoint_buffer,
             resume: self.resume.clone(),
-            log_every: std::time::Duration::from_secs_f64(self.log_every),
+            log_every: std::time::Duration::try_from_secs_f64(self.log_every).map_err(|e| anyhow::anyhow!("--log-every: {e}"))?,
             threads: threads(self.threads),
             verbose: true,
             ingest: crate::ingest::IngestConfig {
                 max_abs_value: self.max_abs_value,
                 pause_quota: self.pause_quota,
-                pause_grace: std::time::Duration::from_secs_f64(self.pause_grace),
+                pause_grace: std::time::Duration::try_from_secs_f64(self.pause_grace).map_err(|e| anyhow::anyhow!("--pause-grace: {e}"))?,
                 max_actors: self.max_actors,
                 queue_bytes: self.ingest_queue_mib.saturating_mul(1 << 20),
             },
@@ -261,6 +261,8 @@ impl AlgoArgs {
     /// The algorithm configuration these flags describe.
     pub fn algo(&self) -> anyhow::Result<Algo> {
         anyhow::ensure!(self.hidden.iter().all(|&h| h > 0) && !self.hidden.is_empty(), "--hidden needs positive widths");
+        // What actors accept from a run's info reply (maxent_proto::codec::validate_run_info).
+        anyhow::ensure!(self.hidden.len() <= 16 && self.hidden.iter().all(|&h| h <= 65_536), "--hidden: at most 16 layers of at most 65536 units");
         anyhow::ensure!(self.q > 0.0 && self.q.is_finite(), "--q must be a positive number (got {})", self.q);
         anyhow::ensure!((0.0..1.0).contains(&self.gamma), "--gamma must be in [0, 1)");
         anyhow::ensure!(self.tau > 0.0 && self.tau <= 1.0, "--tau must be in (0, 1]");

@@ -118,6 +118,12 @@ struct SeqState {
     last_seen: u64,
 }
 
+/// The largest gap accepted in an actor's sequence numbers, batches (far
+/// beyond what an outbox loses; a bigger one is a forged or corrupt number).
+pub const MAX_SEQ_JUMP: u64 = 1 << 24;
+/// How far ahead of the learner's clock an incarnation may be, microseconds (a day).
+pub const MAX_CLOCK_SKEW_US: u64 = 86_400_000_000;
+
 /// Per-actor sequence numbers, bounded to `max_actors` entries (the least
 /// recently seen is evicted). One entry per actor id: a newer incarnation
 /// (a restarted actor) replaces the old one, an older one is refused.
@@ -134,16 +140,29 @@ impl Sequences {
     }
 
     /// Checks batch `seq` of `(actor, incarnation)` without recording it:
-    /// `Ok(lost)` is the number of batches missing before it.
+    /// `Ok(lost)` is the number of batches missing before it. An
+    /// incarnation from the future (an actor's is its start time, in
+    /// microseconds since the Unix epoch) or a jump of more than
+    /// [`MAX_SEQ_JUMP`] batches is refused, so one forged batch cannot lock
+    /// an actor id out.
     pub fn check(&self, actor: &str, incarnation: u64, seq: u64) -> Result<u64, &'static str> {
         seq.checked_add(1).ok_or("seq/overflow")?;
-        match self.actors.get(actor) {
-            None => Ok(0),
-            Some(s) if incarnation > s.incarnation => Ok(0),
-            Some(s) if incarnation < s.incarnation => Err("seq/stale_incarnation"),
-            Some(s) if seq < s.next => Err("seq/duplicate"),
-            Some(s) => Ok(seq - s.next),
+        let now_us = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(u64::MAX);
+        if incarnation > now_us.saturating_add(MAX_CLOCK_SKEW_US) {
+            return Err("seq/future_incarnation");
         }
+        let lost = match self.actors.get(actor) {
+            None => 0,
+            // A restarted actor: its first batches are 0, 1, ...
+            Some(s) if incarnation > s.incarnation => seq,
+            Some(s) if incarnation < s.incarnation => return Err("seq/stale_incarnation"),
+            Some(s) if seq < s.next => return Err("seq/duplicate"),
+            Some(s) => seq - s.next,
+        };
+        if lost > MAX_SEQ_JUMP {
+            return Err("seq/jump");
+        }
+        Ok(lost)
     }
 
     /// Records batch `seq` (after [`Sequences::check`] accepted it).
@@ -310,6 +329,10 @@ mod tests {
         assert_eq!(put(&mut g, "a", &batch("a", 4, 9, 4)), Err("seq/stale_incarnation"));
         assert_eq!(put(&mut g, "a", &batch("a", 5, u64::MAX, 4)), Err("seq/overflow"));
         assert_eq!(put(&mut g, "a", &batch("a", 6, 0, 4)), Ok(0), "a restarted actor starts over");
+        assert_eq!(put(&mut g, "a", &batch("a", 6, 1 << 30, 4)), Err("seq/jump"), "no lock-out by one huge sequence number");
+        assert_eq!(put(&mut g, "a", &batch("a", u64::MAX, 0, 4)), Err("seq/future_incarnation"), "nor by an incarnation from the future");
+        assert_eq!(put(&mut g, "a", &batch("a", 6, 1, 4)), Ok(0), "the real actor goes on");
+        assert_eq!(put(&mut g, "a", &batch("a", 7, 3, 4)), Ok(3), "a restart's missing first batches are lost");
     }
 
     #[test]

@@ -105,6 +105,9 @@ pub struct Stats {
     pub paused: Arc<AtomicBool>,
 }
 
+/// Bytes charged to the ingest budget per queued sample on top of its payload.
+const SAMPLE_OVERHEAD: usize = 256;
+
 /// Episode returns kept for the status.
 const RECENT_RETURNS: usize = 100;
 
@@ -215,7 +218,8 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
             .declare_subscriber(keys.transitions_all())
             .callback(move |sample| {
                 stats.received.fetch_add(1, Ordering::Relaxed);
-                let n = sample.payload().len();
+                // Payload bytes plus what a queued sample costs, so even empty puts are bounded.
+                let n = sample.payload().len() + SAMPLE_OVERHEAD;
                 if budget.try_acquire(n) {
                     if raw_tx.send(sample).is_err() {
                         budget.release(n);
@@ -232,12 +236,13 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         let mut gate = TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone());
         tokio::spawn(async move {
             while let Ok(sample) = raw_rx.recv_async().await {
-                let n = sample.payload().len();
+                let n = sample.payload().len() + SAMPLE_OVERHEAD;
                 let key = sample.key_expr().as_str();
                 match gate.admit(key, &sample.payload().to_bytes()) {
                     Ok(a) => {
                         stats.lost_batches.fetch_add(a.lost, Ordering::Relaxed);
                         if batch_tx.send((a.batch, n)).is_err() {
+                            budget.release(n);
                             break;
                         }
                     }

@@ -67,6 +67,9 @@ pub fn check_actor_id(id: &str) -> Result<(), Invalid> {
     if id.is_empty() || id.len() > 64 || !id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')) {
         return Err(Invalid::Name(format!("actor id {:?}: use 1-64 letters, digits, '-', '_' or '.'", crate::codec::short(id, 32))));
     }
+    if id == "learner" {
+        return Err(Invalid::Name("actor id \"learner\" is reserved (the learner's liveliness token)".into()));
+    }
     Ok(())
 }
 

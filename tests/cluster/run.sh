@@ -72,6 +72,7 @@ ge() { [ -n "$1" ] && [ "$1" -ge "$2" ] 2>/dev/null; }
 gt() { [ -n "$1" ] && [ "$1" -gt "$2" ] 2>/dev/null; }
 
 cleanup() {
+  docker rm -f "$project-intruder-plain" "$project-intruder-nocert" "$project-intruder-fakeca" >/dev/null 2>&1 || true
   compose down -v --remove-orphans -t 20 >/dev/null 2>&1 || true
 }
 trap cleanup EXIT
@@ -124,19 +125,36 @@ fi
 # actor certificate of a CA the learner does not trust (made here).
 net=$(docker inspect -f '{{range $k, $v := .NetworkSettings.Networks}}{{$k}} {{end}}' "$(learner_id)" | awk '{print $1}')
 fake=$(mktemp -d)
-target/release/learner certs --out "$fake/pki" >/dev/null && chmod -R a+rX "$fake" && chmod a+r "$fake"/pki/*.key
-intruder() { # NAME ARGS...: an actor container on the network for 20 s
+# A CA the learner does not trust; its actor certificate presented with the
+# real CA as the trust root (so the learner's client-certificate check is
+# what refuses it). And a zenoh config that trusts the real CA but has no
+# client certificate.
+docker cp "$(learner_id):/pki/ca.pem" "$fake/real-ca.pem"
+target/release/learner certs --out "$fake/pki" >/dev/null
+cp "$fake/real-ca.pem" "$fake/pki/ca.pem"
+printf '{ transport: { link: { tls: { root_ca_certificate: "/fake/real-ca.pem" } } } }\n' > "$fake/nocert.json5"
+chmod -R a+rX "$fake"; chmod a+r "$fake"/pki/*.key
+intruders_started=0
+intruder() { # NAME ARGS...: an actor container on the network for 20 s, without the image's MAXENT_TLS
   local name=$1; shift
-  docker run -d --name "$project-$name" --network "$net" --entrypoint timeout \
-    -v "$fake/pki:/fake:ro" "maxent-actor:${MAXENT_TAG:-local}" 20 actor --run cluster-test --id "$name" "$@" >/dev/null
+  docker rm -f "$project-$name" >/dev/null 2>&1 || true
+  docker run -d --name "$project-$name" --network "$net" --entrypoint env -v "$fake:/fake:ro" \
+    "maxent-actor:${MAXENT_TAG:-local}" -u MAXENT_TLS timeout 20 actor --run cluster-test --id "$name" "$@" >/dev/null \
+    && intruders_started=$((intruders_started + 1))
 }
 intruder intruder-plain --connect tcp/learner:7447
-intruder intruder-nocert --connect tls/learner:7447 --mode client
-intruder intruder-fakeca --connect tls/learner:7447 --tls /fake
+intruder intruder-nocert --connect tls/learner:7447 --mode client --config /fake/nocert.json5
+intruder intruder-fakeca --connect tls/learner:7447 --tls /fake/pki
 epoch0=$(L epoch)
 seen_intruder=0
-for _ in $(seq 1 10); do
+still_trying=0
+for i in $(seq 1 10); do
   case "$(L 'actors_alive')" in *intruder*) seen_intruder=1 ;; esac
+  if [ "$i" = 5 ]; then # 10 s in: each intruder is still trying (not stopped by a bad flag)
+    for n in intruder-plain intruder-nocert intruder-fakeca; do
+      [ "$(docker inspect -f '{{.State.Running}}' "$project-$n" 2>/dev/null)" = true ] && still_trying=$((still_trying + 1))
+    done
+  fi
   sleep 2
 done
 intruder_log=0
@@ -148,10 +166,11 @@ done
 tls_on=$(compose logs --no-color learner 2>/dev/null | grep -c "mutual TLS with access control" || true)
 docker rm -f "$project-intruder-plain" "$project-intruder-nocert" "$project-intruder-fakeca" >/dev/null 2>&1 || true
 rm -rf "$fake"
-if [ "$seen_intruder" = 0 ] && [ "${intruder_log:-0}" = 0 ] && ge "${tls_on:-0}" 1 && [ "$(L epoch)" = "$epoch0" ] && ge "$(min_actor_version)" 1; then
+if [ "$intruders_started" = 3 ] && [ "$still_trying" = 3 ] && [ "$seen_intruder" = 0 ] && [ "${intruder_log:-0}" = 0 ] && ge "${tls_on:-0}" 1 \
+  && [ -n "$epoch0" ] && [ "$(L epoch)" = "$epoch0" ] && ge "$(min_actor_version)" 1; then
   outcome intruders PASS "the learner runs mutual TLS + access control; no credentials, no certificate, another CA's certificate: none reached the learner in 20 s (actors_alive $(L 'actors_alive'))"
 else
-  outcome intruders FAIL "seen in actors_alive: $seen_intruder, intruders that joined: ${intruder_log:-?}, TLS log lines: ${tls_on:-0}, actors_alive $(L 'actors_alive')"
+  outcome intruders FAIL "started $intruders_started/3, still trying after 10 s $still_trying/3, seen in actors_alive: $seen_intruder, joined: ${intruder_log:-?}, TLS log lines: ${tls_on:-0}, epoch '$epoch0' -> '$(L epoch)', actors_alive $(L 'actors_alive')"
 fi
 
 # --- 2. scale to 4 ---------------------------------------------------------

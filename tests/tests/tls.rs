@@ -20,10 +20,10 @@ fn certs(out: &Path, extra: &[&str]) {
     assert!(st.success(), "learner certs failed");
 }
 
-/// A zenoh client of `endpoint` with `cert` (name in `pki`, e.g. `actor`) or none.
-fn client(endpoint: &str, pki: &Path, cert: Option<&str>) -> zenoh::Config {
+/// A zenoh client of `endpoint` trusting `pki/ca.pem`, presenting `cert` (a name in `certs`, e.g. `actor`) or none.
+fn client(endpoint: &str, pki: &Path, cert: Option<(&Path, &str)>) -> zenoh::Config {
     let mut c = zenoh::Config::default();
-    let path = |n: &str| serde_json::to_string(&pki.join(n).display().to_string()).unwrap();
+    let path = |d: &Path, n: &str| serde_json::to_string(&d.join(n).display().to_string()).unwrap();
     let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).unwrap_or_else(|e| panic!("{k}: {e}"));
     set(&mut c, "mode", "\"client\"");
     set(&mut c, "connect/endpoints", &format!("[\"{endpoint}\"]"));
@@ -31,13 +31,13 @@ fn client(endpoint: &str, pki: &Path, cert: Option<&str>) -> zenoh::Config {
     set(&mut c, "connect/exit_on_failure", "true");
     set(&mut c, "scouting/multicast/enabled", "false");
     let tls = match cert {
-        Some(n) => format!(
+        Some((d, n)) => format!(
             "{{ root_ca_certificate: {}, connect_certificate: {}, connect_private_key: {}, enable_mtls: true }}",
-            path("ca.pem"),
-            path(&format!("{n}.pem")),
-            path(&format!("{n}.key"))
+            path(pki, "ca.pem"),
+            path(d, &format!("{n}.pem")),
+            path(d, &format!("{n}.key"))
         ),
-        None => format!("{{ root_ca_certificate: {} }}", path("ca.pem")),
+        None => format!("{{ root_ca_certificate: {} }}", path(pki, "ca.pem")),
     };
     set(&mut c, "transport/link/tls", &tls);
     c
@@ -73,13 +73,14 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
     let _late = rt.block_on(async {
         // No certificate, another CA's certificate, plain TCP on the TLS port: no session.
         assert!(zenoh::open(client(&ep, &pki, None)).await.is_err(), "a client without a certificate opened a session");
-        assert!(zenoh::open(client(&ep, &other, Some("actor"))).await.is_err(), "a certificate of another CA was accepted");
+        // Another CA's actor certificate, trusting the real CA (so the learner's client check is what refuses it).
+        assert!(zenoh::open(client(&ep, &pki, Some((&other, "actor")))).await.is_err(), "a certificate of another CA was accepted");
         let mut plain = client(&format!("tcp/127.0.0.1:{port}"), &pki, None);
         plain.insert_json5("transport/link/tls", "{}").unwrap();
         assert!(zenoh::open(plain).await.is_err(), "plain TCP reached the TLS port");
 
         // The actor certificate: a session, but none of the learner's powers.
-        let z = zenoh::open(client(&ep, &pki, Some("actor"))).await.expect("the actor certificate opens a session");
+        let z = zenoh::open(client(&ep, &pki, Some((&pki, "actor")))).await.expect("the actor certificate opens a session");
         let keys = Keys::new(run).unwrap();
         let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
         let forged_info = info_msg(RunInfo { run: run.into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![8], seed: 0, epoch: 1 });
