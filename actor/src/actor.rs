@@ -479,7 +479,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     // the learner's first control arrives (it may be pausing everyone).
     let control = Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0 }));
     let control_sub = session.declare_subscriber(keys.control()).with(RingChannel::new(1)).await.map_err(zerr)?;
-    let (c2, st3, relearn) = (control.clone(), stats.clone(), back_tx2);
+    let (c2, st3, relearn, la3) = (control.clone(), stats.clone(), back_tx2, learner_alive.clone());
     let control_task = tokio::spawn(async move {
         let mut other_epoch = 0u32;
         while let Ok(sample) = control_sub.recv_async().await {
@@ -487,6 +487,13 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                 Ok(c) => {
                     other_epoch = 0;
                     *c2.lock().unwrap_or_else(|e| e.into_inner()) = c;
+                    // The learner's control (every 200 ms) is proof of life too: after a
+                    // partition a zenoh client may get its subscriptions back without the
+                    // learner's liveliness token being replayed to it.
+                    if !la3.swap(true, Ordering::Relaxed) {
+                        tracing::info!("learner heard again (its control): sending resumes");
+                        let _ = relearn.send(());
+                    }
                 }
                 Err((code, detail)) => {
                     st3.refused.count(code, "control", &detail);

@@ -208,13 +208,11 @@ pub fn learner_acl(run: &str, actor_ids: &[&str]) -> String {
         rule("to_actor_decl_sub", &["declare_subscriber"], "egress", &[k("transitions/**"), k("episodes")]),
         rule("to_actor_decl_qabl", &["declare_queryable"], "egress", &[k("info"), k("policy/latest")]),
         rule("to_actor_decl_live", &["declare_liveliness_subscriber"], "egress", &[k("alive/**")]),
-        // No actor may declare the learner's liveliness token (deny wins within a subject).
-        format!("{{ id: \"no_learner_token\", messages: [\"liveliness_token\"], flows: [\"ingress\"], permission: \"deny\", key_exprs: [{}] }}", k("alive/learner")),
         // The shared actor certificate: any id (the learner checks that key and payload agree).
         rule("any_actor_put", &["put"], "ingress", &[k("transitions/*")]),
         rule("any_actor_token", &["liveliness_token"], "ingress", &[k("alive/*")]),
     ];
-    let common = ["no_learner_token", "actor_episodes", "actor_subscribe", "actor_query", "actor_watch_learner", "to_actor_put", "to_actor_reply", "to_actor_token", "to_actor_decl_sub", "to_actor_decl_qabl", "to_actor_decl_live"];
+    let common = ["actor_episodes", "actor_subscribe", "actor_query", "actor_watch_learner", "to_actor_put", "to_actor_reply", "to_actor_token", "to_actor_decl_sub", "to_actor_decl_qabl", "to_actor_decl_live"];
     let quote = |v: &[String]| v.iter().map(|r| format!("\"{r}\"")).collect::<Vec<_>>().join(", ");
     let mut subjects = vec![
         format!("{{ id: \"learner\", cert_common_names: [\"{LEARNER_CN}\"] }}"),
