@@ -330,7 +330,16 @@ async fn query_info(session: &zenoh::Session, keys: &Keys, refused: &Refusals) -
         .await
         .ok()?;
     let mut chosen: Option<RunInfo> = None;
-    while let Ok(reply) = replies.recv_async().await {
+    loop {
+        // Once one reply is accepted, wait only briefly for others (conflicts), not for the timeout.
+        let next = match chosen {
+            None => replies.recv_async().await,
+            Some(_) => match tokio::time::timeout(Duration::from_millis(50), replies.recv_async()).await {
+                Ok(r) => r,
+                Err(_) => break,
+            },
+        };
+        let Ok(reply) = next else { break };
         let Ok(sample) = reply.result() else { continue };
         match accept_info(&sample.payload().to_bytes(), keys.run()) {
             Ok(i) => match &chosen {
@@ -339,21 +348,6 @@ async fn query_info(session: &zenoh::Session, keys: &Keys, refused: &Refusals) -
                 Some(_) => {}
             },
             Err((code, detail)) => refused.count(code, "info", &detail),
-        }
-        if chosen.is_some() {
-            // Drain briefly for conflicts, but do not wait for the timeout.
-            match tokio::time::timeout(Duration::from_millis(50), replies.recv_async()).await {
-                Ok(Ok(reply)) => {
-                    if let Ok(sample) = reply.result() {
-                        match accept_info(&sample.payload().to_bytes(), keys.run()) {
-                            Ok(i) if Some(&i) != chosen.as_ref() => refused.count("info/conflicting", "info", &"two different valid info replies (use --tls)"),
-                            Ok(_) => {}
-                            Err((code, detail)) => refused.count(code, "info", &detail),
-                        }
-                    }
-                }
-                _ => break,
-            }
         }
     }
     chosen
