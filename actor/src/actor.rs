@@ -51,6 +51,9 @@ pub struct ActorConfig {
     pub outbox_capacity: usize,
     /// Bytes of encoded batches kept while the learner is away (whichever bound is hit first).
     pub outbox_bytes: usize,
+    /// Without a word from the learner for this long (its control comes every
+    /// 200 ms), close the zenoh session and open a new one. `None`: never.
+    pub relink_after: Option<Duration>,
     /// Model XML (default: gymnasium's).
     pub model: ModelSource,
     /// Write the actor's counters here as JSON every second (for tests and health checks).
@@ -82,6 +85,9 @@ pub struct ActorStatus {
     /// Bytes in the outbox.
     #[serde(default)]
     pub outbox_bytes: usize,
+    /// zenoh sessions opened so far (1 + relinks after the learner fell silent).
+    #[serde(default)]
+    pub links: u64,
 }
 
 /// Counters of one actor (shared with the network tasks).
@@ -353,188 +359,276 @@ async fn query_info(session: &zenoh::Session, keys: &Keys, refused: &Refusals) -
     chosen
 }
 
+/// What outlives a zenoh session: the counters, the newest-weights slot, the
+/// learner's last control, the outbox, the episode queue and what the actor
+/// knows of the learner.
+#[derive(Clone)]
+struct Shared {
+    stats: Arc<ActorStats>,
+    slot: WeightSlot,
+    control: Arc<Mutex<Control>>,
+    outbox: Arc<Outbox>,
+    episodes: Arc<tokio::sync::Mutex<tokio::sync::mpsc::UnboundedReceiver<EpisodeResult>>>,
+    learner_alive: Arc<AtomicBool>,
+    /// When the learner was last heard from, milliseconds since `born`.
+    heard_ms: Arc<AtomicU64>,
+    born: Instant,
+}
+
+impl Shared {
+    /// The learner said something this actor accepted (control, info, liveliness).
+    fn hear(&self) {
+        self.heard_ms.store(self.born.elapsed().as_millis() as u64, Ordering::Relaxed);
+    }
+    /// Time since the learner was last heard from.
+    fn silent_for(&self) -> Duration {
+        self.born.elapsed().saturating_sub(Duration::from_millis(self.heard_ms.load(Ordering::Relaxed)))
+    }
+    /// Offers a policy message to the slot: accepted only from the learner's epoch, newest version kept.
+    fn offer(&self, bytes: &[u8]) {
+        match accept_weights(bytes, self.stats.learner_epoch.load(Ordering::Relaxed)) {
+            Ok(w) => {
+                let mut s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
+                if s.as_ref().is_none_or(|old| old.epoch != w.epoch || w.version > old.version) {
+                    *s = Some(w);
+                }
+            }
+            Err((code, detail)) => self.stats.refused.count(code, "policy", &detail),
+        }
+    }
+}
+
+/// Asks `policy/latest` once and offers every reply.
+async fn fetch_latest(session: &zenoh::Session, keys: &Keys, sh: &Shared) {
+    let get = session.get(keys.policy_latest()).consolidation(zenoh::query::ConsolidationMode::None).target(zenoh::query::QueryTarget::All);
+    if let Ok(replies) = get.timeout(Duration::from_secs(2)).await {
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                sh.offer(&sample.payload().to_bytes());
+            }
+        }
+    }
+}
+
+/// Learns the learner's epoch (and checks its env) from `info`; true when it answered.
+async fn relearn(session: &zenoh::Session, keys: &Keys, sh: &Shared, env_id: &str) -> bool {
+    let Some(i) = query_info(session, keys, &sh.stats.refused).await else { return false };
+    sh.hear();
+    if i.spec.id != env_id {
+        tracing::error!(env = %i.spec.id, ours = %env_id, "the learner now runs another env; its weights will be refused");
+    }
+    let old = sh.stats.learner_epoch.swap(i.epoch, Ordering::Relaxed);
+    if old != i.epoch {
+        tracing::info!(epoch = i.epoch, old, "learner epoch changed (restarted learner)");
+    }
+    true
+}
+
+/// One zenoh session and the tasks that use it. Dropping the tasks' handles
+/// does not stop them: [`Link::close`] does.
+struct Link {
+    session: zenoh::Session,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+}
+
+impl Link {
+    /// Opens a session, declares the actor's token, waits for the learner's
+    /// `info` (the run's spec and the learner's epoch), then starts the tasks
+    /// that move messages: liveliness of the learner, policy, control,
+    /// outbox → transitions, episodes. Waits as long as the learner is away.
+    async fn open(cfg: ActorConfig, keys: Keys, id: String, sh: Shared) -> anyhow::Result<(Link, RunInfo)> {
+        let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+        let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
+        let token = session.liveliness().declare_token(keys.alive(&id)).await.map_err(zerr)?;
+        let mut tasks = Vec::new();
+
+        // Is the learner there? (its liveliness token)
+        let learner_sub = session.liveliness().declare_subscriber(keys.alive("learner")).history(true).await.map_err(zerr)?;
+        let (back_tx, mut back_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
+        let back_tx2 = back_tx.clone();
+        let sh1 = sh.clone();
+        tasks.push(tokio::spawn(async move {
+            let _token = token; // undeclared when this task stops
+            while let Ok(s) = learner_sub.recv_async().await {
+                let up = s.kind() == SampleKind::Put;
+                sh1.learner_alive.store(up, Ordering::Relaxed);
+                tracing::info!(learner_alive = up, "learner liveliness");
+                if up {
+                    sh1.hear();
+                    let _ = back_tx.send(());
+                }
+            }
+        }));
+
+        // The run's env spec and the learner's epoch, from the learner (wait for it).
+        let info: RunInfo = loop {
+            if let Some(i) = query_info(&session, &keys, &sh.stats.refused).await {
+                break i;
+            }
+            tracing::info!(run = %cfg.run, "waiting for the learner");
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        };
+        sh.hear();
+        sh.stats.learner_epoch.store(info.epoch, Ordering::Relaxed);
+        let env_id = info.spec.id.clone();
+
+        let episodes_pub = session.declare_publisher(keys.episodes()).await.map_err(zerr)?;
+        episodes_pub
+            .put(codec::encode(&Message::Hello(Hello { actor_id: id.clone(), n_envs: cfg.envs as u32, eval: cfg.eval })))
+            .await
+            .map_err(zerr)?;
+
+        // Newest weights of the learner's epoch: broadcast subscriber (latest
+        // only) and the queryable for joining. The env loop's PolicyGate checks
+        // the file before anything is applied. Policy files are bounded by the
+        // codec's limit; a subscriber holds one at a time.
+        let policy_sub = session.declare_subscriber(keys.policy()).with(RingChannel::new(1)).await.map_err(zerr)?;
+        let sh2 = sh.clone();
+        tasks.push(tokio::spawn(async move {
+            while let Ok(sample) = policy_sub.recv_async().await {
+                sh2.offer(&sample.payload().to_bytes());
+            }
+        }));
+        fetch_latest(&session, &keys, &sh).await;
+        // When the learner comes back: learn its epoch again, then ask for its latest weights.
+        {
+            let (session, keys, sh) = (session.clone(), keys.clone(), sh.clone());
+            let env_id = env_id.clone();
+            tasks.push(tokio::spawn(async move {
+                while back_rx.recv().await.is_some() {
+                    // Until the learner answers (or goes away again): never stay on an old epoch.
+                    while sh.learner_alive.load(Ordering::Relaxed) {
+                        tokio::time::sleep(Duration::from_millis(200)).await;
+                        if relearn(&session, &keys, &sh, &env_id).await {
+                            break;
+                        }
+                    }
+                    fetch_latest(&session, &keys, &sh).await;
+                }
+            }));
+        }
+
+        // Control: warm-up and pause, of the learner's epoch only.
+        let control_sub = session.declare_subscriber(keys.control()).with(RingChannel::new(1)).await.map_err(zerr)?;
+        let sh3 = sh.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut other_epoch = 0u32;
+            while let Ok(sample) = control_sub.recv_async().await {
+                match accept_control(&sample.payload().to_bytes(), sh3.stats.learner_epoch.load(Ordering::Relaxed)) {
+                    Ok(c) => {
+                        other_epoch = 0;
+                        sh3.hear();
+                        *sh3.control.lock().unwrap_or_else(|e| e.into_inner()) = c;
+                        // The learner's control (every 200 ms) is proof of life too: after a
+                        // partition a zenoh client may get its subscriptions back without the
+                        // learner's liveliness token being replayed to it.
+                        if !sh3.learner_alive.swap(true, Ordering::Relaxed) {
+                            tracing::info!("learner heard again (its control): sending resumes");
+                            let _ = back_tx2.send(());
+                        }
+                    }
+                    Err((code, detail)) => {
+                        sh3.stats.refused.count(code, "control", &detail);
+                        // Controls of another epoch keep coming (the learner restarted
+                        // and its token's return was missed): learn the epoch again.
+                        other_epoch += u32::from(code == "epoch/other");
+                        if other_epoch >= 10 {
+                            other_epoch = 0;
+                            let _ = back_tx2.send(());
+                        }
+                    }
+                }
+            }
+        }));
+
+        // Outbox -> learner, only while the learner is alive.
+        let tx_pub = session
+            .declare_publisher(keys.transitions(&id))
+            .congestion_control(CongestionControl::Block)
+            .await
+            .map_err(zerr)?;
+        let sh4 = sh.clone();
+        tasks.push(tokio::spawn(async move {
+            loop {
+                if sh4.learner_alive.load(Ordering::Relaxed) {
+                    if let Some(b) = sh4.outbox.pop() {
+                        if tx_pub.put(b).await.is_ok() {
+                            sh4.stats.batches_sent.fetch_add(1, Ordering::Relaxed);
+                        }
+                        continue;
+                    }
+                }
+                tokio::time::sleep(Duration::from_millis(2)).await;
+            }
+        }));
+        let episodes = sh.episodes.clone();
+        tasks.push(tokio::spawn(async move {
+            let mut rx = episodes.lock().await;
+            while let Some(e) = rx.recv().await {
+                let _ = episodes_pub.put(codec::encode(&Message::Episode(e))).await;
+            }
+        }));
+        Ok((Link { session, tasks }, info))
+    }
+
+    /// Stops the tasks (undeclaring the actor's token) and closes the session.
+    async fn close(self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+        for t in self.tasks {
+            let _ = t.await;
+        }
+        // A half-dead transport must not hold the actor: bounded.
+        let _ = tokio::time::timeout(Duration::from_secs(2), self.session.close()).await;
+    }
+}
+
+type Opening = std::pin::Pin<Box<dyn std::future::Future<Output = anyhow::Result<(Link, RunInfo)>> + Send>>;
+
 /// Runs an actor until `shutdown` resolves. Returns its counters.
+///
+/// The zenoh session lives in a [`Link`]; when the learner has not been
+/// heard from for [`ActorConfig::relink_after`] the link is closed and a new
+/// one opened (zenoh may keep a reconnected client's link inside a
+/// transport it is still tearing down, and then nothing reaches the client:
+/// a new session has a new zenoh id). The env loop, the outbox and the
+/// counters carry on across links.
 pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = ()> + Send) -> anyhow::Result<Arc<ActorStats>> {
     let keys = Keys::new(&cfg.run)?;
     let id = cfg.id.clone().unwrap_or_else(default_id);
     maxent_proto::keys::check_actor_id(&id)?;
     anyhow::ensure!(cfg.envs >= 1 && cfg.batch_size >= 1, "--envs and --batch-size must be at least 1");
-    let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
     tokio::pin!(shutdown);
-    // A client waits for the learner's endpoint: let a shutdown interrupt that.
-    let session = tokio::select! {
-        s = zenoh::open(cfg.zenoh.clone()) => s.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?,
-        _ = &mut shutdown => return Ok(Arc::new(ActorStats::default())),
+    let (ep_tx, ep_rx) = tokio::sync::mpsc::unbounded_channel::<EpisodeResult>();
+    let sh = Shared {
+        stats: Arc::new(ActorStats { last_episode_return: AtomicU64::new(f64::NAN.to_bits()), ..ActorStats::default() }),
+        slot: Arc::new(Mutex::new(None)),
+        // Paused until the learner's first control arrives (it may be pausing everyone).
+        control: Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0 })),
+        outbox: Arc::new(Outbox::new(cfg.outbox_capacity, cfg.outbox_bytes)),
+        episodes: Arc::new(tokio::sync::Mutex::new(ep_rx)),
+        learner_alive: Arc::new(AtomicBool::new(false)),
+        heard_ms: Arc::new(AtomicU64::new(0)),
+        born: Instant::now(),
     };
-    let _token = session.liveliness().declare_token(keys.alive(&id)).await.map_err(zerr)?;
-    let stats = Arc::new(ActorStats { last_episode_return: AtomicU64::new(f64::NAN.to_bits()), ..ActorStats::default() });
-
-    // Is the learner there? (its liveliness token)
-    let learner_alive = Arc::new(AtomicBool::new(false));
-    let learner_sub = session.liveliness().declare_subscriber(keys.alive("learner")).history(true).await.map_err(zerr)?;
-    let (back_tx, mut back_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
-    let back_tx2 = back_tx.clone();
-    let la = learner_alive.clone();
-    let learner_task = tokio::spawn(async move {
-        while let Ok(s) = learner_sub.recv_async().await {
-            let up = s.kind() == SampleKind::Put;
-            la.store(up, Ordering::Relaxed);
-            tracing::info!(learner_alive = up, "learner liveliness");
-            if up {
-                let _ = back_tx.send(());
-            }
-        }
-    });
-
-    // The run's env spec and the learner's epoch, from the learner (wait for it).
-    let info: RunInfo = loop {
-        if let Some(i) = query_info(&session, &keys, &stats.refused).await {
-            break i;
-        }
-        tracing::info!(run = %cfg.run, "waiting for the learner");
-        tokio::time::sleep(Duration::from_millis(500)).await;
+    let stats = sh.stats.clone();
+    // A client waits for the learner's endpoint, and then for its info: let a shutdown interrupt that.
+    let (link, info) = tokio::select! {
+        r = Link::open(cfg.clone(), keys.clone(), id.clone(), sh.clone()) => r?,
+        _ = &mut shutdown => return Ok(stats),
     };
+    let mut link = Some(link);
+    let mut opening: Option<Opening> = None;
+    let mut links = 1u64;
     let spec = info.spec.clone();
-    stats.learner_epoch.store(info.epoch, Ordering::Relaxed);
     let seed = cfg.seed.unwrap_or_else(|| info.seed ^ hash(&id));
     tracing::info!(actor = %id, env = %spec.id, seed, envs = cfg.envs, eval = cfg.eval, epoch = info.epoch, "joined run {}", info.run);
-
-    let episodes_pub = session.declare_publisher(keys.episodes()).await.map_err(zerr)?;
-    episodes_pub
-        .put(codec::encode(&Message::Hello(Hello { actor_id: id.clone(), n_envs: cfg.envs as u32, eval: cfg.eval })))
-        .await
-        .map_err(zerr)?;
-
-    // Newest weights of the learner's epoch: broadcast subscriber (latest
-    // only) and the queryable for joining. The env loop's PolicyGate checks
-    // the file before anything is applied.
-    let slot: WeightSlot = Arc::new(Mutex::new(None));
-    let offer = |slot: &WeightSlot, stats: &ActorStats, bytes: &[u8]| match accept_weights(bytes, stats.learner_epoch.load(Ordering::Relaxed)) {
-        Ok(w) => {
-            let mut s = slot.lock().unwrap_or_else(|e| e.into_inner());
-            if s.as_ref().is_none_or(|old| old.epoch != w.epoch || w.version > old.version) {
-                *s = Some(w);
-            }
-        }
-        Err((code, detail)) => stats.refused.count(code, "policy", &detail),
-    };
-    // Policy files are bounded by the codec's limit; a subscriber holds one at a time.
-    let policy_sub = session.declare_subscriber(keys.policy()).with(RingChannel::new(1)).await.map_err(zerr)?;
-    let (s2, st2) = (slot.clone(), stats.clone());
-    let policy_task = tokio::spawn(async move {
-        while let Ok(sample) = policy_sub.recv_async().await {
-            offer(&s2, &st2, &sample.payload().to_bytes());
-        }
-    });
-    let fetch_latest = {
-        let (session, key, slot, stats) = (session.clone(), keys.policy_latest(), slot.clone(), stats.clone());
-        move || {
-            let (session, key, slot, stats) = (session.clone(), key.clone(), slot.clone(), stats.clone());
-            async move {
-                let get = session.get(key).consolidation(zenoh::query::ConsolidationMode::None).target(zenoh::query::QueryTarget::All);
-                if let Ok(replies) = get.timeout(Duration::from_secs(2)).await {
-                    while let Ok(reply) = replies.recv_async().await {
-                        if let Ok(sample) = reply.result() {
-                            offer(&slot, &stats, &sample.payload().to_bytes());
-                        }
-                    }
-                }
-            }
-        }
-    };
-    fetch_latest().await;
-    // When the learner comes back: learn its epoch again, then ask for its latest weights.
-    let refetch_task = {
-        let (session, keys, stats) = (session.clone(), keys.clone(), stats.clone());
-        let env_id = spec.id.clone();
-        let la = learner_alive.clone();
-        tokio::spawn(async move {
-            while back_rx.recv().await.is_some() {
-                // Until the learner answers (or goes away again): never stay on an old epoch.
-                while la.load(Ordering::Relaxed) {
-                    tokio::time::sleep(Duration::from_millis(200)).await;
-                    if let Some(i) = query_info(&session, &keys, &stats.refused).await {
-                        if i.spec.id != env_id {
-                            tracing::error!(env = %i.spec.id, ours = %env_id, "the learner now runs another env; its weights will be refused");
-                        }
-                        let old = stats.learner_epoch.swap(i.epoch, Ordering::Relaxed);
-                        if old != i.epoch {
-                            tracing::info!(epoch = i.epoch, old, "learner epoch changed (restarted learner)");
-                        }
-                        break;
-                    }
-                }
-                fetch_latest().await;
-            }
-        })
-    };
-
-    // Control: warm-up and pause, of the learner's epoch only. Paused until
-    // the learner's first control arrives (it may be pausing everyone).
-    let control = Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0 }));
-    let control_sub = session.declare_subscriber(keys.control()).with(RingChannel::new(1)).await.map_err(zerr)?;
-    let (c2, st3, relearn, la3) = (control.clone(), stats.clone(), back_tx2, learner_alive.clone());
-    let control_task = tokio::spawn(async move {
-        let mut other_epoch = 0u32;
-        while let Ok(sample) = control_sub.recv_async().await {
-            match accept_control(&sample.payload().to_bytes(), st3.learner_epoch.load(Ordering::Relaxed)) {
-                Ok(c) => {
-                    other_epoch = 0;
-                    *c2.lock().unwrap_or_else(|e| e.into_inner()) = c;
-                    // The learner's control (every 200 ms) is proof of life too: after a
-                    // partition a zenoh client may get its subscriptions back without the
-                    // learner's liveliness token being replayed to it.
-                    if !la3.swap(true, Ordering::Relaxed) {
-                        tracing::info!("learner heard again (its control): sending resumes");
-                        let _ = relearn.send(());
-                    }
-                }
-                Err((code, detail)) => {
-                    st3.refused.count(code, "control", &detail);
-                    // Controls of another epoch keep coming (the learner restarted
-                    // and its token's return was missed): learn the epoch again.
-                    other_epoch += u32::from(code == "epoch/other");
-                    if other_epoch >= 10 {
-                        other_epoch = 0;
-                        let _ = relearn.send(());
-                    }
-                }
-            }
-        }
-    });
-
-    // Outbox -> learner, only while the learner is alive.
-    let outbox = Arc::new(Outbox::new(cfg.outbox_capacity, cfg.outbox_bytes));
-    let tx_pub = session
-        .declare_publisher(keys.transitions(&id))
-        .congestion_control(CongestionControl::Block)
-        .await
-        .map_err(zerr)?;
-    let (ob, la, st) = (outbox.clone(), learner_alive.clone(), stats.clone());
-    let send_task = tokio::spawn(async move {
-        loop {
-            if la.load(Ordering::Relaxed) {
-                if let Some(b) = ob.pop() {
-                    if tx_pub.put(b).await.is_ok() {
-                        st.batches_sent.fetch_add(1, Ordering::Relaxed);
-                    }
-                    continue;
-                }
-            }
-            tokio::time::sleep(Duration::from_millis(2)).await;
-        }
-    });
-    let (ep_tx, mut ep_rx) = tokio::sync::mpsc::unbounded_channel::<EpisodeResult>();
-    let episode_task = tokio::spawn(async move {
-        while let Some(e) = ep_rx.recv().await {
-            let _ = episodes_pub.put(codec::encode(&Message::Episode(e))).await;
-        }
-    });
 
     // The env loop, on its own thread.
     let stop = Arc::new(AtomicBool::new(false));
     let env_loop = {
-        let (stop, stats, outbox, control) = (stop.clone(), stats.clone(), outbox.clone(), control.clone());
+        let (stop, stats, outbox, control, slot) = (stop.clone(), stats.clone(), sh.outbox.clone(), sh.control.clone(), sh.slot.clone());
         let (cfg, spec, id) = (cfg.clone(), spec.clone(), id.clone());
         std::thread::Builder::new().name("env-loop".into()).spawn(move || -> anyhow::Result<()> {
             let n = if cfg.eval { 1 } else { cfg.envs };
@@ -590,24 +684,57 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                 Ok(Err(_)) => Err(anyhow::anyhow!("the env loop panicked")),
                 Err(e) => Err(anyhow::anyhow!("env loop: {e}")),
             },
+            r = async { match opening.as_mut() { Some(f) => f.await, None => std::future::pending().await } } => {
+                opening = None;
+                match r {
+                    Ok((l, i)) => {
+                        if i.spec.id != spec.id {
+                            tracing::error!(env = %i.spec.id, ours = %spec.id, "the learner now runs another env; its weights will be refused");
+                        }
+                        links += 1;
+                        tracing::info!(links, epoch = i.epoch, "new zenoh session: the learner answered");
+                        link = Some(l);
+                    }
+                    Err(e) => {
+                        tracing::warn!("opening a new zenoh session failed: {e:#}; trying again");
+                        let (c, k, i, s) = (cfg.clone(), keys.clone(), id.clone(), sh.clone());
+                        opening = Some(Box::pin(async move {
+                            tokio::time::sleep(Duration::from_secs(1)).await;
+                            Link::open(c, k, i, s).await
+                        }));
+                    }
+                }
+            }
             _ = tick.tick() => {
                 ticks += 1;
+                if let (Some(after), true) = (cfg.relink_after, link.is_some()) {
+                    let silent = sh.silent_for();
+                    if silent > after {
+                        tracing::warn!(silent_s = silent.as_secs_f64(), "no word from the learner: closing this zenoh session and opening a new one");
+                        sh.learner_alive.store(false, Ordering::Relaxed);
+                        if let Some(l) = link.take() {
+                            l.close().await;
+                        }
+                        opening = Some(Box::pin(Link::open(cfg.clone(), keys.clone(), id.clone(), sh.clone())));
+                    }
+                }
                 if let Some(p) = &cfg.status_file {
                     let st = ActorStatus {
                         actor_id: id.clone(),
                         env_steps: stats.env_steps.load(Ordering::Relaxed),
                         batches_sent: stats.batches_sent.load(Ordering::Relaxed),
                         batches_dropped: stats.batches_dropped.load(Ordering::Relaxed),
-                        outbox: outbox.len(),
+                        outbox: sh.outbox.len(),
                         policy_version: stats.policy_version.load(Ordering::Relaxed),
                         weights_applied: stats.weights_applied.load(Ordering::Relaxed),
                         last_apply_latency_us: stats.last_apply_latency_us.load(Ordering::Relaxed),
                         episodes: stats.episodes.load(Ordering::Relaxed),
-                        learner_alive: learner_alive.load(Ordering::Relaxed),
+                        learner_alive: sh.learner_alive.load(Ordering::Relaxed),
                         learner_epoch: stats.learner_epoch.load(Ordering::Relaxed),
                         refused: stats.refused.snapshot(),
                         last_episode_return: Some(f64::from_bits(stats.last_episode_return.load(Ordering::Relaxed))).filter(|r| r.is_finite()),
-                        outbox_bytes: outbox.bytes(),
+                        outbox_bytes: sh.outbox.bytes(),
+                        links,
                     };
                     let tmp = p.with_extension("tmp");
                     if std::fs::write(&tmp, serde_json::to_vec(&st).unwrap_or_default()).is_ok() {
@@ -622,18 +749,19 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                     sps = stats.env_steps.load(Ordering::Relaxed) as f64 / started.elapsed().as_secs_f64().max(1e-9),
                     sent = stats.batches_sent.load(Ordering::Relaxed),
                     dropped = stats.batches_dropped.load(Ordering::Relaxed),
-                    outbox = outbox.len(),
+                    outbox = sh.outbox.len(),
                     policy_version = stats.policy_version.load(Ordering::Relaxed),
-                    learner_alive = learner_alive.load(Ordering::Relaxed),
+                    learner_alive = sh.learner_alive.load(Ordering::Relaxed),
+                    links,
                     "actor progress"
                 );
             }
         }
     };
     stop2.store(true, Ordering::Relaxed);
-    for t in [learner_task, policy_task, refetch_task, control_task, send_task, episode_task] {
-        t.abort();
+    drop(opening);
+    if let Some(l) = link {
+        l.close().await;
     }
-    let _ = session.close().await;
     result.map(|_| stats)
 }

@@ -52,6 +52,12 @@ pub struct ActorArgs {
     /// MiB of batches kept while the learner is away (whichever of --outbox and this is hit first).
     #[arg(long, default_value_t = 128)]
     pub outbox_mib: usize,
+    /// Seconds without a word from the learner (its control every 200 ms, its
+    /// liveliness, an info reply) after which the actor closes its zenoh session
+    /// and opens a new one (a new zenoh id: a learner still holding the old,
+    /// half-dead transport cannot swallow the new link). 0: never.
+    #[arg(long, default_value_t = 20.0)]
+    pub relink_after_s: f64,
     /// Write counters as JSON to this file every second.
     #[arg(long)]
     pub status: Option<PathBuf>,
@@ -117,6 +123,12 @@ pub enum Command {
     },
 }
 
+/// `--relink-after-s`: finite and >= 0 (0 turns the watchdog off); at least 1 s otherwise.
+fn relink_after(s: f64) -> anyhow::Result<Option<std::time::Duration>> {
+    anyhow::ensure!(s.is_finite() && (s == 0.0 || (1.0..=86_400.0).contains(&s)), "--relink-after-s must be 0 (off) or between 1 and 86400 seconds, got {s}");
+    Ok((s > 0.0).then(|| std::time::Duration::from_secs_f64(s)))
+}
+
 fn model(xml: Option<PathBuf>) -> ModelSource {
     xml.map(ModelSource::File).unwrap_or_default()
 }
@@ -141,6 +153,7 @@ pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) ->
             batch_size: a.batch_size,
             outbox_capacity: a.outbox,
             outbox_bytes: a.outbox_mib.saturating_mul(1 << 20),
+            relink_after: relink_after(a.relink_after_s)?,
             model: model(a.xml),
             status_file: a.status,
         };

@@ -1,7 +1,10 @@
 //! One type over the three algorithms, for the training loop, checkpoints
 //! and benchmarks; and the learner's variables by name.
+use std::borrow::Cow;
 use std::collections::BTreeMap;
 
+use crate::candle::sac_v2::CandleSacV2;
+use crate::candle::{CandleError, Engine};
 use crate::common::{LearnerRng, Metrics, Net};
 use crate::nn::Threads;
 use crate::policy::GaussianPolicy;
@@ -38,6 +41,24 @@ pub enum Agent {
     SacV2(SacV2),
     /// SAC v1, or TAC when `tac` is set (the same networks and update).
     VSac { inner: VSac, tac: Option<TacConfig> },
+    /// SAC v2 on the candle engine.
+    CandleSacV2(CandleBox),
+}
+
+/// The candle SAC v2 learner; `Clone` is a deep copy (candle `Var`s share storage).
+pub struct CandleBox(pub Box<CandleSacV2>);
+
+impl Clone for CandleBox {
+    fn clone(&self) -> Self {
+        // Reading and writing CPU tensors of known shapes: only a device failure can fail here.
+        CandleBox(Box::new(self.0.deep_clone().expect("copying the candle learner's tensors")))
+    }
+}
+
+impl std::fmt::Debug for CandleBox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "CandleSacV2 {{ obs_dim: {}, act_dim: {}, device: {:?} }}", self.0.obs_dim, self.0.act_dim, self.0.device)
+    }
 }
 
 /// A variable of the learner that a checkpoint restores.
@@ -54,6 +75,8 @@ pub enum StateError {
     Missing(String),
     #[error("variable {name:?} has {got} values, the learner has {expected}")]
     Size { name: String, got: usize, expected: usize },
+    #[error("the candle engine could not take the variables: {0}")]
+    Engine(String),
 }
 
 impl Agent {
@@ -66,11 +89,30 @@ impl Agent {
         }
     }
 
-    /// One gradient step on every loss.
-    pub fn update(&mut self, b: &Batch) -> Metrics {
+    /// Fresh networks on `engine` (`device`: the candle engine's; the fast engine runs on the CPU).
+    /// Both engines start from the same values for the same seed.
+    pub fn with_engine(engine: Engine, device: &candle_core::Device, algo: &Algo, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Agent, CandleError> {
+        match (engine, algo) {
+            (Engine::Fast, _) => Ok(Agent::new(algo, obs_dim, act_dim, seed)),
+            (Engine::Candle, Algo::Sac(c)) => Ok(Agent::CandleSacV2(CandleBox(Box::new(CandleSacV2::new(obs_dim, act_dim, c.clone(), seed, device)?)))),
+            (Engine::Candle, a) => Err(CandleError::NotYet(a.name())),
+        }
+    }
+
+    /// The engine this learner runs on.
+    pub fn engine(&self) -> Engine {
         match self {
-            Agent::SacV2(a) => a.update(b),
-            Agent::VSac { inner, .. } => inner.update(b),
+            Agent::CandleSacV2(_) => Engine::Candle,
+            _ => Engine::Fast,
+        }
+    }
+
+    /// One gradient step on every loss.
+    pub fn update(&mut self, b: &Batch) -> Result<Metrics, CandleError> {
+        match self {
+            Agent::SacV2(a) => Ok(a.update(b)),
+            Agent::VSac { inner, .. } => Ok(inner.update(b)),
+            Agent::CandleSacV2(a) => a.0.update(b),
         }
     }
 
@@ -88,14 +130,26 @@ impl Agent {
         match self {
             Agent::SacV2(a) => a.threads = t,
             Agent::VSac { inner, .. } => inner.threads = t,
+            // candle's CPU matmuls use its own thread pool (RAYON_NUM_THREADS).
+            Agent::CandleSacV2(_) => {}
         }
     }
 
     /// The policy architecture and its parameters.
-    pub fn policy(&self) -> (&GaussianPolicy, &[f32]) {
+    pub fn policy(&self) -> Result<(&GaussianPolicy, Cow<'_, [f32]>), CandleError> {
+        Ok(match self {
+            Agent::SacV2(a) => (&a.policy, Cow::Borrowed(&a.pi.params)),
+            Agent::VSac { inner, .. } => (&inner.policy, Cow::Borrowed(&inner.pi.params)),
+            Agent::CandleSacV2(a) => (&a.0.policy, Cow::Owned(a.0.policy_params()?)),
+        })
+    }
+
+    /// The policy architecture.
+    pub fn policy_arch(&self) -> &GaussianPolicy {
         match self {
-            Agent::SacV2(a) => (&a.policy, &a.pi.params),
-            Agent::VSac { inner, .. } => (&inner.policy, &inner.pi.params),
+            Agent::SacV2(a) => &a.policy,
+            Agent::VSac { inner, .. } => &inner.policy,
+            Agent::CandleSacV2(a) => &a.0.policy,
         }
     }
 
@@ -104,6 +158,7 @@ impl Agent {
         match self {
             Agent::SacV2(a) => &a.rng,
             Agent::VSac { inner, .. } => &inner.rng,
+            Agent::CandleSacV2(a) => &a.0.rng,
         }
     }
 
@@ -112,6 +167,7 @@ impl Agent {
         match self {
             Agent::SacV2(a) => &mut a.rng,
             Agent::VSac { inner, .. } => &mut inner.rng,
+            Agent::CandleSacV2(a) => &mut a.0.rng,
         }
     }
 
@@ -147,6 +203,8 @@ impl Agent {
                     v.insert("q".into(), Variable::Scalar(t.q as f64));
                 }
             }
+            // Reading CPU tensors of known shapes: only a device failure can fail here.
+            Agent::CandleSacV2(a) => return a.0.variables().expect("reading the candle learner's tensors"),
         }
         v
     }
@@ -158,6 +216,12 @@ impl Agent {
 
     /// Restores what [`Agent::variables`] gave (sizes checked, nothing changed on error).
     pub fn load_variables(&mut self, vars: &BTreeMap<String, Variable>) -> Result<(), StateError> {
+        if let Agent::CandleSacV2(a) = self {
+            // Names and sizes checked on a fast-engine twin first: a bad checkpoint changes nothing.
+            let c = &a.0;
+            Agent::SacV2(SacV2::new(c.obs_dim, c.act_dim, c.cfg.clone(), 0)).load_variables(vars)?;
+            return a.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()));
+        }
         // Validate first, on a copy, so a bad checkpoint changes nothing.
         let mut next = self.clone();
         fn tensor(vars: &BTreeMap<String, Variable>, name: &str, into: &mut Vec<f32>) -> Result<(), StateError> {
@@ -205,6 +269,7 @@ impl Agent {
                     t.q = scalar(vars, "q")? as f32;
                 }
             }
+            Agent::CandleSacV2(_) => {} // loaded above
         }
         *self = next;
         Ok(())

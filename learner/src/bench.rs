@@ -24,6 +24,11 @@ pub struct BenchConfig {
     pub warmup: u64,
     pub threads: Threads,
     pub seed: u64,
+    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
+    pub engine: crate::candle::Engine,
+    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
+    pub device: String,
+
 }
 
 /// The measurement.
@@ -50,12 +55,13 @@ pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
         let act: Vec<f32> = (0..a).map(|_| rng.random_range(-1.0..1.0)).collect();
         replay.push(&obs, &act, rng.random_range(-1.0..1.0), &next, rng.random_bool(0.01))?;
     }
-    let mut agent = Agent::new(&cfg.algo, o, a, cfg.seed);
+    let device = crate::candle::device(&cfg.device)?;
+    let mut agent = Agent::with_engine(cfg.engine, &device, &cfg.algo, o, a, cfg.seed)?;
     agent.set_threads(cfg.threads);
     let mut batch = Default::default();
     for _ in 0..cfg.warmup {
         replay.sample_into(cfg.batch_size, &mut rng, &mut batch);
-        agent.update(&batch);
+        agent.update(&batch)?;
     }
     let (mut t_sample, mut t_update) = (0.0, 0.0);
     let start = Instant::now();
@@ -63,7 +69,7 @@ pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
         let t0 = Instant::now();
         replay.sample_into(cfg.batch_size, &mut rng, &mut batch);
         let t1 = Instant::now();
-        agent.update(&batch);
+        agent.update(&batch)?;
         t_sample += (t1 - t0).as_secs_f64();
         t_update += t1.elapsed().as_secs_f64();
     }

@@ -230,7 +230,7 @@ pub fn export_policy(path: &Path, agent: &Agent, env_id: &str, act_low: &[f32], 
 
 /// The policy export's bytes (also what crosses the wire to actors).
 pub fn policy_to_bytes(agent: &Agent, env_id: &str, act_low: &[f32], act_high: &[f32]) -> Result<Vec<u8>, CheckpointError> {
-    let (policy, params) = agent.policy();
+    let (policy, params) = agent.policy().map_err(|e| CheckpointError::NotFinite(format!("pi ({e})")))?;
     if !params.iter().all(|x| x.is_finite()) {
         return Err(CheckpointError::NotFinite("pi".into()));
     }

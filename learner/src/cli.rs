@@ -92,6 +92,8 @@ pub struct ServeArgs {
     /// Matmul threads of the update (2: the twin critics in parallel).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    #[command(flatten)]
+    pub engine: EngineArgs,
     /// Refuse transitions holding an observation or reward with |value| above this.
     #[arg(long, default_value_t = maxent_proto::codec::DEFAULT_MAX_ABS_VALUE)]
     pub max_abs_value: f32,
@@ -129,6 +131,7 @@ impl ServeArgs {
             }
             None => tracing::warn!("plain zenoh (no --tls): anyone who reaches the endpoints can join the run; see README, Security"),
         }
+        self.engine.check()?;
         let algo = self.algo.algo()?;
         if matches!(&algo, crate::agent::Algo::Tac(c) if c.schedule.is_some()) && self.max_updates.is_none() {
             anyhow::bail!("--q-schedule needs --max-updates in the distributed learner: the schedule ramps q over that many updates");
@@ -152,6 +155,8 @@ impl ServeArgs {
             resume: self.resume.clone(),
             log_every: std::time::Duration::try_from_secs_f64(self.log_every).map_err(|e| anyhow::anyhow!("--log-every: {e}"))?,
             threads: threads(self.threads),
+            engine: self.engine.engine,
+            device: self.engine.device.clone(),
             verbose: true,
             ingest: crate::ingest::IngestConfig {
                 max_abs_value: self.max_abs_value,
@@ -355,9 +360,34 @@ pub struct TrainArgs {
     /// Matmul threads of the update.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    #[command(flatten)]
+    pub engine: EngineArgs,
     /// Model XML instead of gymnasium's.
     #[arg(long)]
     pub xml: Option<PathBuf>,
+}
+
+/// `--engine` and `--device`, shared by the learner's commands.
+#[derive(Debug, Clone, Args)]
+pub struct EngineArgs {
+    /// Which engine trains the networks: fast (hand-written on gemm, the fastest on CPU)
+    /// or candle (candle autograd: extensible, any candle device). Both take and give the
+    /// same checkpoints and policy files.
+    #[arg(long, value_enum, default_value_t = crate::candle::Engine::Fast)]
+    pub engine: crate::candle::Engine,
+    /// The candle engine's device: cpu, cuda:N or metal (cuda and metal need the
+    /// learner's `cuda`/`metal` cargo features).
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+}
+
+impl EngineArgs {
+    /// Checks the device name now, so a bad flag fails before anything starts.
+    fn check(&self) -> anyhow::Result<()> {
+        crate::candle::device(&self.device)?;
+        anyhow::ensure!(self.engine == crate::candle::Engine::Candle || self.device == "cpu", "--device {} needs --engine candle (the fast engine runs on the CPU)", self.device);
+        Ok(())
+    }
 }
 
 /// `learner bench`.
@@ -380,6 +410,8 @@ pub struct BenchArgs {
     /// Matmul threads.
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
+    #[command(flatten)]
+    pub engine: EngineArgs,
     /// Print one JSON line.
     #[arg(long)]
     pub json: bool,
@@ -431,6 +463,9 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             cfg.checkpoint_buffer = t.checkpoint_buffer;
             cfg.resume = t.resume;
             cfg.threads = threads(t.threads);
+            t.engine.check()?;
+            cfg.engine = t.engine.engine;
+            cfg.device = t.engine.device.clone();
             let mut trainer = crate::train::Trainer::new(cfg)?;
             let evals = trainer.run(shutdown)?;
             if let Some(e) = evals.last() {
@@ -441,6 +476,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
         }
         Command::Bench(b) => {
             anyhow::ensure!(b.batch_size > 0 && b.obs_dim > 0 && b.act_dim > 0, "sizes must be positive");
+            b.engine.check()?;
             let cfg = crate::bench::BenchConfig {
                 algo: b.algo.algo()?,
                 obs_dim: b.obs_dim,
@@ -450,14 +486,16 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
                 warmup: 50,
                 threads: threads(b.threads),
                 seed: 0,
+                engine: b.engine.engine,
+                device: b.engine.device.clone(),
             };
             let r = crate::bench::run(&cfg)?;
             if b.json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!(
-                    "{}: {} updates in {:.2} s = {:.1} updates/s (sample {:.0} us, update {:.0} us, threads {})",
-                    r.algo, r.updates, r.seconds, r.updates_per_s, r.sample_us, r.update_us, b.threads
+                    "{} ({:?} engine): {} updates in {:.2} s = {:.1} updates/s (sample {:.0} us, update {:.0} us, threads {})",
+                    r.algo, b.engine.engine, r.updates, r.seconds, r.updates_per_s, r.sample_us, r.update_us, b.threads
                 );
             }
             Ok(())

@@ -25,6 +25,7 @@ pub mod sac_v2;
 pub mod tac;
 pub mod tsallis;
 pub mod agent;
+pub mod candle;
 pub mod checkpoint;
 pub mod train;
 pub mod bench;

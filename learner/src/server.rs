@@ -73,6 +73,10 @@ pub struct ServeConfig {
     pub log_every: Duration,
     /// Matmul threads of the update.
     pub threads: Threads,
+    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
+    pub engine: crate::candle::Engine,
+    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
+    pub device: String,
     /// Print the progress line.
     pub verbose: bool,
     /// Limits of what may enter the replay buffer.
@@ -173,7 +177,8 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     std::fs::create_dir_all(&cfg.out_dir)?;
     crate::durable::remove_stale_temp_files(&cfg.out_dir);
     // Everything that can fail on bad input fails before the network starts.
-    let mut agent = Agent::new(&cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed);
+    let device = crate::candle::device(&cfg.device)?;
+    let mut agent = Agent::with_engine(cfg.engine, &device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
     agent.set_threads(cfg.threads);
     let mut replay = ReplayBuffer::new(cfg.buffer_size, spec.obs_dim, spec.act_dim)?;
     let stats = Arc::new(Stats::default());
@@ -307,7 +312,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         })
     };
     // Run info queryable.
-    let sizes = agent.policy().0.mlp.sizes().to_vec();
+    let sizes = agent.policy_arch().mlp.sizes().to_vec();
     let info = codec::encode(&Message::RunInfo(RunInfo {
         run: cfg.run.clone(),
         spec: spec.clone(),
@@ -554,7 +559,14 @@ impl Trainer {
             // TAC's q schedule runs over --max-updates (a no-op for the other algorithms).
             self.p.agent.set_progress(self.updates as f32 / m.max(1) as f32);
         }
-        self.metrics = self.p.agent.update(batch);
+        self.metrics = match self.p.agent.update(batch) {
+            Ok(m) => m,
+            Err(e) => {
+                // An engine failure is handled as a non-finite update: the guard rolls back.
+                tracing::error!(update = self.updates, "the update failed: {e}");
+                Metrics { qf1_loss: f32::NAN, ..Metrics::default() }
+            }
+        };
         self.updates += 1;
         self.p.stats.updates.store(self.updates, Ordering::Relaxed);
         self.guard();
@@ -804,6 +816,8 @@ mod tests {
             resume: None,
             log_every: Duration::from_secs(3600),
             threads: Threads::One,
+            engine: crate::candle::Engine::Fast,
+            device: "cpu".into(),
             verbose: false,
             ingest: IngestConfig::default(),
         };

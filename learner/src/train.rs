@@ -54,6 +54,10 @@ pub struct TrainConfig {
     pub resume: Option<PathBuf>,
     /// Matmul threads of the update.
     pub threads: Threads,
+    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
+    pub engine: crate::candle::Engine,
+    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
+    pub device: String,
     /// Print the progress line to stdout.
     pub verbose: bool,
 }
@@ -78,6 +82,8 @@ impl TrainConfig {
             checkpoint_buffer: false,
             resume: None,
             threads: Threads::One,
+            engine: crate::candle::Engine::Fast,
+            device: "cpu".into(),
             verbose: true,
         }
     }
@@ -101,14 +107,14 @@ pub fn scale_action(a: &[f32], spec: &EnvSpec, out: &mut Vec<f32>) {
 /// Runs deterministic episodes of `agent`'s policy; returns the mean return.
 pub fn evaluate(agent: &Agent, env: &mut Env, episodes: u32, seed: u64) -> f64 {
     let spec = env.spec().clone();
-    let (policy, params) = agent.policy();
+    let Ok((policy, params)) = agent.policy() else { return f64::NAN };
     let mut cache = Cache::default();
     let mut scaled = Vec::new();
     let mut total = 0.0;
     for ep in 0..episodes {
         let mut obs: Vec<f32> = env.reset(Some(seed.wrapping_add(ep as u64))).iter().map(|&x| x as f32).collect();
         loop {
-            let a = policy.mean_action(params, &obs, 1, &mut cache);
+            let a = policy.mean_action(&params, &obs, 1, &mut cache);
             scale_action(&a, &spec, &mut scaled);
             let s = match env.step(&scaled) {
                 Ok(s) => s,
@@ -163,7 +169,8 @@ impl Trainer {
         let mut env = Env::make_with(&opts)?;
         let eval_env = Env::make_with(&opts)?;
         let spec = env.spec().clone();
-        let mut agent = Agent::new(&cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed);
+        let device = crate::candle::device(&cfg.device)?;
+        let mut agent = Agent::with_engine(cfg.engine, &device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
         agent.set_threads(cfg.threads);
         let mut replay = ReplayBuffer::new(cfg.buffer_size, spec.obs_dim, spec.act_dim)?;
         let mut actor_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xac70_5eed);
@@ -219,9 +226,9 @@ impl Trainer {
         if self.global_step < self.cfg.start_steps {
             return (0..ad).map(|_| self.actor_rng.random_range(-1.0f32..=1.0)).collect();
         }
-        let (policy, params) = self.agent.policy();
+        let Ok((policy, params)) = self.agent.policy() else { return vec![0.0; ad] };
         let eps = policy.noise(1, &mut self.actor_rng);
-        policy.sample(params, &self.obs, 1, &eps, &mut self.sample, Threads::One);
+        policy.sample(&params, &self.obs, 1, &eps, &mut self.sample, Threads::One);
         self.sample.a.clone()
     }
 
@@ -253,7 +260,7 @@ impl Trainer {
             let progress = self.global_step as f32 / self.cfg.total_steps.max(1) as f32;
             self.agent.set_progress(progress);
             self.replay.sample_into(self.cfg.batch_size, &mut self.replay_rng, &mut self.batch);
-            self.last_metrics = self.agent.update(&self.batch);
+            self.last_metrics = self.agent.update(&self.batch)?;
             self.updates += 1;
         }
         Ok(())

@@ -53,6 +53,11 @@ impl Proc {
 }
 
 impl Proc {
+    /// Sends a signal (e.g. `libc::SIGSTOP`, `libc::SIGCONT`).
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe { libc::kill(self.child.id() as i32, sig) };
+    }
     /// Whether the process is still running.
     pub fn alive(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))

@@ -72,6 +72,41 @@ fn a_killed_actor_rejoins_and_gets_the_latest_weights() {
     });
 }
 
+/// The actor's watchdog: a learner that says nothing (SIGSTOP: its
+/// transports stay open, its control stops) makes the actor close its zenoh
+/// session and open a new one; when the learner speaks again, the actor is
+/// on the new session, sends what it kept, and the learner sees it once.
+#[test]
+fn an_actor_that_hears_nothing_opens_a_new_session_and_carries_on() {
+    let _g = serial();
+    let dir = temp_dir("e2e-relink");
+    let port = free_port();
+    let mut args = IP.to_vec();
+    args.extend(["--start-steps", "500", "--checkpoint-every", "0"]);
+    let l = learner(port, "relink", &dir, &args);
+    let _a1 = actor(port, "relink", "a1", &dir, &["--relink-after-s", "2"]);
+    wait_for("the actor sends and the learner trains", Duration::from_secs(90), &dir, || {
+        let (s, a) = (learner_status(&dir)?, actor_status(&dir, "a1")?);
+        (s.updates > 0 && a.batches_sent > 0 && a.links == 1).then_some(())
+    });
+    l.signal(libc::SIGSTOP);
+    let silent = wait_for("the actor opens a new session while the learner is silent", Duration::from_secs(30), &dir, || {
+        actor_status(&dir, "a1").filter(|a| a.links >= 1 && !a.learner_alive)
+    });
+    std::thread::sleep(Duration::from_secs(6));
+    l.signal(libc::SIGCONT);
+    let before = learner_status(&dir).expect("learner status");
+    let a = wait_for("the actor is back on a new session and sends again", Duration::from_secs(60), &dir, || {
+        let (s, a) = (learner_status(&dir)?, actor_status(&dir, "a1")?);
+        (a.links >= 2 && a.learner_alive && a.batches_sent > silent.batches_sent && s.actors_alive == vec!["a1".to_string()] && s.inserted > before.inserted)
+            .then_some(a)
+    });
+    eprintln!("relinked: {a:?}");
+    assert_eq!(a.batches_dropped, 0, "the outbox kept everything over a 6 s silence");
+    let s = learner_status(&dir).expect("learner status");
+    assert_eq!(s.rejected, 0, "nothing was rejected: {s:?}");
+}
+
 #[test]
 fn actors_survive_a_learner_restart_and_training_resumes_from_the_checkpoint() {
     let _g = serial();

@@ -1,0 +1,181 @@
+//! MLPs of candle `Linear` layers over a `VarMap`, their flat-vector
+//! import/export (the fast engine's layout), and Adam on `Var`s.
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::{Linear, Module, VarBuilder, VarMap};
+
+use crate::nn::Mlp;
+
+/// A ReLU MLP of `Linear` layers, `vb.pp("0")`, `vb.pp("1")`, ...
+#[derive(Debug, Clone)]
+pub struct CandleMlp {
+    pub shape: Mlp,
+    layers: Vec<Linear>,
+    /// The trainable tensors in flat order: weight 0, bias 0, weight 1, ...
+    vars: Vec<Var>,
+}
+
+impl CandleMlp {
+    /// Layers of widths `shape.sizes()` under `vb`, registered in `varmap`
+    /// (candle's init; [`CandleMlp::load_flat`] sets the values).
+    pub fn new(shape: &Mlp, varmap: &VarMap, vb: VarBuilder) -> candle_core::Result<CandleMlp> {
+        let s = shape.sizes();
+        let mut layers = Vec::new();
+        for l in 0..shape.n_layers() {
+            layers.push(candle_nn::linear(s[l], s[l + 1], vb.pp(l.to_string()))?);
+        }
+        let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
+        let prefix = vb.prefix();
+        let mut vars = Vec::new();
+        for l in 0..shape.n_layers() {
+            for what in ["weight", "bias"] {
+                let name = if prefix.is_empty() { format!("{l}.{what}") } else { format!("{prefix}.{l}.{what}") };
+                let v = data.get(&name).ok_or_else(|| candle_core::Error::Msg(format!("no variable {name}")))?;
+                vars.push(v.clone());
+            }
+        }
+        Ok(CandleMlp { shape: shape.clone(), layers, vars })
+    }
+
+    /// The trainable variables, flat order.
+    pub fn vars(&self) -> &[Var] {
+        &self.vars
+    }
+
+    /// Sets every parameter from a flat vector in the fast engine's layout.
+    pub fn load_flat(&self, flat: &[f32]) -> candle_core::Result<()> {
+        for (v, t) in self.vars.iter().zip(split_flat(&self.shape, flat, self.vars[0].device())?) {
+            v.set(&t)?;
+        }
+        Ok(())
+    }
+
+    /// The parameters as a flat vector in the fast engine's layout.
+    pub fn to_flat(&self) -> candle_core::Result<Vec<f32>> {
+        flatten(self.vars.iter().map(|v| v.as_tensor()))
+    }
+
+    /// A detached copy of the parameters (a target network's start).
+    pub fn snapshot(&self) -> candle_core::Result<Vec<Tensor>> {
+        self.vars.iter().map(|v| v.as_tensor().detach().copy()).collect()
+    }
+}
+
+impl Module for CandleMlp {
+    fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        let last = self.layers.len() - 1;
+        let mut h = x.clone();
+        for (l, layer) in self.layers.iter().enumerate() {
+            h = layer.forward(&h)?;
+            if l < last {
+                h = h.relu()?;
+            }
+        }
+        Ok(h)
+    }
+}
+
+/// The forward pass of an MLP given its (weight, bias) tensors (a target network).
+pub fn forward_params(params: &[Tensor], x: &Tensor) -> candle_core::Result<Tensor> {
+    let n = params.len() / 2;
+    let mut h = x.clone();
+    for l in 0..n {
+        h = Linear::new(params[2 * l].clone(), Some(params[2 * l + 1].clone())).forward(&h)?;
+        if l + 1 < n {
+            h = h.relu()?;
+        }
+    }
+    Ok(h)
+}
+
+/// A flat vector (fast-engine layout) as per-layer (weight, bias) tensors.
+pub fn split_flat(shape: &Mlp, flat: &[f32], device: &Device) -> candle_core::Result<Vec<Tensor>> {
+    if flat.len() != shape.n_params() {
+        return Err(candle_core::Error::Msg(format!("{} values for a network of {}", flat.len(), shape.n_params())));
+    }
+    let s = shape.sizes();
+    let mut out = Vec::new();
+    for l in 0..shape.n_layers() {
+        let (w, b) = shape.layer_ranges(l);
+        out.push(Tensor::from_slice(&flat[w], (s[l + 1], s[l]), device)?);
+        out.push(Tensor::from_slice(&flat[b], s[l + 1], device)?);
+    }
+    Ok(out)
+}
+
+/// Tensors concatenated into one flat f32 vector.
+pub fn flatten<'a>(ts: impl Iterator<Item = &'a Tensor>) -> candle_core::Result<Vec<f32>> {
+    let mut out = Vec::new();
+    for t in ts {
+        out.extend(t.flatten_all()?.to_dtype(DType::F32)?.to_vec1::<f32>()?);
+    }
+    Ok(out)
+}
+
+/// Polyak averaging: `target = tau * online + (1 - tau) * target`.
+pub fn polyak(target: &mut [Tensor], online: &[Var], tau: f32) -> candle_core::Result<()> {
+    for (t, o) in target.iter_mut().zip(online) {
+        *t = (o.as_tensor().detach().affine(tau as f64, 0.0)? + t.affine(1.0 - tau as f64, 0.0)?)?;
+    }
+    Ok(())
+}
+
+/// Adam (Kingma & Ba 2015) over `Var`s with PyTorch's update rule, the
+/// fast engine's [`crate::nn::Adam`] in tensors:
+/// `m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
+/// `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
+/// Its moments export in the fast engine's flat layout.
+#[derive(Debug, Clone)]
+pub struct VarAdam {
+    vars: Vec<Var>,
+    pub m: Vec<Tensor>,
+    pub v: Vec<Tensor>,
+    pub t: u64,
+    pub lr: f32,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+}
+
+impl VarAdam {
+    /// Adam over `vars` with PyTorch's defaults except `lr`.
+    pub fn new(vars: Vec<Var>, lr: f32) -> candle_core::Result<VarAdam> {
+        let m = vars.iter().map(|v| v.as_tensor().zeros_like()).collect::<candle_core::Result<Vec<_>>>()?;
+        let v = m.clone();
+        Ok(VarAdam { vars, m, v, t: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 })
+    }
+
+    /// One step with the gradients in `grads` (a variable without one steps with zero).
+    pub fn step(&mut self, grads: &candle_core::backprop::GradStore) -> candle_core::Result<()> {
+        self.t += 1;
+        let (b1, b2) = (self.beta1, self.beta2);
+        let bc1 = 1.0 - b1.powi(self.t as i32);
+        let bc2_sqrt = (1.0 - b2.powi(self.t as i32)).sqrt();
+        let step_size = self.lr / bc1;
+        for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
+            let g = match grads.get(var.as_tensor()) {
+                Some(g) => g.clone(),
+                None => var.as_tensor().zeros_like()?,
+            };
+            *m = (m.affine(b1 as f64, 0.0)? + g.affine((1.0 - b1) as f64, 0.0)?)?;
+            *v = (v.affine(b2 as f64, 0.0)? + g.sqr()?.affine((1.0 - b2) as f64, 0.0)?)?;
+            let denom = (v.sqrt()? / bc2_sqrt as f64)?.affine(1.0, self.eps as f64)?;
+            let next = (var.as_tensor() - (m.affine(step_size as f64, 0.0)? / denom)?)?;
+            var.set(&next)?;
+        }
+        Ok(())
+    }
+
+    /// The moments as flat vectors (fast-engine layout).
+    pub fn moments_flat(&self) -> candle_core::Result<(Vec<f32>, Vec<f32>)> {
+        Ok((flatten(self.m.iter())?, flatten(self.v.iter())?))
+    }
+
+    /// Sets the moments and step count (fast-engine layout).
+    pub fn load_flat(&mut self, shape: &Mlp, m: &[f32], v: &[f32], t: u64) -> candle_core::Result<()> {
+        let device = self.vars[0].device().clone();
+        self.m = split_flat(shape, m, &device)?;
+        self.v = split_flat(shape, v, &device)?;
+        self.t = t;
+        Ok(())
+    }
+}

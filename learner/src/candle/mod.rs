@@ -1,0 +1,71 @@
+//! The candle engine: the learner's networks as `candle_nn::Linear` layers
+//! in a `VarMap`, losses written as tensor expressions, gradients from
+//! candle's autograd, and an Adam over `Var`s with PyTorch's update rule.
+//!
+//! It is the engine to extend (a new layer, loss or device needs no
+//! hand-written backward pass), and it is the oracle of the fast engine
+//! (`crate::nn`): from the same variables, batch and noise, one update in
+//! each gives the same losses and new parameters (tests/engines.rs).
+//!
+//! Both engines keep the same variables under the same names and flat
+//! layout (per layer `weight [out, in]` row-major, then `bias [out]`), so a
+//! checkpoint written by one resumes in the other, and the policy they
+//! export is the same file.
+//!
+//! # Layout
+//! - [`mlp`]: [`mlp::CandleMlp`] (`new(cfg, vb)`, `impl Module`), flat
+//!   parameter import/export, target networks, [`mlp::VarAdam`].
+//! - [`policy`]: the tanh-Gaussian policy's sample and log-density.
+//! - [`sac_v2`]: SAC v2 (twin Q, learned temperature).
+pub mod mlp;
+pub mod policy;
+pub mod sac_v2;
+
+use candle_core::Device;
+
+/// Which engine trains the networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    /// The hand-written engine on `gemm` (`crate::nn`): the fastest on CPU.
+    #[default]
+    Fast,
+    /// candle tensors and autograd: extensible, any candle device.
+    Candle,
+}
+
+/// Errors of the candle engine.
+#[derive(Debug, thiserror::Error)]
+pub enum CandleError {
+    #[error("candle: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("unknown device {0:?}: expected cpu, cuda:N or metal")]
+    UnknownDevice(String),
+    #[error("--engine candle does not run {0} yet (use --engine fast)")]
+    NotYet(&'static str),
+    #[error("device {0:?} needs maxent built with the learner's `{1}` cargo feature")]
+    NotBuilt(String, &'static str),
+}
+
+/// Parses `--device`: `cpu`, `cuda:N` (cargo feature `cuda`), `metal` (feature `metal`).
+pub fn device(name: &str) -> Result<Device, CandleError> {
+    match name {
+        "cpu" => Ok(Device::Cpu),
+        "metal" => {
+            if cfg!(feature = "metal") {
+                Ok(Device::new_metal(0)?)
+            } else {
+                Err(CandleError::NotBuilt(name.into(), "metal"))
+            }
+        }
+        n if n.starts_with("cuda:") => {
+            let ord: usize = n[5..].parse().map_err(|_| CandleError::UnknownDevice(n.into()))?;
+            if cfg!(feature = "cuda") {
+                Ok(Device::new_cuda(ord)?)
+            } else {
+                Err(CandleError::NotBuilt(name.into(), "cuda"))
+            }
+        }
+        n => Err(CandleError::UnknownDevice(n.into())),
+    }
+}

@@ -1,0 +1,473 @@
+//! SAC v2 in candle (Haarnoja et al. 2018, arXiv:1812.05905; seed 004):
+//! the same algorithm, conventions and variables as [`crate::sac_v2`],
+//! with gradients from candle's autograd.
+use std::collections::BTreeMap;
+
+use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_nn::{VarBuilder, VarMap};
+
+use super::mlp::{flatten, forward_params, polyak, split_flat, CandleMlp, VarAdam};
+use super::CandleError;
+use crate::agent::Variable;
+use crate::common::{LearnerRng, Metrics};
+use crate::nn::Mlp;
+use crate::policy::GaussianPolicy;
+use crate::replay::Batch;
+use crate::sac_v2::{SacV2, SacV2Config};
+
+/// The SAC v2 learner's variables, as candle `Var`s.
+pub struct CandleSacV2 {
+    pub cfg: SacV2Config,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub policy: GaussianPolicy,
+    pub critic: Mlp,
+    pub device: Device,
+    _varmap: VarMap,
+    pub pi: CandleMlp,
+    pub qf1: CandleMlp,
+    pub qf2: CandleMlp,
+    pub qf1_target: Vec<Tensor>,
+    pub qf2_target: Vec<Tensor>,
+    pub log_alpha: Var,
+    pi_adam: VarAdam,
+    qf1_adam: VarAdam,
+    qf2_adam: VarAdam,
+    alpha_adam: VarAdam,
+    pub rng: LearnerRng,
+    /// Keep the last update's gradients in [`CandleSacV2::grads`] (for the engine-equality tests).
+    pub record_grads: bool,
+    /// The last update's gradients by variable name (flat layout), when `record_grads`.
+    pub grads: BTreeMap<String, Vec<f32>>,
+}
+
+impl CandleSacV2 {
+    /// Fresh networks for `obs_dim -> act_dim` on `device`, initialised from
+    /// `seed` exactly as the fast engine's [`SacV2::new`] (same values).
+    pub fn new(obs_dim: usize, act_dim: usize, cfg: SacV2Config, seed: u64, device: &Device) -> Result<CandleSacV2, CandleError> {
+        let fast = SacV2::new(obs_dim, act_dim, cfg, seed);
+        Self::from_fast(&fast, device)
+    }
+
+    /// The same variables as a fast-engine learner, on `device`.
+    pub fn from_fast(f: &SacV2, device: &Device) -> Result<CandleSacV2, CandleError> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+        let pi = CandleMlp::new(&f.policy.mlp, &varmap, vb.pp("pi"))?;
+        let qf1 = CandleMlp::new(&f.critic, &varmap, vb.pp("qf1"))?;
+        let qf2 = CandleMlp::new(&f.critic, &varmap, vb.pp("qf2"))?;
+        let log_alpha = Var::from_tensor(&Tensor::new(&[f.log_alpha], device)?)?;
+        let mut a = CandleSacV2 {
+            cfg: f.cfg.clone(),
+            obs_dim: f.obs_dim,
+            act_dim: f.act_dim,
+            policy: f.policy.clone(),
+            critic: f.critic.clone(),
+            device: device.clone(),
+            pi_adam: VarAdam::new(pi.vars().to_vec(), f.cfg.policy_lr)?,
+            qf1_adam: VarAdam::new(qf1.vars().to_vec(), f.cfg.q_lr)?,
+            qf2_adam: VarAdam::new(qf2.vars().to_vec(), f.cfg.q_lr)?,
+            alpha_adam: VarAdam::new(vec![log_alpha.clone()], f.cfg.alpha_lr)?,
+            qf1_target: qf1.snapshot()?,
+            qf2_target: qf2.snapshot()?,
+            pi,
+            qf1,
+            qf2,
+            log_alpha,
+            _varmap: varmap,
+            rng: f.rng.clone(),
+            record_grads: false,
+            grads: BTreeMap::new(),
+        };
+        a.load_variables(&fast_variables(f))?;
+        Ok(a)
+    }
+
+    /// The current temperature.
+    pub fn alpha(&self) -> Result<f32, CandleError> {
+        Ok(self.log_alpha.as_tensor().exp()?.to_vec1::<f32>()?[0])
+    }
+
+    fn target_entropy(&self) -> f32 {
+        self.cfg.target_entropy.unwrap_or(-(self.act_dim as f32))
+    }
+
+    fn noise(&mut self, n: usize) -> Result<Tensor, CandleError> {
+        let eps = self.policy.noise(n, &mut self.rng);
+        Ok(Tensor::from_vec(eps, (n, self.act_dim), &self.device)?)
+    }
+
+    /// The soft Q target (1812.05905 eq. 3 and 5), no gradient:
+    /// `y = r + gamma (1 - terminated) [min_j Qbar_j(s', a') - alpha log pi(a'|s')]`, `a' ~ pi(.|s')`.
+    pub fn next_q_value(&mut self, next_obs: &Tensor, rewards: &Tensor, terminated: &Tensor, alpha: f32) -> Result<Tensor, CandleError> {
+        let eps = self.noise(next_obs.dim(0)?)?;
+        let (next_a, next_log_pi_dims) = super::policy::sample(&self.pi.forward(next_obs)?.detach(), &eps)?;
+        let next_log_pi = next_log_pi_dims.sum(1)?;
+        let next_sa = Tensor::cat(&[next_obs, &next_a], 1)?;
+        let q1 = forward_params(&self.qf1_target, &next_sa)?.squeeze(1)?;
+        let q2 = forward_params(&self.qf2_target, &next_sa)?.squeeze(1)?;
+        let min_q_next_target = (q1.minimum(&q2)? - next_log_pi.affine(alpha as f64, 0.0)?)?;
+        let not_done = terminated.affine(-1.0, 1.0)?;
+        Ok(((not_done.affine(self.cfg.gamma as f64, 0.0)? * min_q_next_target)? + rewards)?.detach())
+    }
+
+    /// J_Q (1812.05905 eq. 5): `J_Q(phi_i) = E[1/2 (Q_i(s, a) - y)^2]` for each critic.
+    /// Returns (qf1_loss, qf2_loss, Q1(s, a), Q2(s, a)).
+    fn critic_loss(&self, obs_act: &Tensor, next_q_value: &Tensor) -> Result<(Tensor, Tensor, Tensor, Tensor), CandleError> {
+        let qf1_a_values = self.qf1.forward(obs_act)?.squeeze(1)?;
+        let qf2_a_values = self.qf2.forward(obs_act)?.squeeze(1)?;
+        debug_assert_eq!(qf1_a_values.dims(), next_q_value.dims(), "Q and its target");
+        let qf1_loss = ((&qf1_a_values - next_q_value)?.sqr()?.mean_all()? * 0.5)?;
+        let qf2_loss = ((&qf2_a_values - next_q_value)?.sqr()?.mean_all()? * 0.5)?;
+        Ok((qf1_loss, qf2_loss, qf1_a_values, qf2_a_values))
+    }
+
+    /// J_pi (1812.05905 eq. 7): `E_s,eps[alpha log pi(f(eps; s)|s) - min_i Q_i(s, f(eps; s))]`,
+    /// through the (just updated) critics, whose parameters are held fixed.
+    /// Returns (loss, log pi per sample).
+    fn actor_loss(&mut self, obs: &Tensor, alpha: f32) -> Result<(Tensor, Tensor), CandleError> {
+        let eps = self.noise(obs.dim(0)?)?;
+        let (a, log_pi_dims) = super::policy::sample(&self.pi.forward(obs)?, &eps)?;
+        let log_pi = log_pi_dims.sum(1)?;
+        let sa = Tensor::cat(&[obs, &a], 1)?;
+        let fixed = |net: &CandleMlp| net.vars().iter().map(|v| v.as_tensor().detach()).collect::<Vec<_>>();
+        let q1 = forward_params(&fixed(&self.qf1), &sa)?.squeeze(1)?;
+        let q2 = forward_params(&fixed(&self.qf2), &sa)?.squeeze(1)?;
+        let min_qf_pi = q1.minimum(&q2)?;
+        let loss = (log_pi.affine(alpha as f64, 0.0)? - min_qf_pi)?.mean_all()?;
+        Ok((loss, log_pi))
+    }
+
+    /// J(alpha) (1812.05905 eq. 18): `E[-alpha (log pi(a|s) + H-bar)]`, over
+    /// log alpha, with the actor step's log pi held fixed.
+    fn alpha_loss(&self, mean_log_pi: f32) -> Result<Tensor, CandleError> {
+        let h = mean_log_pi + self.target_entropy();
+        Ok(self.log_alpha.as_tensor().exp()?.affine(-(h as f64), 0.0)?.sum_all()?)
+    }
+
+    /// One gradient step on every loss, then the Polyak target update.
+    pub fn update(&mut self, b: &Batch) -> Result<Metrics, CandleError> {
+        let (n, od, ad, dev) = (b.size, self.obs_dim, self.act_dim, self.device.clone());
+        let obs = Tensor::from_slice(&b.obs, (n, od), &dev)?;
+        let actions = Tensor::from_slice(&b.actions, (n, ad), &dev)?;
+        let rewards = Tensor::from_slice(&b.rewards, n, &dev)?;
+        let next_obs = Tensor::from_slice(&b.next_obs, (n, od), &dev)?;
+        let terminated = Tensor::from_slice(&b.terminated, n, &dev)?;
+        let alpha = self.alpha()?;
+
+        let next_q_value = self.next_q_value(&next_obs, &rewards, &terminated, alpha)?;
+        let (qf1_loss, qf2_loss, q1, q2) = self.critic_loss(&Tensor::cat(&[&obs, &actions], 1)?, &next_q_value)?;
+        let grads = (&qf1_loss + &qf2_loss)?.backward()?;
+        self.record("qf1", &self.qf1.vars().to_vec(), &grads)?;
+        self.record("qf2", &self.qf2.vars().to_vec(), &grads)?;
+        self.qf1_adam.step(&grads)?;
+        self.qf2_adam.step(&grads)?;
+
+        let (actor_loss, log_pi) = self.actor_loss(&obs, alpha)?;
+        let grads = actor_loss.backward()?;
+        self.record("pi", &self.pi.vars().to_vec(), &grads)?;
+        self.pi_adam.step(&grads)?;
+        let log_pi = log_pi.mean_all()?.to_scalar::<f32>()?;
+
+        let alpha_loss = if self.cfg.autotune {
+            let loss = self.alpha_loss(log_pi)?;
+            self.alpha_adam.step(&loss.backward()?)?;
+            loss.to_scalar::<f32>()?
+        } else {
+            0.0
+        };
+        polyak(&mut self.qf1_target, self.qf1.vars(), self.cfg.tau)?;
+        polyak(&mut self.qf2_target, self.qf2.vars(), self.cfg.tau)?;
+        Ok(Metrics {
+            qf1_loss: qf1_loss.to_scalar::<f32>()?,
+            qf2_loss: qf2_loss.to_scalar::<f32>()?,
+            qf1_values: q1.mean_all()?.to_scalar::<f32>()?,
+            qf2_values: q2.mean_all()?.to_scalar::<f32>()?,
+            actor_loss: actor_loss.to_scalar::<f32>()?,
+            alpha,
+            alpha_loss,
+            log_pi,
+            ..Default::default()
+        })
+    }
+
+    fn record(&mut self, name: &str, vars: &[Var], grads: &candle_core::backprop::GradStore) -> Result<(), CandleError> {
+        if self.record_grads {
+            let mut flat = Vec::new();
+            for v in vars {
+                match grads.get(v.as_tensor()) {
+                    Some(g) => flat.extend(g.flatten_all()?.to_vec1::<f32>()?),
+                    None => flat.extend(std::iter::repeat_n(0.0, v.as_tensor().elem_count())),
+                }
+            }
+            self.grads.insert(name.to_string(), flat);
+        }
+        Ok(())
+    }
+
+    /// The policy's parameters, flat (fast-engine layout).
+    pub fn policy_params(&self) -> Result<Vec<f32>, CandleError> {
+        Ok(self.pi.to_flat()?)
+    }
+
+    /// Every variable by name, as [`crate::agent::Agent::variables`] (same names and layout as the fast engine).
+    pub fn variables(&self) -> Result<BTreeMap<String, Variable>, CandleError> {
+        let mut v = BTreeMap::new();
+        for (name, net, adam) in [("pi", &self.pi, &self.pi_adam), ("qf1", &self.qf1, &self.qf1_adam), ("qf2", &self.qf2, &self.qf2_adam)] {
+            let (m, s) = adam.moments_flat()?;
+            v.insert(name.to_string(), Variable::Tensor(net.to_flat()?));
+            v.insert(format!("{name}.adam.m"), Variable::Tensor(m));
+            v.insert(format!("{name}.adam.v"), Variable::Tensor(s));
+            v.insert(format!("{name}.adam.t"), Variable::Scalar(adam.t as f64));
+        }
+        v.insert("qf1_target".into(), Variable::Tensor(flatten(self.qf1_target.iter())?));
+        v.insert("qf2_target".into(), Variable::Tensor(flatten(self.qf2_target.iter())?));
+        let scalar = |t: &Tensor| -> Result<f64, CandleError> { Ok(t.to_vec1::<f32>()?[0] as f64) };
+        v.insert("log_alpha".into(), Variable::Scalar(scalar(self.log_alpha.as_tensor())?));
+        v.insert("log_alpha.adam.m".into(), Variable::Scalar(scalar(&self.alpha_adam.m[0])?));
+        v.insert("log_alpha.adam.v".into(), Variable::Scalar(scalar(&self.alpha_adam.v[0])?));
+        v.insert("log_alpha.adam.t".into(), Variable::Scalar(self.alpha_adam.t as f64));
+        Ok(v)
+    }
+
+    /// Sets every variable from a map of [`CandleSacV2::variables`]' shape.
+    /// The caller checks names and sizes first ([`crate::agent::Agent::load_variables`]).
+    pub fn load_variables(&mut self, vars: &BTreeMap<String, Variable>) -> Result<(), CandleError> {
+        let tensor = |name: &str| -> Result<&[f32], CandleError> {
+            match vars.get(name) {
+                Some(Variable::Tensor(t)) => Ok(t),
+                _ => Err(CandleError::Candle(candle_core::Error::Msg(format!("no tensor {name}")))),
+            }
+        };
+        let scalar = |name: &str| -> Result<f64, CandleError> {
+            match vars.get(name) {
+                Some(Variable::Scalar(s)) => Ok(*s),
+                _ => Err(CandleError::Candle(candle_core::Error::Msg(format!("no scalar {name}")))),
+            }
+        };
+        for (name, net, adam) in [("pi", &self.pi, &mut self.pi_adam), ("qf1", &self.qf1, &mut self.qf1_adam), ("qf2", &self.qf2, &mut self.qf2_adam)] {
+            net.load_flat(tensor(name)?)?;
+            adam.load_flat(&net.shape, tensor(&format!("{name}.adam.m"))?, tensor(&format!("{name}.adam.v"))?, scalar(&format!("{name}.adam.t"))? as u64)?;
+        }
+        self.qf1_target = split_flat(&self.critic, tensor("qf1_target")?, &self.device)?;
+        self.qf2_target = split_flat(&self.critic, tensor("qf2_target")?, &self.device)?;
+        self.log_alpha.set(&Tensor::new(&[scalar("log_alpha")? as f32], &self.device)?)?;
+        self.alpha_adam.m = vec![Tensor::new(&[scalar("log_alpha.adam.m")? as f32], &self.device)?];
+        self.alpha_adam.v = vec![Tensor::new(&[scalar("log_alpha.adam.v")? as f32], &self.device)?];
+        self.alpha_adam.t = scalar("log_alpha.adam.t")? as u64;
+        Ok(())
+    }
+
+    /// A deep copy (candle `Var`s share storage when cloned; this does not).
+    pub fn deep_clone(&self) -> Result<CandleSacV2, CandleError> {
+        let mut fast = SacV2::new(self.obs_dim, self.act_dim, self.cfg.clone(), 0);
+        fast.rng = self.rng.clone();
+        let mut c = Self::from_fast(&fast, &self.device)?;
+        c.load_variables(&self.variables()?)?;
+        Ok(c)
+    }
+}
+
+/// A fast-engine SAC v2's variables (the names [`crate::agent::Agent::variables`] gives).
+fn fast_variables(f: &SacV2) -> BTreeMap<String, Variable> {
+    crate::agent::Agent::SacV2(f.clone()).variables()
+}
+
+#[cfg(test)]
+mod tests {
+    //! The candle engine as the fast engine's oracle (SAC v2), and the
+    //! oracle itself against finite differences.
+    use super::*;
+    use crate::agent::Agent;
+    use rand::{Rng, SeedableRng};
+
+    const OD: usize = 5;
+    const AD: usize = 2;
+
+    fn cfg() -> SacV2Config {
+        SacV2Config { hidden: vec![16, 16], ..SacV2Config::default() }
+    }
+
+    fn batch(n: usize, seed: u64, all_terminated: bool) -> Batch {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut v = |k: usize, lo: f32, hi: f32| (0..k).map(|_| r.random_range(lo..hi)).collect::<Vec<f32>>();
+        let (obs, actions, rewards, next_obs) = (v(n * OD, -1.0, 1.0), v(n * AD, -1.0, 1.0), v(n, -1.0, 1.0), v(n * OD, -1.0, 1.0));
+        let terminated = (0..n).map(|k| if all_terminated || k % 5 == 0 { 1.0 } else { 0.0 }).collect();
+        Batch { size: n, obs, actions, rewards, next_obs, terminated }
+    }
+
+    fn max_abs(v: &[f32]) -> f32 {
+        v.iter().fold(0.0f32, |m, x| m.max(x.abs()))
+    }
+
+    fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
+        assert_eq!(got.len(), want.len(), "{what}: lengths");
+        for (k, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!((g - w).abs() <= tol, "{what}[{k}]: candle {g} vs fast {w} (tolerance {tol})");
+        }
+    }
+
+    fn tensor(v: &BTreeMap<String, Variable>, name: &str) -> Vec<f32> {
+        match &v[name] {
+            Variable::Tensor(t) => t.clone(),
+            Variable::Scalar(s) => vec![*s as f32],
+        }
+    }
+
+    /// From the same variables, batch and noise, one update in each engine
+    /// gives the same losses, gradients (policy through the critics' input
+    /// gradient, critics) and new variables. f32; tolerances relative to the
+    /// largest gradient (1e-4) and, for parameters, 1e-6 absolute where the
+    /// gradient is above rounding noise (Adam's first step is lr * sign(g)).
+    #[test]
+    fn one_update_equals_the_fast_engine() {
+        for autotune in [true, false] {
+            let c = SacV2Config { autotune, alpha_init: 0.2, ..cfg() };
+            let mut fast = SacV2::new(OD, AD, c, 11);
+            let mut cand = CandleSacV2::from_fast(&fast, &Device::Cpu).unwrap();
+            cand.record_grads = true;
+            let b = batch(64, 3, false);
+            let mf = fast.update(&b);
+            let mc = cand.update(&b).unwrap();
+            for ((name, f), (_, c)) in mf.named().iter().zip(mc.named().iter()) {
+                assert!((f - c).abs() <= 1e-5 * (1.0 + f.abs()), "{name}: candle {c} vs fast {f}");
+            }
+            for (name, g_fast) in [("qf1", &fast.qf1.grads), ("qf2", &fast.qf2.grads), ("pi", &fast.pi.grads)] {
+                let g = &cand.grads[name];
+                assert!(max_abs(g_fast) > 0.0, "{name}: a gradient");
+                assert_close(&format!("d{name}"), g, g_fast, 1e-4 * max_abs(g_fast));
+            }
+            let (vf, vc) = (Agent::SacV2(fast.clone()).variables(), cand.variables().unwrap());
+            assert_eq!(vf.keys().collect::<Vec<_>>(), vc.keys().collect::<Vec<_>>());
+            for (name, grads) in [("qf1", &fast.qf1.grads), ("qf2", &fast.qf2.grads), ("pi", &fast.pi.grads)] {
+                let (pf, pc) = (tensor(&vf, name), tensor(&vc, name));
+                let noise = 1e-3 * max_abs(grads);
+                for k in 0..pf.len() {
+                    let tol = if grads[k].abs() > noise { 1e-6 } else { 2.0 * 3e-4 + 1e-6 };
+                    assert!((pf[k] - pc[k]).abs() <= tol, "{name}[{k}] after the update: candle {} vs fast {} (grad {})", pc[k], pf[k], grads[k]);
+                }
+            }
+            for name in ["qf1_target", "qf2_target", "log_alpha", "log_alpha.adam.m", "log_alpha.adam.v"] {
+                assert_close(name, &tensor(&vc, name), &tensor(&vf, name), 1e-6);
+            }
+            // Same noise drawn: the RNGs are at the same place.
+            assert_eq!(fast.rng, cand.rng);
+        }
+    }
+
+    /// Over 20 updates the two engines stay together (losses within 1e-3 relative).
+    #[test]
+    fn twenty_updates_stay_with_the_fast_engine() {
+        let mut fast = SacV2::new(OD, AD, cfg(), 5);
+        let mut cand = CandleSacV2::from_fast(&fast, &Device::Cpu).unwrap();
+        for k in 0..20 {
+            let b = batch(32, 100 + k, false);
+            let (mf, mc) = (fast.update(&b), cand.update(&b).unwrap());
+            for ((name, f), (_, c)) in mf.named().iter().zip(mc.named().iter()) {
+                assert!((f - c).abs() <= 1e-3 * (1.0 + f.abs()), "update {k}, {name}: candle {c} vs fast {f}");
+            }
+        }
+    }
+
+    /// `(1 - terminated)`: with every transition terminal the target is the reward.
+    #[test]
+    fn a_terminal_transition_does_not_bootstrap() {
+        let mut cand = CandleSacV2::new(OD, AD, cfg(), 2, &Device::Cpu).unwrap();
+        let b = batch(16, 9, true);
+        let t = |v: &[f32], s: (usize, usize)| Tensor::from_slice(v, s, &Device::Cpu).unwrap();
+        let y = cand
+            .next_q_value(&t(&b.next_obs, (16, OD)), &t(&b.rewards, (16, 1)).squeeze(1).unwrap(), &t(&b.terminated, (16, 1)).squeeze(1).unwrap(), 0.2)
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert_eq!(y, b.rewards);
+        let b = batch(16, 9, false);
+        let y = cand
+            .next_q_value(&t(&b.next_obs, (16, OD)), &t(&b.rewards, (16, 1)).squeeze(1).unwrap(), &t(&b.terminated, (16, 1)).squeeze(1).unwrap(), 0.2)
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        for k in 0..16 {
+            assert_eq!(y[k] == b.rewards[k], b.terminated[k] == 1.0, "sample {k}: bootstraps unless terminated");
+        }
+    }
+
+    /// The oracle checked: autograd's gradient of the critic loss and of
+    /// the actor loss (through both critics) against central finite
+    /// differences of the same loss, on a tiny network.
+    #[test]
+    fn autograd_matches_finite_differences() {
+        let c = SacV2Config { hidden: vec![6], ..cfg() };
+        let mut cand = CandleSacV2::new(3, 1, c, 4, &Device::Cpu).unwrap();
+        let b = batch(8, 21, false);
+        let dev = Device::Cpu;
+        let obs = Tensor::from_slice(&b.obs[..8 * 3], (8, 3), &dev).unwrap();
+        let act = Tensor::from_slice(&b.actions[..8], (8, 1), &dev).unwrap();
+        let y = Tensor::from_slice(&b.rewards, 8, &dev).unwrap();
+        let sa = Tensor::cat(&[&obs, &act], 1).unwrap();
+        // Critic loss w.r.t. qf1's parameters.
+        let critic = |m: &CandleSacV2| -> f64 { m.critic_loss(&sa, &y).unwrap().0.to_scalar::<f32>().unwrap() as f64 };
+        let (l1, ..) = cand.critic_loss(&sa, &y).unwrap();
+        let g = l1.backward().unwrap();
+        let analytic = flatten(cand.qf1.vars().iter().map(|v| g.get(v.as_tensor()).unwrap())).unwrap();
+        let p0 = cand.qf1.to_flat().unwrap();
+        let h = 1e-2f32;
+        for k in 0..p0.len() {
+            let mut p = p0.clone();
+            p[k] += h;
+            cand.qf1.load_flat(&p).unwrap();
+            let up = critic(&cand);
+            p[k] -= 2.0 * h;
+            cand.qf1.load_flat(&p).unwrap();
+            let down = critic(&cand);
+            let fd = (up - down) / (2.0 * h as f64);
+            assert!((fd - analytic[k] as f64).abs() < 5e-3 * (1.0 + fd.abs()), "critic param {k}: fd {fd} vs autograd {}", analytic[k]);
+        }
+        cand.qf1.load_flat(&p0).unwrap();
+        // Actor loss w.r.t. the policy's parameters, the same noise each time.
+        let rng0 = cand.rng.clone();
+        let actor = |m: &mut CandleSacV2| -> (f64, Tensor) {
+            m.rng = rng0.clone();
+            let (loss, _) = m.actor_loss(&obs, 0.2).unwrap();
+            (loss.to_scalar::<f32>().unwrap() as f64, loss)
+        };
+        let (_, loss) = actor(&mut cand);
+        let g = loss.backward().unwrap();
+        let analytic = flatten(cand.pi.vars().iter().map(|v| g.get(v.as_tensor()).unwrap())).unwrap();
+        let p0 = cand.pi.to_flat().unwrap();
+        for k in 0..p0.len() {
+            let mut p = p0.clone();
+            p[k] += h;
+            cand.pi.load_flat(&p).unwrap();
+            let up = actor(&mut cand).0;
+            p[k] -= 2.0 * h;
+            cand.pi.load_flat(&p).unwrap();
+            let down = actor(&mut cand).0;
+            let fd = (up - down) / (2.0 * h as f64);
+            assert!((fd - analytic[k] as f64).abs() < 5e-3 * (1.0 + fd.abs()), "policy param {k}: fd {fd} vs autograd {}", analytic[k]);
+        }
+    }
+
+    /// A checkpoint's variables move between engines: the next update is the same.
+    #[test]
+    fn variables_move_between_engines() {
+        let mut fast = SacV2::new(OD, AD, cfg(), 8);
+        for k in 0..3 {
+            fast.update(&batch(32, 40 + k, false));
+        }
+        let vars = Agent::SacV2(fast.clone()).variables();
+        let mut cand = CandleSacV2::new(OD, AD, cfg(), 999, &Device::Cpu).unwrap();
+        cand.load_variables(&vars).unwrap();
+        cand.rng = fast.rng.clone();
+        assert_eq!(cand.variables().unwrap(), vars, "candle holds exactly the fast engine's variables");
+        let b = batch(32, 77, false);
+        let (mf, mc) = (fast.update(&b), cand.update(&b).unwrap());
+        for ((name, f), (_, c)) in mf.named().iter().zip(mc.named().iter()) {
+            assert!((f - c).abs() <= 1e-5 * (1.0 + f.abs()), "{name}: candle {c} vs fast {f}");
+        }
+        // And back: the candle learner's variables load into a fresh fast one.
+        let mut back = Agent::new(&crate::agent::Algo::Sac(cfg()), OD, AD, 0);
+        back.load_variables(&cand.variables().unwrap()).unwrap();
+        assert_eq!(back.variables(), cand.variables().unwrap());
+    }
+}
