@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# SAC v2 updates per second on CPU: the Rust learner (`learner bench`) vs the
-# same update in PyTorch (tests/bench/torch_sac_update.py), at Hopper sizes
+# SAC v2 updates per second on CPU: the Rust learner's two engines
+# (`learner bench --engine fast|candle`) vs the same update in PyTorch
+# (tests/bench/torch_sac_update.py), at Hopper sizes
 # (obs 11, act 3, batch 256, 256 x 256 hidden). A benchmark, not a test: it
 # checks no targets, it prints a table.
 #
@@ -9,16 +10,17 @@
 # --rounds R: runs per implementation and thread count (default 3).
 # --updates N: timed updates per run, after 50 untimed warmup ones (default 1000).
 # --threads LIST: thread counts, space-separated (default "1 2").
-# --keep FILE: also write every run's JSON line there ("rust T {...}" / "torch T {...}").
+# --keep FILE: also write every run's JSON line there ("fast T {...}" / "candle T {...}" / "torch T {...}").
 #
-# Per round and thread count it runs `learner bench --algo sac` and
-# torch_sac_update.py one process at a time, the order swapped every other
-# round, so a burst of load from another process tends to hit both. Rates
-# are wall clock, as both programs measure them. The table shows, per
-# implementation and thread count, the median updates/s and the min-max
-# spread over the rounds, then rust/torch per thread count and Rust-best /
-# PyTorch-best (each side at its best thread count). On a shared machine
-# trust the ratios of one run, not the absolute rates.
+# Per round and thread count it runs `learner bench --algo sac --engine fast`,
+# `... --engine candle` and torch_sac_update.py one process at a time, the
+# order reversed every other round, so a burst of load from another process
+# tends to hit all three. Rates are wall clock, as the programs measure them.
+# The table shows, per implementation and thread count, the median updates/s
+# and the min-max spread over the rounds, then each Rust engine / torch per
+# thread count and engine-best / PyTorch-best (each side at its best thread
+# count). On a shared machine trust the ratios of one run, not the absolute
+# rates.
 #
 # PyTorch runs get OMP_WAIT_POLICY=PASSIVE unless the caller sets it: with
 # libgomp's default spin-waiting, 2 threads on 2 cores that other processes
@@ -94,10 +96,10 @@ learner="$root/target/release/learner"
 
 out=$(mktemp)
 trap 'rm -f "$out"' EXIT
-run_rust() { # threads
+run_rust() { # engine threads
   local line
-  line=$(RUST_LOG=${RUST_LOG:-warn} "$learner" bench --algo sac --updates "$updates" --threads "$1" --json)
-  echo "rust $1 $line" >>"$out"
+  line=$(RUST_LOG=${RUST_LOG:-warn} "$learner" bench --algo sac --engine "$1" --updates "$updates" --threads "$2" --json)
+  echo "$1 $2 $line" >>"$out"
 }
 run_torch() { # threads
   local line
@@ -109,9 +111,9 @@ echo "bench-learner: $updates updates per run, $rounds rounds, threads $threads"
 for ((r = 1; r <= rounds; r++)); do
   for t in $threads; do
     if ((r % 2)); then
-      run_rust "$t"; run_torch "$t"
+      run_rust fast "$t"; run_rust candle "$t"; run_torch "$t"
     else
-      run_torch "$t"; run_rust "$t"
+      run_torch "$t"; run_rust candle "$t"; run_rust fast "$t"
     fi
   done
 done
@@ -128,14 +130,18 @@ for line in open(sys.argv[1]):
 threads = sorted({t for _, t in runs})
 med = {k: st.median(v) for k, v in runs.items()}
 print(f"{'impl':<7}{'threads':>8}{'median/s':>11}{'min-max/s':>15}{'runs':>6}")
-for side in ("rust", "torch"):
+sides = ("fast", "candle", "torch")
+for side in sides:
     for t in threads:
         v = runs[(side, t)]
         print(f"{side:<7}{t:>8}{med[(side, t)]:>11.1f}{f'{min(v):.1f}-{max(v):.1f}':>15}{len(v):>6}")
-for t in threads:
-    print(f"rust/torch at {t} thread{'s' if t > 1 else ''}: {med[('rust', t)] / med[('torch', t)]:.2f}x")
-rb = max(threads, key=lambda t: med[("rust", t)])
-tb = max(threads, key=lambda t: med[("torch", t)])
-print(f"Rust-best / PyTorch-best: {med[('rust', rb)]:.1f} ({rb}T) / {med[('torch', tb)]:.1f} ({tb}T)"
-      f" = {med[('rust', rb)] / med[('torch', tb)]:.2f}x")
+for engine in ("fast", "candle"):
+    for t in threads:
+        print(f"{engine}/torch at {t} thread{'s' if t > 1 else ''}: {med[(engine, t)] / med[('torch', t)]:.2f}x")
+best = {side: max(threads, key=lambda t: med[(side, t)]) for side in sides}
+tb = best["torch"]
+for engine in ("fast", "candle"):
+    eb = best[engine]
+    print(f"{engine}-best / PyTorch-best: {med[(engine, eb)]:.1f} ({eb}T) / {med[('torch', tb)]:.1f} ({tb}T)"
+          f" = {med[(engine, eb)] / med[('torch', tb)]:.2f}x")
 PY

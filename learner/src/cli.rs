@@ -23,6 +23,30 @@ pub struct Cli {
     pub serve: ServeArgs,
 }
 
+impl Cli {
+    /// The engine flags of whichever command this is (`certs` has none).
+    pub fn engine_args(&self) -> Option<(&EngineArgs, usize)> {
+        match &self.command {
+            None => Some((&self.serve.engine, self.serve.threads)),
+            Some(Command::Train(t)) => Some((&t.engine, t.threads)),
+            Some(Command::Bench(b)) => Some((&b.engine, b.threads)),
+            Some(Command::Certs(_)) => None,
+        }
+    }
+
+    /// Process-wide settings the flags imply; call before any thread starts.
+    /// The candle engine's CPU matmuls split over `RAYON_NUM_THREADS` threads
+    /// (default: every core), which at these sizes is several times slower
+    /// than `--threads` (default 1): unless the variable is set, it is set to `--threads`.
+    pub fn configure_process(&self) {
+        if let Some((e, threads)) = self.engine_args() {
+            if e.engine == crate::candle::Engine::Candle && std::env::var_os("RAYON_NUM_THREADS").is_none() {
+                std::env::set_var("RAYON_NUM_THREADS", threads.max(1).to_string());
+            }
+        }
+    }
+}
+
 /// Seed, warm-up and replay options shared by `train` and the distributed learner.
 #[derive(Debug, Clone, Args)]
 pub struct DataArgs {
