@@ -33,7 +33,7 @@ fn run_updates(agent: &mut Agent, replay: &ReplayBuffer, batch_rng: &mut maxent_
     let mut batch = Batch::default();
     for _ in 0..n {
         replay.sample_into(64, batch_rng, &mut batch);
-        agent.update(&batch);
+        agent.update(&batch).unwrap();
     }
 }
 
@@ -162,8 +162,8 @@ fn exported_policy_runs_the_same_in_candle() {
     assert_eq!(net.cfg.hidden, small());
     let mut r = rng(8);
     let obs: Vec<f32> = (0..3 * OBS).map(|_| r.random_range(-2.0..2.0)).collect();
-    let (policy, params) = agent.policy();
-    let ours = policy.mean_action(params, &obs, 3, &mut Default::default());
+    let (policy, params) = agent.policy().unwrap();
+    let ours = policy.mean_action(&params, &obs, 3, &mut Default::default());
     let (unit, scaled) = net.act(&obs, 3, None).unwrap();
     for k in 0..3 * ACT {
         assert!((ours[k] - unit[k]).abs() < 1e-5, "{k}: {} vs {}", ours[k], unit[k]);
