@@ -470,4 +470,22 @@ mod tests {
         back.load_variables(&cand.variables().unwrap()).unwrap();
         assert_eq!(back.variables(), cand.variables().unwrap());
     }
+
+    /// The server's roll-back snapshot is `Agent::clone`: for the candle engine a deep copy
+    /// (candle `Var`s share storage), so updating the learner leaves the snapshot as it was.
+    /// Algorithms the candle engine does not run yet are refused, not silently swapped.
+    #[test]
+    fn a_cloned_candle_agent_is_a_snapshot_and_unsupported_algorithms_are_refused() {
+        use crate::agent::Algo;
+        use crate::candle::{Engine, CandleError};
+        let mut agent = Agent::with_engine(Engine::Candle, &Device::Cpu, &Algo::Sac(cfg()), OD, AD, 3).unwrap();
+        assert_eq!(agent.engine(), Engine::Candle);
+        let snapshot = agent.clone();
+        let before = snapshot.variables();
+        agent.update(&batch(16, 1, false)).unwrap();
+        assert_eq!(snapshot.variables(), before, "the snapshot did not move");
+        assert_ne!(agent.variables(), before, "the learner did");
+        let tac = Algo::Tac(crate::tac::TacConfig::default());
+        assert!(matches!(Agent::with_engine(Engine::Candle, &Device::Cpu, &tac, OD, AD, 3), Err(CandleError::NotYet("tac"))));
+    }
 }
