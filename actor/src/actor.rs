@@ -410,18 +410,19 @@ async fn fetch_latest(session: &zenoh::Session, keys: &Keys, sh: &Shared) {
     }
 }
 
-/// Learns the learner's epoch (and checks its env) from `info`; true when it answered.
-async fn relearn(session: &zenoh::Session, keys: &Keys, sh: &Shared, env_id: &str) -> bool {
-    let Some(i) = query_info(session, keys, &sh.stats.refused).await else { return false };
+/// Learns the learner's epoch from `info` (and, once the actor runs an env,
+/// `env_id`, checks the learner still runs it); `None` when nobody answered.
+async fn relearn(session: &zenoh::Session, keys: &Keys, sh: &Shared, env_id: Option<&str>) -> Option<RunInfo> {
+    let i = query_info(session, keys, &sh.stats.refused).await?;
     sh.hear();
-    if i.spec.id != env_id {
-        tracing::error!(env = %i.spec.id, ours = %env_id, "the learner now runs another env; its weights will be refused");
+    if env_id.is_some_and(|ours| ours != i.spec.id) {
+        tracing::error!(env = %i.spec.id, ours = ?env_id, "the learner now runs another env; its weights will be refused");
     }
     let old = sh.stats.learner_epoch.swap(i.epoch, Ordering::Relaxed);
-    if old != i.epoch {
+    if old != 0 && old != i.epoch {
         tracing::info!(epoch = i.epoch, old, "learner epoch changed (restarted learner)");
     }
-    true
+    Some(i)
 }
 
 /// One zenoh session and the tasks that use it. Dropping the tasks' handles
@@ -436,7 +437,8 @@ impl Link {
     /// `info` (the run's spec and the learner's epoch), then starts the tasks
     /// that move messages: liveliness of the learner, policy, control,
     /// outbox → transitions, episodes. Waits as long as the learner is away.
-    async fn open(cfg: ActorConfig, keys: Keys, id: String, sh: Shared) -> anyhow::Result<(Link, RunInfo)> {
+    /// `env_id`: the env this actor already runs (`None` on its first link).
+    async fn open(cfg: ActorConfig, keys: Keys, id: String, sh: Shared, env_id: Option<String>) -> anyhow::Result<(Link, RunInfo)> {
         let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
         let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
         let token = session.liveliness().declare_token(keys.alive(&id)).await.map_err(zerr)?;
@@ -462,15 +464,13 @@ impl Link {
 
         // The run's env spec and the learner's epoch, from the learner (wait for it).
         let info: RunInfo = loop {
-            if let Some(i) = query_info(&session, &keys, &sh.stats.refused).await {
+            if let Some(i) = relearn(&session, &keys, &sh, env_id.as_deref()).await {
                 break i;
             }
             tracing::info!(run = %cfg.run, "waiting for the learner");
             tokio::time::sleep(Duration::from_millis(500)).await;
         };
-        sh.hear();
-        sh.stats.learner_epoch.store(info.epoch, Ordering::Relaxed);
-        let env_id = info.spec.id.clone();
+        let env_id = env_id.unwrap_or_else(|| info.spec.id.clone());
 
         let episodes_pub = session.declare_publisher(keys.episodes()).await.map_err(zerr)?;
         episodes_pub
@@ -499,7 +499,7 @@ impl Link {
                     // Until the learner answers (or goes away again): never stay on an old epoch.
                     while sh.learner_alive.load(Ordering::Relaxed) {
                         tokio::time::sleep(Duration::from_millis(200)).await;
-                        if relearn(&session, &keys, &sh, &env_id).await {
+                        if relearn(&session, &keys, &sh, Some(&env_id)).await.is_some() {
                             break;
                         }
                     }
@@ -615,7 +615,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     let stats = sh.stats.clone();
     // A client waits for the learner's endpoint, and then for its info: let a shutdown interrupt that.
     let (link, info) = tokio::select! {
-        r = Link::open(cfg.clone(), keys.clone(), id.clone(), sh.clone()) => r?,
+        r = Link::open(cfg.clone(), keys.clone(), id.clone(), sh.clone(), None) => r?,
         _ = &mut shutdown => return Ok(stats),
     };
     let mut link = Some(link);
@@ -688,19 +688,16 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                 opening = None;
                 match r {
                     Ok((l, i)) => {
-                        if i.spec.id != spec.id {
-                            tracing::error!(env = %i.spec.id, ours = %spec.id, "the learner now runs another env; its weights will be refused");
-                        }
                         links += 1;
                         tracing::info!(links, epoch = i.epoch, "new zenoh session: the learner answered");
                         link = Some(l);
                     }
                     Err(e) => {
                         tracing::warn!("opening a new zenoh session failed: {e:#}; trying again");
-                        let (c, k, i, s) = (cfg.clone(), keys.clone(), id.clone(), sh.clone());
+                        let (c, k, i, s, e) = (cfg.clone(), keys.clone(), id.clone(), sh.clone(), spec.id.clone());
                         opening = Some(Box::pin(async move {
                             tokio::time::sleep(Duration::from_secs(1)).await;
-                            Link::open(c, k, i, s).await
+                            Link::open(c, k, i, s, Some(e)).await
                         }));
                     }
                 }
@@ -715,7 +712,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                         if let Some(l) = link.take() {
                             l.close().await;
                         }
-                        opening = Some(Box::pin(Link::open(cfg.clone(), keys.clone(), id.clone(), sh.clone())));
+                        opening = Some(Box::pin(Link::open(cfg.clone(), keys.clone(), id.clone(), sh.clone(), Some(spec.id.clone()))));
                     }
                 }
                 if let Some(p) = &cfg.status_file {
