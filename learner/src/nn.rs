@@ -268,15 +268,37 @@ impl Mlp {
     }
 }
 
-/// Adam (Kingma & Ba 2015) with PyTorch's update rule, in place over a
-/// flat parameter vector.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Adam {
+/// Adam's hyperparameters and PyTorch's bias corrections: one definition
+/// for both engines' optimisers ([`Adam`] here, `crate::candle::mlp::VarAdam`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamRule {
     /// Learning rate.
     pub lr: f32,
     pub beta1: f32,
     pub beta2: f32,
     pub eps: f32,
+}
+
+impl AdamRule {
+    /// PyTorch's defaults except `lr`.
+    pub fn pytorch(lr: f32) -> AdamRule {
+        AdamRule { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+    }
+
+    /// At step `t` (from 1): (`lr / (1 - b1^t)`, `sqrt(1 - b2^t)`), so that
+    /// `p -= step_size * m / (sqrt(v) / bc2_sqrt + eps)`.
+    pub fn corrections(&self, t: u64) -> (f32, f32) {
+        let bc1 = 1.0 - self.beta1.powi(t as i32);
+        let bc2_sqrt = (1.0 - self.beta2.powi(t as i32)).sqrt();
+        (self.lr / bc1, bc2_sqrt)
+    }
+}
+
+/// Adam (Kingma & Ba 2015) with PyTorch's update rule, in place over a
+/// flat parameter vector.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Adam {
+    pub rule: AdamRule,
     /// First moments.
     pub m: Vec<f32>,
     /// Second moments.
@@ -288,7 +310,7 @@ pub struct Adam {
 impl Adam {
     /// Adam for `n` parameters with PyTorch's defaults except `lr`.
     pub fn new(n: usize, lr: f32) -> Adam {
-        Adam { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, m: vec![0.0; n], v: vec![0.0; n], t: 0 }
+        Adam { rule: AdamRule::pytorch(lr), m: vec![0.0; n], v: vec![0.0; n], t: 0 }
     }
 
     /// One step: `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
@@ -296,14 +318,12 @@ impl Adam {
         debug_assert_eq!(params.len(), grads.len());
         debug_assert_eq!(params.len(), self.m.len());
         self.t += 1;
-        let (b1, b2) = (self.beta1, self.beta2);
-        let bc1 = 1.0 - b1.powi(self.t as i32);
-        let bc2_sqrt = (1.0 - b2.powi(self.t as i32)).sqrt();
-        let step_size = self.lr / bc1;
+        let AdamRule { beta1: b1, beta2: b2, eps, .. } = self.rule;
+        let (step_size, bc2_sqrt) = self.rule.corrections(self.t);
         for (((p, &g), m), v) in params.iter_mut().zip(grads).zip(&mut self.m).zip(&mut self.v) {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
-            let denom = v.sqrt() / bc2_sqrt + self.eps;
+            let denom = v.sqrt() / bc2_sqrt + eps;
             *p -= step_size * *m / denom;
         }
     }

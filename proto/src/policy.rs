@@ -205,18 +205,24 @@ fn check_tensors(bytes: &[u8]) -> Result<(), PolicyError> {
     Ok(())
 }
 
+/// The forward pass of `Linear` layers with a ReLU between each two (none
+/// after the last): every MLP of maxent, the actors' policy and the
+/// learner's candle networks.
+pub fn relu_mlp(layers: &[Linear], xs: &Tensor) -> candle_core::Result<Tensor> {
+    let mut x = xs.clone();
+    for (i, l) in layers.iter().enumerate() {
+        x = l.forward(&x)?;
+        if i + 1 < layers.len() {
+            x = x.relu()?;
+        }
+    }
+    Ok(x)
+}
+
 impl Module for PolicyNet {
     /// `[n, obs_dim] -> [n, 2 act_dim]` (`mu | raw log_std`).
     fn forward(&self, xs: &Tensor) -> candle_core::Result<Tensor> {
-        let last = self.layers.len() - 1;
-        let mut x = xs.clone();
-        for (i, l) in self.layers.iter().enumerate() {
-            x = l.forward(&x)?;
-            if i < last {
-                x = x.relu()?;
-            }
-        }
-        Ok(x)
+        relu_mlp(&self.layers, xs)
     }
 }
 

@@ -2,8 +2,9 @@
 //! import/export (the fast engine's layout), and Adam on `Var`s.
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{Linear, Module, VarBuilder, VarMap};
+use maxent_proto::policy::relu_mlp;
 
-use crate::nn::Mlp;
+use crate::nn::{AdamRule, Mlp};
 
 /// A ReLU MLP of `Linear` layers, `vb.pp("0")`, `vb.pp("1")`, ...
 #[derive(Debug, Clone)]
@@ -62,29 +63,15 @@ impl CandleMlp {
 
 impl Module for CandleMlp {
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let last = self.layers.len() - 1;
-        let mut h = x.clone();
-        for (l, layer) in self.layers.iter().enumerate() {
-            h = layer.forward(&h)?;
-            if l < last {
-                h = h.relu()?;
-            }
-        }
-        Ok(h)
+        relu_mlp(&self.layers, x)
     }
 }
 
 /// The forward pass of an MLP given its (weight, bias) tensors (a target network).
 pub fn forward_params(params: &[Tensor], x: &Tensor) -> candle_core::Result<Tensor> {
-    let n = params.len() / 2;
-    let mut h = x.clone();
-    for l in 0..n {
-        h = Linear::new(params[2 * l].clone(), Some(params[2 * l + 1].clone())).forward(&h)?;
-        if l + 1 < n {
-            h = h.relu()?;
-        }
-    }
-    Ok(h)
+    debug_assert_eq!(params.len() % 2, 0, "(weight, bias) pairs");
+    let layers: Vec<Linear> = params.chunks_exact(2).map(|wb| Linear::new(wb[0].clone(), Some(wb[1].clone()))).collect();
+    relu_mlp(&layers, x)
 }
 
 /// A flat vector (fast-engine layout) as per-layer (weight, bias) tensors.
@@ -119,8 +106,8 @@ pub fn polyak(target: &mut [Tensor], online: &[Var], tau: f32) -> candle_core::R
     Ok(())
 }
 
-/// Adam (Kingma & Ba 2015) over `Var`s with PyTorch's update rule, the
-/// fast engine's [`crate::nn::Adam`] in tensors:
+/// Adam (Kingma & Ba 2015) over `Var`s with PyTorch's update rule
+/// ([`AdamRule`], shared with the fast engine's [`crate::nn::Adam`]), in tensors:
 /// `m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
 /// `p -= lr / (1 - b1^t) * m / (sqrt(v) / sqrt(1 - b2^t) + eps)`.
 /// Its moments export in the fast engine's flat layout.
@@ -130,10 +117,7 @@ pub struct VarAdam {
     pub m: Vec<Tensor>,
     pub v: Vec<Tensor>,
     pub t: u64,
-    pub lr: f32,
-    pub beta1: f32,
-    pub beta2: f32,
-    pub eps: f32,
+    pub rule: AdamRule,
 }
 
 impl VarAdam {
@@ -141,16 +125,14 @@ impl VarAdam {
     pub fn new(vars: Vec<Var>, lr: f32) -> candle_core::Result<VarAdam> {
         let m = vars.iter().map(|v| v.as_tensor().zeros_like()).collect::<candle_core::Result<Vec<_>>>()?;
         let v = m.clone();
-        Ok(VarAdam { vars, m, v, t: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 })
+        Ok(VarAdam { vars, m, v, t: 0, rule: AdamRule::pytorch(lr) })
     }
 
     /// One step with the gradients in `grads` (a variable without one steps with zero).
     pub fn step(&mut self, grads: &candle_core::backprop::GradStore) -> candle_core::Result<()> {
         self.t += 1;
-        let (b1, b2) = (self.beta1, self.beta2);
-        let bc1 = 1.0 - b1.powi(self.t as i32);
-        let bc2_sqrt = (1.0 - b2.powi(self.t as i32)).sqrt();
-        let step_size = self.lr / bc1;
+        let AdamRule { beta1: b1, beta2: b2, eps, .. } = self.rule;
+        let (step_size, bc2_sqrt) = self.rule.corrections(self.t);
         for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
             let g = match grads.get(var.as_tensor()) {
                 Some(g) => g.clone(),
@@ -158,7 +140,7 @@ impl VarAdam {
             };
             *m = (m.affine(b1 as f64, 0.0)? + g.affine((1.0 - b1) as f64, 0.0)?)?;
             *v = (v.affine(b2 as f64, 0.0)? + g.sqr()?.affine((1.0 - b2) as f64, 0.0)?)?;
-            let denom = (v.sqrt()? / bc2_sqrt as f64)?.affine(1.0, self.eps as f64)?;
+            let denom = (v.sqrt()? / bc2_sqrt as f64)?.affine(1.0, eps as f64)?;
             let next = (var.as_tensor() - (m.affine(step_size as f64, 0.0)? / denom)?)?;
             var.set(&next)?;
         }
