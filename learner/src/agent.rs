@@ -4,7 +4,7 @@ use std::borrow::Cow;
 use std::collections::BTreeMap;
 
 use crate::candle::sac_v2::CandleSacV2;
-use crate::candle::{CandleError, Engine};
+use crate::candle::{CandleError, DeviceSpec, Engine};
 use crate::common::{LearnerRng, Metrics, Net};
 use crate::nn::Threads;
 use crate::policy::GaussianPolicy;
@@ -91,10 +91,10 @@ impl Agent {
 
     /// Fresh networks on `engine` (`device`: the candle engine's; the fast engine runs on the CPU).
     /// Both engines start from the same values for the same seed.
-    pub fn with_engine(engine: Engine, device: &candle_core::Device, algo: &Algo, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Agent, CandleError> {
+    pub fn with_engine(engine: Engine, device: DeviceSpec, algo: &Algo, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Agent, CandleError> {
         match (engine, algo) {
             (Engine::Fast, _) => Ok(Agent::new(algo, obs_dim, act_dim, seed)),
-            (Engine::Candle, Algo::Sac(c)) => Ok(Agent::CandleSacV2(CandleBox(Box::new(CandleSacV2::new(obs_dim, act_dim, c.clone(), seed, device)?)))),
+            (Engine::Candle, Algo::Sac(c)) => Ok(Agent::CandleSacV2(CandleBox(Box::new(CandleSacV2::new(obs_dim, act_dim, c.clone(), seed, &device.open()?)?)))),
             (Engine::Candle, a) => Err(CandleError::NotYet(a.name())),
         }
     }

@@ -27,7 +27,7 @@ pub struct BenchConfig {
     /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
     pub engine: crate::candle::Engine,
     /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
-    pub device: String,
+    pub device: crate::candle::DeviceSpec,
 
 }
 
@@ -55,8 +55,7 @@ pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
         let act: Vec<f32> = (0..a).map(|_| rng.random_range(-1.0..1.0)).collect();
         replay.push(&obs, &act, rng.random_range(-1.0..1.0), &next, rng.random_bool(0.01))?;
     }
-    let device = crate::candle::device(&cfg.device)?;
-    let mut agent = Agent::with_engine(cfg.engine, &device, &cfg.algo, o, a, cfg.seed)?;
+    let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, o, a, cfg.seed)?;
     agent.set_threads(cfg.threads);
     let mut batch = Default::default();
     for _ in 0..cfg.warmup {

@@ -180,7 +180,7 @@ impl ServeArgs {
             log_every: std::time::Duration::try_from_secs_f64(self.log_every).map_err(|e| anyhow::anyhow!("--log-every: {e}"))?,
             threads: threads(self.threads),
             engine: self.engine.engine,
-            device: self.engine.device.clone(),
+            device: self.engine.device,
             verbose: true,
             ingest: crate::ingest::IngestConfig {
                 max_abs_value: self.max_abs_value,
@@ -402,14 +402,17 @@ pub struct EngineArgs {
     /// The candle engine's device: cpu, cuda:N or metal (cuda and metal need the
     /// learner's `cuda`/`metal` cargo features).
     #[arg(long, default_value = "cpu")]
-    pub device: String,
+    pub device: crate::candle::DeviceSpec,
 }
 
 impl EngineArgs {
-    /// Checks the device name now, so a bad flag fails before anything starts.
+    /// Refuses a device the chosen engine does not use (clap has parsed the name).
     fn check(&self) -> anyhow::Result<()> {
-        crate::candle::device(&self.device)?;
-        anyhow::ensure!(self.engine == crate::candle::Engine::Candle || self.device == "cpu", "--device {} needs --engine candle (the fast engine runs on the CPU)", self.device);
+        anyhow::ensure!(
+            self.engine == crate::candle::Engine::Candle || self.device == crate::candle::DeviceSpec::Cpu,
+            "--device {} needs --engine candle (the fast engine runs on the CPU)",
+            self.device
+        );
         Ok(())
     }
 }
@@ -489,7 +492,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             cfg.threads = threads(t.threads);
             t.engine.check()?;
             cfg.engine = t.engine.engine;
-            cfg.device = t.engine.device.clone();
+            cfg.device = t.engine.device;
             let mut trainer = crate::train::Trainer::new(cfg)?;
             let evals = trainer.run(shutdown)?;
             if let Some(e) = evals.last() {
@@ -511,7 +514,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
                 threads: threads(b.threads),
                 seed: 0,
                 engine: b.engine.engine,
-                device: b.engine.device.clone(),
+                device: b.engine.device,
             };
             let r = crate::bench::run(&cfg)?;
             if b.json {

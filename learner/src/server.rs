@@ -76,7 +76,7 @@ pub struct ServeConfig {
     /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
     pub engine: crate::candle::Engine,
     /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
-    pub device: String,
+    pub device: crate::candle::DeviceSpec,
     /// Print the progress line.
     pub verbose: bool,
     /// Limits of what may enter the replay buffer.
@@ -177,8 +177,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     std::fs::create_dir_all(&cfg.out_dir)?;
     crate::durable::remove_stale_temp_files(&cfg.out_dir);
     // Everything that can fail on bad input fails before the network starts.
-    let device = crate::candle::device(&cfg.device)?;
-    let mut agent = Agent::with_engine(cfg.engine, &device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
+    let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
     agent.set_threads(cfg.threads);
     let mut replay = ReplayBuffer::new(cfg.buffer_size, spec.obs_dim, spec.act_dim)?;
     let stats = Arc::new(Stats::default());
@@ -817,7 +816,7 @@ mod tests {
             log_every: Duration::from_secs(3600),
             threads: Threads::One,
             engine: crate::candle::Engine::Fast,
-            device: "cpu".into(),
+            device: crate::candle::DeviceSpec::Cpu,
             verbose: false,
             ingest: IngestConfig::default(),
         };

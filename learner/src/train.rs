@@ -57,7 +57,7 @@ pub struct TrainConfig {
     /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
     pub engine: crate::candle::Engine,
     /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
-    pub device: String,
+    pub device: crate::candle::DeviceSpec,
     /// Print the progress line to stdout.
     pub verbose: bool,
 }
@@ -83,7 +83,7 @@ impl TrainConfig {
             resume: None,
             threads: Threads::One,
             engine: crate::candle::Engine::Fast,
-            device: "cpu".into(),
+            device: crate::candle::DeviceSpec::Cpu,
             verbose: true,
         }
     }
@@ -169,8 +169,7 @@ impl Trainer {
         let mut env = Env::make_with(&opts)?;
         let eval_env = Env::make_with(&opts)?;
         let spec = env.spec().clone();
-        let device = crate::candle::device(&cfg.device)?;
-        let mut agent = Agent::with_engine(cfg.engine, &device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
+        let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
         agent.set_threads(cfg.threads);
         let mut replay = ReplayBuffer::new(cfg.buffer_size, spec.obs_dim, spec.act_dim)?;
         let mut actor_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xac70_5eed);

@@ -47,25 +47,55 @@ pub enum CandleError {
     NotBuilt(String, &'static str),
 }
 
-/// Parses `--device`: `cpu`, `cuda:N` (cargo feature `cuda`), `metal` (feature `metal`).
-pub fn device(name: &str) -> Result<Device, CandleError> {
-    match name {
-        "cpu" => Ok(Device::Cpu),
-        "metal" => {
-            if cfg!(feature = "metal") {
-                Ok(Device::new_metal(0)?)
-            } else {
-                Err(CandleError::NotBuilt(name.into(), "metal"))
+/// The candle engine's device (`--device`): `cpu`, `cuda:N` (cargo feature
+/// `cuda`), `metal` (feature `metal`). Parsing checks the name and that this
+/// build has the backend; [`DeviceSpec::open`] opens it, once, when the
+/// candle engine starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DeviceSpec {
+    #[default]
+    Cpu,
+    Cuda(usize),
+    Metal,
+}
+
+impl std::str::FromStr for DeviceSpec {
+    type Err = CandleError;
+    fn from_str(name: &str) -> Result<DeviceSpec, CandleError> {
+        match name {
+            "cpu" => Ok(DeviceSpec::Cpu),
+            "metal" if cfg!(feature = "metal") => Ok(DeviceSpec::Metal),
+            "metal" => Err(CandleError::NotBuilt(name.into(), "metal")),
+            n if n.starts_with("cuda:") => {
+                let ord: usize = n[5..].parse().map_err(|_| CandleError::UnknownDevice(n.into()))?;
+                if cfg!(feature = "cuda") {
+                    Ok(DeviceSpec::Cuda(ord))
+                } else {
+                    Err(CandleError::NotBuilt(name.into(), "cuda"))
+                }
             }
+            n => Err(CandleError::UnknownDevice(n.into())),
         }
-        n if n.starts_with("cuda:") => {
-            let ord: usize = n[5..].parse().map_err(|_| CandleError::UnknownDevice(n.into()))?;
-            if cfg!(feature = "cuda") {
-                Ok(Device::new_cuda(ord)?)
-            } else {
-                Err(CandleError::NotBuilt(name.into(), "cuda"))
-            }
+    }
+}
+
+impl std::fmt::Display for DeviceSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DeviceSpec::Cpu => write!(f, "cpu"),
+            DeviceSpec::Cuda(n) => write!(f, "cuda:{n}"),
+            DeviceSpec::Metal => write!(f, "metal"),
         }
-        n => Err(CandleError::UnknownDevice(n.into())),
+    }
+}
+
+impl DeviceSpec {
+    /// Opens the device.
+    pub fn open(self) -> Result<Device, CandleError> {
+        Ok(match self {
+            DeviceSpec::Cpu => Device::Cpu,
+            DeviceSpec::Cuda(n) => Device::new_cuda(n)?,
+            DeviceSpec::Metal => Device::new_metal(0)?,
+        })
     }
 }

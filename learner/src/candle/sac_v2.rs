@@ -477,8 +477,8 @@ mod tests {
     #[test]
     fn a_cloned_candle_agent_is_a_snapshot_and_unsupported_algorithms_are_refused() {
         use crate::agent::Algo;
-        use crate::candle::{Engine, CandleError};
-        let mut agent = Agent::with_engine(Engine::Candle, &Device::Cpu, &Algo::Sac(cfg()), OD, AD, 3).unwrap();
+        use crate::candle::{CandleError, DeviceSpec, Engine};
+        let mut agent = Agent::with_engine(Engine::Candle, DeviceSpec::Cpu, &Algo::Sac(cfg()), OD, AD, 3).unwrap();
         assert_eq!(agent.engine(), Engine::Candle);
         let snapshot = agent.clone();
         let before = snapshot.variables();
@@ -486,6 +486,6 @@ mod tests {
         assert_eq!(snapshot.variables(), before, "the snapshot did not move");
         assert_ne!(agent.variables(), before, "the learner did");
         let tac = Algo::Tac(crate::tac::TacConfig::default());
-        assert!(matches!(Agent::with_engine(Engine::Candle, &Device::Cpu, &tac, OD, AD, 3), Err(CandleError::NotYet("tac"))));
+        assert!(matches!(Agent::with_engine(Engine::Candle, DeviceSpec::Cpu, &tac, OD, AD, 3), Err(CandleError::NotYet("tac"))));
     }
 }
