@@ -4,6 +4,7 @@ use std::borrow::Cow;
 use std::collections::BTreeMap;
 
 use crate::candle::sac_v2::CandleSacV2;
+use crate::candle::v_sac::CandleVSac;
 use crate::candle::{CandleError, DeviceSpec, Engine};
 use crate::common::{LearnerRng, Metrics, Net};
 use crate::nn::Threads;
@@ -33,6 +34,15 @@ impl Algo {
             Algo::Tac(_) => "tac",
         }
     }
+
+    /// The hidden layer widths of every network (`--hidden`).
+    pub fn hidden(&self) -> &[usize] {
+        match self {
+            Algo::Sac(c) => &c.hidden,
+            Algo::SacV1(c) => &c.hidden,
+            Algo::Tac(c) => &c.base.hidden,
+        }
+    }
 }
 
 /// A learner of any algorithm.
@@ -43,6 +53,8 @@ pub enum Agent {
     VSac { inner: VSac, tac: Option<TacConfig> },
     /// SAC v2 on the candle engine.
     CandleSacV2(CandleBox),
+    /// SAC v1, or TAC when `tac` is set, on the candle engine.
+    CandleVSac { inner: CandleVBox, tac: Option<TacConfig> },
 }
 
 /// The candle SAC v2 learner; `Clone` is a deep copy (candle `Var`s share storage).
@@ -58,6 +70,22 @@ impl Clone for CandleBox {
 impl std::fmt::Debug for CandleBox {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "CandleSacV2 {{ obs_dim: {}, act_dim: {}, device: {:?} }}", self.0.obs_dim, self.0.act_dim, self.0.device)
+    }
+}
+
+/// The candle SAC v1 / TAC learner; `Clone` is a deep copy.
+pub struct CandleVBox(pub Box<CandleVSac>);
+
+impl Clone for CandleVBox {
+    fn clone(&self) -> Self {
+        // As for CandleBox: only a device failure can fail here.
+        CandleVBox(Box::new(self.0.deep_clone().expect("copying the candle learner's tensors")))
+    }
+}
+
+impl std::fmt::Debug for CandleVBox {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "CandleVSac {{ obs_dim: {}, act_dim: {}, entropy: {:?}, device: {:?} }}", self.0.obs_dim, self.0.act_dim, self.0.cfg.entropy, self.0.device)
     }
 }
 
@@ -95,14 +123,21 @@ impl Agent {
         match (engine, algo) {
             (Engine::Fast, _) => Ok(Agent::new(algo, obs_dim, act_dim, seed)),
             (Engine::Candle, Algo::Sac(c)) => Ok(Agent::CandleSacV2(CandleBox(Box::new(CandleSacV2::new(obs_dim, act_dim, c.clone(), seed, &device.open()?)?)))),
-            (Engine::Candle, a) => Err(CandleError::NotYet(a.name())),
+            (Engine::Candle, Algo::SacV1(c)) => {
+                let inner = CandleVSac::new(obs_dim, act_dim, c.clone(), seed, &device.open()?)?;
+                Ok(Agent::CandleVSac { inner: CandleVBox(Box::new(inner)), tac: None })
+            }
+            (Engine::Candle, Algo::Tac(c)) => {
+                let inner = CandleVSac::from_fast(&tac::new(obs_dim, act_dim, c, seed), &device.open()?)?;
+                Ok(Agent::CandleVSac { inner: CandleVBox(Box::new(inner)), tac: Some(c.clone()) })
+            }
         }
     }
 
     /// The engine this learner runs on.
     pub fn engine(&self) -> Engine {
         match self {
-            Agent::CandleSacV2(_) => Engine::Candle,
+            Agent::CandleSacV2(_) | Agent::CandleVSac { .. } => Engine::Candle,
             _ => Engine::Fast,
         }
     }
@@ -113,15 +148,24 @@ impl Agent {
             Agent::SacV2(a) => Ok(a.update(b)),
             Agent::VSac { inner, .. } => Ok(inner.update(b)),
             Agent::CandleSacV2(a) => a.0.update(b),
+            Agent::CandleVSac { inner, .. } => inner.0.update(b),
         }
     }
 
     /// Tells the learner how far training is (0..1), for TAC's q schedule.
     pub fn set_progress(&mut self, progress: f32) {
-        if let Agent::VSac { inner, tac: Some(c) } = self {
-            if let Some(s) = c.schedule {
-                tac::set_q(inner, s.q_at(c.q, progress));
+        match self {
+            Agent::VSac { inner, tac: Some(c) } => {
+                if let Some(s) = c.schedule {
+                    tac::set_q(inner, s.q_at(c.q, progress));
+                }
             }
+            Agent::CandleVSac { inner, tac: Some(c) } => {
+                if let Some(s) = c.schedule {
+                    inner.0.set_q(s.q_at(c.q, progress));
+                }
+            }
+            _ => {}
         }
     }
 
@@ -131,7 +175,7 @@ impl Agent {
             Agent::SacV2(a) => a.threads = t,
             Agent::VSac { inner, .. } => inner.threads = t,
             // candle's CPU matmuls use its own thread pool (RAYON_NUM_THREADS).
-            Agent::CandleSacV2(_) => {}
+            Agent::CandleSacV2(_) | Agent::CandleVSac { .. } => {}
         }
     }
 
@@ -141,6 +185,7 @@ impl Agent {
             Agent::SacV2(a) => (&a.policy, Cow::Borrowed(&a.pi.params)),
             Agent::VSac { inner, .. } => (&inner.policy, Cow::Borrowed(&inner.pi.params)),
             Agent::CandleSacV2(a) => (&a.0.policy, Cow::Owned(a.0.policy_params()?)),
+            Agent::CandleVSac { inner, .. } => (&inner.0.policy, Cow::Owned(inner.0.policy_params()?)),
         })
     }
 
@@ -150,6 +195,7 @@ impl Agent {
             Agent::SacV2(a) => &a.policy,
             Agent::VSac { inner, .. } => &inner.policy,
             Agent::CandleSacV2(a) => &a.0.policy,
+            Agent::CandleVSac { inner, .. } => &inner.0.policy,
         }
     }
 
@@ -159,6 +205,7 @@ impl Agent {
             Agent::SacV2(a) => &a.rng,
             Agent::VSac { inner, .. } => &inner.rng,
             Agent::CandleSacV2(a) => &a.0.rng,
+            Agent::CandleVSac { inner, .. } => &inner.0.rng,
         }
     }
 
@@ -168,6 +215,7 @@ impl Agent {
             Agent::SacV2(a) => &mut a.rng,
             Agent::VSac { inner, .. } => &mut inner.rng,
             Agent::CandleSacV2(a) => &mut a.0.rng,
+            Agent::CandleVSac { inner, .. } => &mut inner.0.rng,
         }
     }
 
@@ -199,12 +247,13 @@ impl Agent {
                 net("qf2", &a.qf2);
                 net("vf", &a.vf);
                 v.insert("vf_target".into(), Variable::Tensor(a.vf_target.clone()));
-                if let crate::sac_v1::EntropyTerm::Tsallis(t) = &a.cfg.entropy {
+                if let crate::entropy::EntropyTerm::Tsallis(t) = &a.cfg.entropy {
                     v.insert("q".into(), Variable::Scalar(t.q as f64));
                 }
             }
             // Reading CPU tensors of known shapes: only a device failure can fail here.
             Agent::CandleSacV2(a) => return a.0.variables().expect("reading the candle learner's tensors"),
+            Agent::CandleVSac { inner, .. } => return inner.0.variables().expect("reading the candle learner's tensors"),
         }
         v
     }
@@ -221,6 +270,11 @@ impl Agent {
             let c = &a.0;
             Agent::SacV2(SacV2::new(c.obs_dim, c.act_dim, c.cfg.clone(), 0)).load_variables(vars)?;
             return a.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()));
+        }
+        if let Agent::CandleVSac { inner, .. } = self {
+            let c = &inner.0;
+            Agent::VSac { inner: VSac::new(c.obs_dim, c.act_dim, c.cfg.clone(), 0), tac: None }.load_variables(vars)?;
+            return inner.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()));
         }
         // Validate first, on a copy, so a bad checkpoint changes nothing.
         let mut next = self.clone();
@@ -265,11 +319,11 @@ impl Agent {
                 net(vars, "qf2", &mut a.qf2)?;
                 net(vars, "vf", &mut a.vf)?;
                 tensor(vars, "vf_target", &mut a.vf_target)?;
-                if let crate::sac_v1::EntropyTerm::Tsallis(t) = &mut a.cfg.entropy {
+                if let crate::entropy::EntropyTerm::Tsallis(t) = &mut a.cfg.entropy {
                     t.q = scalar(vars, "q")? as f32;
                 }
             }
-            Agent::CandleSacV2(_) => {} // loaded above
+            Agent::CandleSacV2(_) | Agent::CandleVSac { .. } => {} // loaded above
         }
         *self = next;
         Ok(())

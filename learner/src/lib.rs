@@ -1,10 +1,17 @@
 //! The maxent learner: replay buffer, SAC v1, SAC v2 and TAC.
 //!
 //! # Layout
-//! - [`nn`], [`common`], [`policy`]: the fast MLP engine, shared training
-//!   pieces, the tanh-Gaussian policy.
-//! - [`sac_v2`], [`sac_v1`], [`tac`], [`tsallis`]: the algorithms and the Tsallis maths.
-//! - [`agent`], [`checkpoint`]: one seam over the algorithms; checkpoints and policy exports.
+//! Two engines run the same three algorithms behind one seam ([`agent::Agent`],
+//! `--engine fast|candle`), with the same variables, checkpoints and policy file:
+//! - the fast engine: [`nn`] (MLPs with hand-written backward passes on
+//!   `gemm`), [`common`], [`policy`] (the tanh-Gaussian policy), and the
+//!   algorithms [`sac_v2`], [`sac_v1`], [`tac`];
+//! - the candle engine: [`candle`] (`candle_nn::Linear`, autograd; its
+//!   `sac_v2` and `v_sac` = SAC v1 and TAC), also the fast engine's oracle.
+//!
+//! Below both: [`entropy`] (the Shannon and Tsallis entropy terms of SAC v1
+//! and TAC), [`tsallis`] (the Tsallis maths), [`replay`].
+//! - [`agent`], [`checkpoint`]: the seam over engines and algorithms; checkpoints and policy exports.
 //! - [`replay`], [`rate_limiter`]: the replay buffer and the samples-per-insert limiter.
 //! - [`train`], [`bench`], [`cli`], [`certs`]: `learner train`, `bench`, the command line, `certs`.
 //! - [`server`]: the distributed learner; [`ingest`]: what may reach its
@@ -20,6 +27,7 @@ pub mod common;
 pub mod nn;
 pub mod policy;
 pub mod replay;
+pub mod entropy;
 pub mod sac_v1;
 pub mod sac_v2;
 pub mod tac;

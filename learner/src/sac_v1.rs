@@ -4,12 +4,12 @@
 //!
 //! TAC ([`crate::tac`]) is this same five-network actor-critic with the
 //! Shannon term `log pi` replaced by a Tsallis term `log_q pi`; the shared
-//! update lives here, parameterised by [`EntropyTerm`].
+//! update lives here, parameterised by [`EntropyTerm`] ([`crate::entropy`]).
 use crate::common::{concat_rows, critic_input_grad, twin_critic_regression, half_mse, mean, rng, CriticScratch, LearnerRng, Metrics, Net};
 use crate::nn::{Cache, Mlp, Threads};
 use crate::policy::{GaussianPolicy, Sample};
 use crate::replay::Batch;
-use crate::tac::TsallisTerm;
+pub use crate::entropy::EntropyTerm;
 
 /// Which critic the policy loss uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -18,30 +18,6 @@ pub enum PolicyQ {
     Min,
     /// `Q1` alone (TAC's reference implementation).
     Q1,
-}
-
-/// The entropy term of the V target and the policy loss.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub enum EntropyTerm {
-    /// `log pi(a|s)` (SAC).
-    Shannon,
-    /// `log_q pi(a|s)` (TAC).
-    Tsallis(TsallisTerm),
-}
-
-impl EntropyTerm {
-    /// The term per sample and its derivative w.r.t. each `log pi_i`.
-    fn eval(&self, s: &Sample, act_dim: usize, term: &mut Vec<f32>, d_dims: &mut Vec<f32>) {
-        match self {
-            EntropyTerm::Shannon => {
-                term.clear();
-                term.extend_from_slice(&s.log_pi);
-                d_dims.clear();
-                d_dims.resize(s.log_pi_dims.len(), 1.0);
-            }
-            EntropyTerm::Tsallis(t) => t.eval(&s.log_pi_dims, &s.log_pi, act_dim, term, d_dims),
-        }
-    }
 }
 
 /// Hyperparameters of the V-network actor-critic (SAC v1 defaults).

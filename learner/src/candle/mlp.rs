@@ -1,9 +1,13 @@
 //! MLPs of candle `Linear` layers over a `VarMap`, their flat-vector
 //! import/export (the fast engine's layout), and Adam on `Var`s.
+use std::collections::BTreeMap;
+
+use candle_core::backprop::GradStore;
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{Linear, Module, VarBuilder, VarMap};
 use maxent_proto::policy::relu_mlp;
 
+use crate::agent::Variable;
 use crate::nn::{AdamRule, Mlp};
 
 /// A ReLU MLP of `Linear` layers, `vb.pp("0")`, `vb.pp("1")`, ...
@@ -160,4 +164,55 @@ impl VarAdam {
         self.t = t;
         Ok(())
     }
+}
+
+/// A network and its Adam state as checkpoint variables, under the fast
+/// engine's names: `name`, `name.adam.m`, `name.adam.v`, `name.adam.t`.
+pub fn net_variables(out: &mut BTreeMap<String, Variable>, name: &str, net: &CandleMlp, adam: &VarAdam) -> candle_core::Result<()> {
+    let (m, v) = adam.moments_flat()?;
+    out.insert(name.to_string(), Variable::Tensor(net.to_flat()?));
+    out.insert(format!("{name}.adam.m"), Variable::Tensor(m));
+    out.insert(format!("{name}.adam.v"), Variable::Tensor(v));
+    out.insert(format!("{name}.adam.t"), Variable::Scalar(adam.t as f64));
+    Ok(())
+}
+
+/// Restores what [`net_variables`] wrote.
+pub fn load_net(vars: &BTreeMap<String, Variable>, name: &str, net: &CandleMlp, adam: &mut VarAdam) -> candle_core::Result<()> {
+    net.load_flat(tensor_var(vars, name)?)?;
+    let (m, v) = (tensor_var(vars, &format!("{name}.adam.m"))?, tensor_var(vars, &format!("{name}.adam.v"))?);
+    adam.load_flat(&net.shape, m, v, scalar_var(vars, &format!("{name}.adam.t"))? as u64)
+}
+
+/// The tensor variable `name`.
+pub fn tensor_var<'a>(vars: &'a BTreeMap<String, Variable>, name: &str) -> candle_core::Result<&'a [f32]> {
+    match vars.get(name) {
+        Some(Variable::Tensor(t)) => Ok(t),
+        _ => Err(candle_core::Error::Msg(format!("no tensor {name}"))),
+    }
+}
+
+/// The scalar variable `name`.
+pub fn scalar_var(vars: &BTreeMap<String, Variable>, name: &str) -> candle_core::Result<f64> {
+    match vars.get(name) {
+        Some(Variable::Scalar(s)) => Ok(*s),
+        _ => Err(candle_core::Error::Msg(format!("no scalar {name}"))),
+    }
+}
+
+/// The gradients of `vars` in `grads`, flat (fast-engine layout; zeros where a variable has none).
+pub fn flat_grads(vars: &[Var], grads: &GradStore) -> candle_core::Result<Vec<f32>> {
+    let mut flat = Vec::new();
+    for v in vars {
+        match grads.get(v.as_tensor()) {
+            Some(g) => flat.extend(g.flatten_all()?.to_vec1::<f32>()?),
+            None => flat.extend(std::iter::repeat_n(0.0, v.as_tensor().elem_count())),
+        }
+    }
+    Ok(flat)
+}
+
+/// The tensors of `net` with autograd cut: the network's function, its parameters held fixed.
+pub fn fixed(net: &CandleMlp) -> Vec<Tensor> {
+    net.vars().iter().map(|v| v.as_tensor().detach()).collect()
 }

@@ -5,7 +5,8 @@
 //! It is the engine to extend (a new layer, loss or device needs no
 //! hand-written backward pass), and it is the oracle of the fast engine
 //! (`crate::nn`): from the same variables, batch and noise, one update in
-//! each gives the same losses and new parameters (tests/engines.rs).
+//! each gives the same losses, gradients and new parameters (the tests of
+//! [`sac_v2`] and [`v_sac`]).
 //!
 //! Both engines keep the same variables under the same names and flat
 //! layout (per layer `weight [out, in]` row-major, then `bias [out]`), so a
@@ -17,9 +18,14 @@
 //!   parameter import/export, target networks, [`mlp::VarAdam`].
 //! - [`policy`]: the tanh-Gaussian policy's sample and log-density.
 //! - [`sac_v2`]: SAC v2 (twin Q, learned temperature).
+//! - [`v_sac`]: SAC v1 and TAC (V network, twin Q, fixed temperature,
+//!   Shannon or Tsallis entropy term).
 pub mod mlp;
 pub mod policy;
 pub mod sac_v2;
+pub mod v_sac;
+#[cfg(test)]
+mod testing;
 
 use candle_core::Device;
 
@@ -41,8 +47,6 @@ pub enum CandleError {
     Candle(#[from] candle_core::Error),
     #[error("unknown device {0:?}: expected cpu, cuda:N or metal")]
     UnknownDevice(String),
-    #[error("--engine candle does not run {0} yet (use --engine fast)")]
-    NotYet(&'static str),
     #[error("device {0:?} needs maxent built with the learner's `{1}` cargo feature")]
     NotBuilt(String, &'static str),
 }

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
 
-use super::mlp::{flatten, forward_params, polyak, split_flat, CandleMlp, VarAdam};
+use super::mlp::{fixed, flat_grads, flatten, forward_params, load_net, net_variables, polyak, scalar_var, split_flat, tensor_var, CandleMlp, VarAdam};
 use super::CandleError;
 use crate::agent::Variable;
 use crate::common::{LearnerRng, Metrics};
@@ -130,7 +130,6 @@ impl CandleSacV2 {
         let (a, log_pi_dims) = super::policy::sample(&self.pi.forward(obs)?, &eps)?;
         let log_pi = log_pi_dims.sum(1)?;
         let sa = Tensor::cat(&[obs, &a], 1)?;
-        let fixed = |net: &CandleMlp| net.vars().iter().map(|v| v.as_tensor().detach()).collect::<Vec<_>>();
         let q1 = forward_params(&fixed(&self.qf1), &sa)?.squeeze(1)?;
         let q2 = forward_params(&fixed(&self.qf2), &sa)?.squeeze(1)?;
         let min_qf_pi = q1.minimum(&q2)?;
@@ -193,14 +192,7 @@ impl CandleSacV2 {
 
     fn record(&mut self, name: &str, vars: &[Var], grads: &candle_core::backprop::GradStore) -> Result<(), CandleError> {
         if self.record_grads {
-            let mut flat = Vec::new();
-            for v in vars {
-                match grads.get(v.as_tensor()) {
-                    Some(g) => flat.extend(g.flatten_all()?.to_vec1::<f32>()?),
-                    None => flat.extend(std::iter::repeat_n(0.0, v.as_tensor().elem_count())),
-                }
-            }
-            self.grads.insert(name.to_string(), flat);
+            self.grads.insert(name.to_string(), flat_grads(vars, grads)?);
         }
         Ok(())
     }
@@ -214,11 +206,7 @@ impl CandleSacV2 {
     pub fn variables(&self) -> Result<BTreeMap<String, Variable>, CandleError> {
         let mut v = BTreeMap::new();
         for (name, net, adam) in [("pi", &self.pi, &self.pi_adam), ("qf1", &self.qf1, &self.qf1_adam), ("qf2", &self.qf2, &self.qf2_adam)] {
-            let (m, s) = adam.moments_flat()?;
-            v.insert(name.to_string(), Variable::Tensor(net.to_flat()?));
-            v.insert(format!("{name}.adam.m"), Variable::Tensor(m));
-            v.insert(format!("{name}.adam.v"), Variable::Tensor(s));
-            v.insert(format!("{name}.adam.t"), Variable::Scalar(adam.t as f64));
+            net_variables(&mut v, name, net, adam)?;
         }
         v.insert("qf1_target".into(), Variable::Tensor(flatten(self.qf1_target.iter())?));
         v.insert("qf2_target".into(), Variable::Tensor(flatten(self.qf2_target.iter())?));
@@ -233,21 +221,10 @@ impl CandleSacV2 {
     /// Sets every variable from a map of [`CandleSacV2::variables`]' shape.
     /// The caller checks names and sizes first ([`crate::agent::Agent::load_variables`]).
     pub fn load_variables(&mut self, vars: &BTreeMap<String, Variable>) -> Result<(), CandleError> {
-        let tensor = |name: &str| -> Result<&[f32], CandleError> {
-            match vars.get(name) {
-                Some(Variable::Tensor(t)) => Ok(t),
-                _ => Err(CandleError::Candle(candle_core::Error::Msg(format!("no tensor {name}")))),
-            }
-        };
-        let scalar = |name: &str| -> Result<f64, CandleError> {
-            match vars.get(name) {
-                Some(Variable::Scalar(s)) => Ok(*s),
-                _ => Err(CandleError::Candle(candle_core::Error::Msg(format!("no scalar {name}")))),
-            }
-        };
+        let tensor = |name: &str| tensor_var(vars, name);
+        let scalar = |name: &str| scalar_var(vars, name);
         for (name, net, adam) in [("pi", &self.pi, &mut self.pi_adam), ("qf1", &self.qf1, &mut self.qf1_adam), ("qf2", &self.qf2, &mut self.qf2_adam)] {
-            net.load_flat(tensor(name)?)?;
-            adam.load_flat(&net.shape, tensor(&format!("{name}.adam.m"))?, tensor(&format!("{name}.adam.v"))?, scalar(&format!("{name}.adam.t"))? as u64)?;
+            load_net(vars, name, net, adam)?;
         }
         self.qf1_target = split_flat(&self.critic, tensor("qf1_target")?, &self.device)?;
         self.qf2_target = split_flat(&self.critic, tensor("qf2_target")?, &self.device)?;
@@ -279,7 +256,7 @@ mod tests {
     //! oracle itself against finite differences.
     use super::*;
     use crate::agent::Agent;
-    use rand::{Rng, SeedableRng};
+    use crate::candle::testing::{self, assert_close, assert_grads_close, assert_matches_finite_differences, assert_metrics_close, assert_params_after_step, tensor};
 
     const OD: usize = 5;
     const AD: usize = 2;
@@ -289,29 +266,7 @@ mod tests {
     }
 
     fn batch(n: usize, seed: u64, all_terminated: bool) -> Batch {
-        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let mut v = |k: usize, lo: f32, hi: f32| (0..k).map(|_| r.random_range(lo..hi)).collect::<Vec<f32>>();
-        let (obs, actions, rewards, next_obs) = (v(n * OD, -1.0, 1.0), v(n * AD, -1.0, 1.0), v(n, -1.0, 1.0), v(n * OD, -1.0, 1.0));
-        let terminated = (0..n).map(|k| if all_terminated || k % 5 == 0 { 1.0 } else { 0.0 }).collect();
-        Batch { size: n, obs, actions, rewards, next_obs, terminated }
-    }
-
-    fn max_abs(v: &[f32]) -> f32 {
-        v.iter().fold(0.0f32, |m, x| m.max(x.abs()))
-    }
-
-    fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
-        assert_eq!(got.len(), want.len(), "{what}: lengths");
-        for (k, (g, w)) in got.iter().zip(want).enumerate() {
-            assert!((g - w).abs() <= tol, "{what}[{k}]: candle {g} vs fast {w} (tolerance {tol})");
-        }
-    }
-
-    fn tensor(v: &BTreeMap<String, Variable>, name: &str) -> Vec<f32> {
-        match &v[name] {
-            Variable::Tensor(t) => t.clone(),
-            Variable::Scalar(s) => vec![*s as f32],
-        }
+        testing::batch(n, OD, AD, seed, all_terminated)
     }
 
     /// From the same variables, batch and noise, one update in each engine
@@ -329,23 +284,14 @@ mod tests {
             let b = batch(64, 3, false);
             let mf = fast.update(&b);
             let mc = cand.update(&b).unwrap();
-            for ((name, f), (_, c)) in mf.named().iter().zip(mc.named().iter()) {
-                assert!((f - c).abs() <= 1e-5 * (1.0 + f.abs()), "{name}: candle {c} vs fast {f}");
-            }
+            assert_metrics_close("one update", &mf, &mc, 1e-5);
             for (name, g_fast) in [("qf1", &fast.qf1.grads), ("qf2", &fast.qf2.grads), ("pi", &fast.pi.grads)] {
-                let g = &cand.grads[name];
-                assert!(max_abs(g_fast) > 0.0, "{name}: a gradient");
-                assert_close(&format!("d{name}"), g, g_fast, 1e-4 * max_abs(g_fast));
+                assert_grads_close(name, &cand.grads[name], g_fast);
             }
             let (vf, vc) = (Agent::SacV2(fast.clone()).variables(), cand.variables().unwrap());
             assert_eq!(vf.keys().collect::<Vec<_>>(), vc.keys().collect::<Vec<_>>());
             for (name, grads) in [("qf1", &fast.qf1.grads), ("qf2", &fast.qf2.grads), ("pi", &fast.pi.grads)] {
-                let (pf, pc) = (tensor(&vf, name), tensor(&vc, name));
-                let noise = 1e-3 * max_abs(grads);
-                for k in 0..pf.len() {
-                    let tol = if grads[k].abs() > noise { 1e-6 } else { 2.0 * 3e-4 + 1e-6 };
-                    assert!((pf[k] - pc[k]).abs() <= tol, "{name}[{k}] after the update: candle {} vs fast {} (grad {})", pc[k], pf[k], grads[k]);
-                }
+                assert_params_after_step(name, &tensor(&vc, name), &tensor(&vf, name), grads, 3e-4);
             }
             for name in ["qf1_target", "qf2_target", "log_alpha", "log_alpha.adam.m", "log_alpha.adam.v"] {
                 assert_close(name, &tensor(&vc, name), &tensor(&vf, name), 1e-6);
@@ -363,9 +309,7 @@ mod tests {
         for k in 0..20 {
             let b = batch(32, 100 + k, false);
             let (mf, mc) = (fast.update(&b), cand.update(&b).unwrap());
-            for ((name, f), (_, c)) in mf.named().iter().zip(mc.named().iter()) {
-                assert!((f - c).abs() <= 1e-3 * (1.0 + f.abs()), "update {k}, {name}: candle {c} vs fast {f}");
-            }
+            assert_metrics_close(&format!("update {k}"), &mf, &mc, 1e-3);
         }
     }
 
@@ -410,20 +354,7 @@ mod tests {
         let (l1, ..) = cand.critic_loss(&sa, &y).unwrap();
         let g = l1.backward().unwrap();
         let analytic = flatten(cand.qf1.vars().iter().map(|v| g.get(v.as_tensor()).unwrap())).unwrap();
-        let p0 = cand.qf1.to_flat().unwrap();
-        let h = 1e-2f32;
-        for k in 0..p0.len() {
-            let mut p = p0.clone();
-            p[k] += h;
-            cand.qf1.load_flat(&p).unwrap();
-            let up = critic(&cand);
-            p[k] -= 2.0 * h;
-            cand.qf1.load_flat(&p).unwrap();
-            let down = critic(&cand);
-            let fd = (up - down) / (2.0 * h as f64);
-            assert!((fd - analytic[k] as f64).abs() < 5e-3 * (1.0 + fd.abs()), "critic param {k}: fd {fd} vs autograd {}", analytic[k]);
-        }
-        cand.qf1.load_flat(&p0).unwrap();
+        assert_matches_finite_differences("critic", &cand.qf1, &analytic, 1e-2, || critic(&cand));
         // Actor loss w.r.t. the policy's parameters, the same noise each time.
         let rng0 = cand.rng.clone();
         let actor = |m: &mut CandleSacV2| -> (f64, Tensor) {
@@ -434,18 +365,8 @@ mod tests {
         let (_, loss) = actor(&mut cand);
         let g = loss.backward().unwrap();
         let analytic = flatten(cand.pi.vars().iter().map(|v| g.get(v.as_tensor()).unwrap())).unwrap();
-        let p0 = cand.pi.to_flat().unwrap();
-        for k in 0..p0.len() {
-            let mut p = p0.clone();
-            p[k] += h;
-            cand.pi.load_flat(&p).unwrap();
-            let up = actor(&mut cand).0;
-            p[k] -= 2.0 * h;
-            cand.pi.load_flat(&p).unwrap();
-            let down = actor(&mut cand).0;
-            let fd = (up - down) / (2.0 * h as f64);
-            assert!((fd - analytic[k] as f64).abs() < 5e-3 * (1.0 + fd.abs()), "policy param {k}: fd {fd} vs autograd {}", analytic[k]);
-        }
+        let pi = cand.pi.clone();
+        assert_matches_finite_differences("policy", &pi, &analytic, 1e-2, || actor(&mut cand).0);
     }
 
     /// A checkpoint's variables move between engines: the next update is the same.
@@ -462,9 +383,7 @@ mod tests {
         assert_eq!(cand.variables().unwrap(), vars, "candle holds exactly the fast engine's variables");
         let b = batch(32, 77, false);
         let (mf, mc) = (fast.update(&b), cand.update(&b).unwrap());
-        for ((name, f), (_, c)) in mf.named().iter().zip(mc.named().iter()) {
-            assert!((f - c).abs() <= 1e-5 * (1.0 + f.abs()), "{name}: candle {c} vs fast {f}");
-        }
+        assert_metrics_close("after the move", &mf, &mc, 1e-5);
         // And back: the candle learner's variables load into a fresh fast one.
         let mut back = Agent::new(&crate::agent::Algo::Sac(cfg()), OD, AD, 0);
         back.load_variables(&cand.variables().unwrap()).unwrap();
@@ -473,11 +392,10 @@ mod tests {
 
     /// The server's roll-back snapshot is `Agent::clone`: for the candle engine a deep copy
     /// (candle `Var`s share storage), so updating the learner leaves the snapshot as it was.
-    /// Algorithms the candle engine does not run yet are refused, not silently swapped.
     #[test]
-    fn a_cloned_candle_agent_is_a_snapshot_and_unsupported_algorithms_are_refused() {
+    fn a_cloned_candle_agent_is_a_snapshot() {
         use crate::agent::Algo;
-        use crate::candle::{CandleError, DeviceSpec, Engine};
+        use crate::candle::{DeviceSpec, Engine};
         let mut agent = Agent::with_engine(Engine::Candle, DeviceSpec::Cpu, &Algo::Sac(cfg()), OD, AD, 3).unwrap();
         assert_eq!(agent.engine(), Engine::Candle);
         let snapshot = agent.clone();
@@ -485,7 +403,5 @@ mod tests {
         agent.update(&batch(16, 1, false)).unwrap();
         assert_eq!(snapshot.variables(), before, "the snapshot did not move");
         assert_ne!(agent.variables(), before, "the learner did");
-        let tac = Algo::Tac(crate::tac::TacConfig::default());
-        assert!(matches!(Agent::with_engine(Engine::Candle, DeviceSpec::Cpu, &tac, OD, AD, 3), Err(CandleError::NotYet("tac"))));
     }
 }
