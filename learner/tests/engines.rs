@@ -1,0 +1,83 @@
+//! A checkpoint written by `learner train` on one engine resumes on the
+//! other (the CLI's `--resume DIR --engine E` path: `Trainer` with
+//! `resume`): for SAC v2, SAC v1 and TAC, in both directions, the resumed
+//! run's next updates are the same as those of a resume on the engine that
+//! wrote it.
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use maxent_learner::agent::{Algo, Variable};
+use maxent_learner::candle::Engine;
+use maxent_learner::sac_v1::VSacConfig;
+use maxent_learner::sac_v2::SacV2Config;
+use maxent_learner::tac::TacConfig;
+use maxent_learner::train::{TrainConfig, Trainer};
+
+/// Resumed runs go this many env steps (one update each) past the checkpoint.
+const MORE: u64 = 20;
+
+fn config(algo: &Algo, engine: Engine, steps: u64, out: &Path, resume: Option<PathBuf>) -> TrainConfig {
+    let mut c = TrainConfig::new("InvertedPendulum-v5", algo.clone());
+    c.total_steps = steps;
+    c.start_steps = 300;
+    c.batch_size = 64;
+    c.buffer_size = 10_000;
+    c.eval_every = 0;
+    c.eval_episodes = 1;
+    c.log_every = 10_000;
+    c.checkpoint_buffer = true;
+    c.out_dir = out.to_path_buf();
+    c.resume = resume;
+    c.engine = engine;
+    c.verbose = false;
+    c
+}
+
+fn run(cfg: TrainConfig) -> Trainer {
+    let mut t = Trainer::new(cfg).expect("trainer");
+    t.run(&AtomicBool::new(false)).expect("train");
+    t
+}
+
+fn pi(t: &Trainer) -> Vec<f32> {
+    match &t.agent.variables()["pi"] {
+        Variable::Tensor(v) => v.clone(),
+        Variable::Scalar(_) => unreachable!("pi is a tensor"),
+    }
+}
+
+#[test]
+fn a_checkpoint_of_one_engine_resumes_in_the_other_with_the_same_next_updates() {
+    let root = std::env::temp_dir().join(format!("maxent-engines-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let hidden = vec![32, 32];
+    let algos = [
+        Algo::Sac(SacV2Config { hidden: hidden.clone(), ..SacV2Config::default() }),
+        Algo::SacV1(VSacConfig { hidden: hidden.clone(), ..VSacConfig::default() }),
+        Algo::Tac(TacConfig { base: VSacConfig { hidden: hidden.clone(), ..TacConfig::default().base }, ..TacConfig::default() }),
+    ];
+    for algo in &algos {
+        for (writer, other) in [(Engine::Fast, Engine::Candle), (Engine::Candle, Engine::Fast)] {
+            let what = format!("{} written by {writer:?}, resumed by {other:?}", algo.name());
+            let dir = root.join(format!("{}-{writer:?}", algo.name()));
+            let first = run(config(algo, writer, 400, &dir.join("ckpt"), None));
+            assert_eq!(first.agent.engine(), writer);
+            let ckpt = Some(dir.join("ckpt"));
+            let same = run(config(algo, writer, 400 + MORE, &dir.join("same"), ckpt.clone()));
+            let crossed = run(config(algo, other, 400 + MORE, &dir.join("crossed"), ckpt));
+            assert_eq!(crossed.agent.engine(), other, "{what}");
+            assert_eq!((crossed.global_step, crossed.updates), (same.global_step, same.updates), "{what}: counters resumed");
+            assert_eq!(crossed.updates, first.updates + MORE, "{what}: trained on");
+            let (ms, mc) = (same.last_metrics.named(), crossed.last_metrics.named());
+            for ((name, s), (_, c)) in ms.iter().zip(mc.iter()) {
+                assert!(s.is_finite() && (s - c).abs() <= 1e-3 * (1.0 + s.abs()), "{what}: {name} {c} vs {s}");
+            }
+            let (ps, pc) = (pi(&same), pi(&crossed));
+            let moved = pi(&first).iter().zip(&ps).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            let apart = ps.iter().zip(&pc).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+            assert!(moved > 1e-3, "{what}: the resumed runs trained (policy moved {moved})");
+            assert!(apart < 1e-2 * moved, "{what}: the two resumes' policies differ by {apart} (they moved {moved})");
+        }
+    }
+    std::fs::remove_dir_all(&root).ok();
+}
