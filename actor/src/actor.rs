@@ -425,6 +425,30 @@ async fn relearn(session: &zenoh::Session, keys: &Keys, sh: &Shared, env_id: Opt
     Some(i)
 }
 
+/// When to say that a wait goes on: at once, after 10 s, then every 30 s.
+struct WaitNotes {
+    since: Instant,
+    next: Duration,
+}
+
+impl WaitNotes {
+    fn new() -> WaitNotes {
+        WaitNotes { since: Instant::now(), next: Duration::ZERO }
+    }
+
+    /// `Some(None)` the first time, `Some(Some(waited))` when another note is
+    /// due, `None` in between.
+    fn due(&mut self) -> Option<Option<Duration>> {
+        let waited = self.since.elapsed();
+        if waited < self.next {
+            return None;
+        }
+        let first = self.next.is_zero();
+        self.next = if first { Duration::from_secs(10) } else { waited + Duration::from_secs(30) };
+        Some((!first).then_some(waited))
+    }
+}
+
 /// One zenoh session and the tasks that use it. Dropping the tasks' handles
 /// does not stop them: [`Link::close`] does.
 struct Link {
@@ -463,11 +487,17 @@ impl Link {
         }));
 
         // The run's env spec and the learner's epoch, from the learner (wait for it).
+        let mut wait = WaitNotes::new();
         let info: RunInfo = loop {
             if let Some(i) = relearn(&session, &keys, &sh, env_id.as_deref()).await {
                 break i;
             }
-            tracing::info!(run = %cfg.run, "waiting for the learner");
+            if let Some(waited) = wait.due() {
+                match waited {
+                    None => tracing::info!(run = %cfg.run, "waiting for the learner"),
+                    Some(w) => tracing::info!(run = %cfg.run, waited_s = w.as_secs(), "still waiting for the learner"),
+                }
+            }
             tokio::time::sleep(Duration::from_millis(500)).await;
         };
         let env_id = env_id.unwrap_or_else(|| info.spec.id.clone());

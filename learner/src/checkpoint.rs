@@ -19,7 +19,7 @@ use std::path::{Path, PathBuf};
 use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
 
-use crate::agent::{Agent, StateError, Variable};
+use crate::agent::{Agent, Algo, StateError, Variable};
 use crate::policy::{LOG_STD_MAX, LOG_STD_MIN};
 use crate::replay::ReplayBuffer;
 
@@ -38,6 +38,64 @@ pub enum CheckpointError {
     Replay(#[from] crate::replay::ReplayError),
     #[error("variable {0:?} holds a NaN or an infinity: not saved / not loaded")]
     NotFinite(String),
+    #[error(
+        "{} holds a checkpoint for {found}, but this run asks for {asked}: resume it with {advice}, or start afresh with another --out (the checkpoint is left as it is)",
+        dir.display(),
+        advice = found.flags_differing_from(asked)
+    )]
+    Mismatch { dir: PathBuf, found: RunIdentity, asked: RunIdentity },
+}
+
+/// What a checkpoint's networks were made for: the env, the algorithm and
+/// the hidden widths. A checkpoint resumes only into a run with the same
+/// identity (learning rates, alpha and the like may change on resume).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunIdentity {
+    /// Gymnasium id (`--env`).
+    pub env_id: String,
+    /// CLI name of the algorithm (`--algo`).
+    pub algo: String,
+    /// Hidden layer widths (`--hidden`).
+    pub hidden: Vec<usize>,
+}
+
+impl RunIdentity {
+    /// The identity of a run of `algo` on `env_id`.
+    pub fn new(env_id: &str, algo: &Algo) -> RunIdentity {
+        RunIdentity { env_id: env_id.to_string(), algo: algo.name().to_string(), hidden: algo.hidden().to_vec() }
+    }
+
+    fn hidden_flag(&self) -> String {
+        self.hidden.iter().map(|h| h.to_string()).collect::<Vec<_>>().join(",")
+    }
+
+    /// The identity a checkpoint's metadata records (`env_id`, `algo` as
+    /// JSON); `None` for a checkpoint written before they were recorded.
+    fn recorded(meta: &HashMap<String, String>) -> Option<RunIdentity> {
+        let algo: Algo = serde_json::from_str(meta.get("algo")?).ok()?;
+        Some(RunIdentity::new(meta.get("env_id")?, &algo))
+    }
+
+    /// The flags (with this identity's values) where `other` differs.
+    fn flags_differing_from(&self, other: &RunIdentity) -> String {
+        let mut f = Vec::new();
+        if self.env_id != other.env_id {
+            f.push(format!("--env {}", self.env_id));
+        }
+        if self.algo != other.algo {
+            f.push(format!("--algo {}", self.algo));
+        }
+        if self.hidden != other.hidden {
+            f.push(format!("--hidden {}", self.hidden_flag()));
+        }
+        f.join(" ")
+    }
+}
+
+impl std::fmt::Display for RunIdentity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} with --algo {} --hidden {}", self.env_id, self.algo, self.hidden_flag())
+    }
 }
 
 /// The first variable holding a NaN or an infinity, if any.
@@ -183,11 +241,20 @@ pub fn save(dir: &Path, agent: &Agent, replay: Option<&ReplayBuffer>, meta: &Che
 }
 
 /// Loads a checkpoint into `agent` (and `replay`, if given and saved); returns the metadata.
-pub fn load(dir: &Path, agent: &mut Agent, replay: Option<&mut ReplayBuffer>) -> Result<CheckpointMeta, CheckpointError> {
+///
+/// With `asked`, a checkpoint recorded for another env, algorithm or hidden
+/// widths is refused with [`CheckpointError::Mismatch`] before anything is
+/// loaded. On any error `agent` and `replay` are unchanged.
+pub fn load(dir: &Path, asked: Option<&RunIdentity>, agent: &mut Agent, replay: Option<&mut ReplayBuffer>) -> Result<CheckpointMeta, CheckpointError> {
     let path = dir.join("learner.safetensors");
     let (tensors, meta) = read_tensors(&path)?;
     if meta.get("format").map(String::as_str) != Some("maxent-checkpoint-v1") {
         return Err(CheckpointError::Meta(format!("{} is not a maxent checkpoint", path.display())));
+    }
+    if let (Some(asked), Some(found)) = (asked, RunIdentity::recorded(&meta)) {
+        if &found != asked {
+            return Err(CheckpointError::Mismatch { dir: dir.to_path_buf(), found, asked: asked.clone() });
+        }
     }
     let mut vars = BTreeMap::new();
     for (name, (_, v)) in &tensors {

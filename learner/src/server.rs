@@ -185,7 +185,8 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let mut version = 0u64;
     let mut resumed_from = 0u64;
     if let Some(dir) = &cfg.resume {
-        let meta = checkpoint::load(dir, &mut agent, Some(&mut replay))?;
+        let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
+        let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
         let get = |k: &str| -> anyhow::Result<u64> {
             Ok(meta.entries.get(k).ok_or_else(|| anyhow::anyhow!("checkpoint lacks {k}"))?.parse()?)
         };
@@ -898,7 +899,7 @@ mod tests {
         poison(&mut t.p.agent);
         t.save();
         assert!(t.checkpoints == 1 && !t.checkpoint_pending);
-        assert!(checkpoint::load(&dir, &mut t.p.agent.clone(), None).is_ok(), "the saved checkpoint is finite");
+        assert!(checkpoint::load(&dir, None, &mut t.p.agent.clone(), None).is_ok(), "the saved checkpoint is finite");
         assert!(t.p.stats.non_finite_updates.load(Ordering::Relaxed) >= 2);
         let _ = std::fs::remove_dir_all(&dir);
     }

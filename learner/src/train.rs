@@ -176,7 +176,8 @@ impl Trainer {
         let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
         let (mut global_step, mut updates) = (0, 0);
         if let Some(dir) = &cfg.resume {
-            let meta = checkpoint::load(dir, &mut agent, Some(&mut replay))?;
+            let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
+            let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
             let get = |k: &str| meta.entries.get(k).cloned().ok_or_else(|| anyhow::anyhow!("checkpoint lacks {k}"));
             global_step = get("global_step")?.parse()?;
             updates = get("updates")?.parse()?;

@@ -127,7 +127,7 @@ fn resume_continues_bit_for_bit() {
 
         let mut resumed = Agent::new(&algo, OBS, ACT, 999); // different init: everything must come from the file
         let mut replay2 = ReplayBuffer::new(2_000, OBS, ACT).unwrap();
-        let meta = checkpoint::load(&dir, &mut resumed, Some(&mut replay2)).unwrap();
+        let meta = checkpoint::load(&dir, None, &mut resumed, Some(&mut replay2)).unwrap();
         assert_eq!(replay2, replay, "the buffer is restored exactly");
         let mut batch_rng3 = checkpoint::rng_from_state(&meta.entries["rng.replay"]).unwrap();
         run_updates(&mut resumed, &replay2, &mut batch_rng3, 40);
@@ -143,11 +143,11 @@ fn a_bad_checkpoint_is_an_error_and_changes_nothing() {
     checkpoint::save(&dir, &small_net, None, &Default::default()).unwrap();
     let mut other = Agent::new(&Algo::Sac(SacV2Config { hidden: small(), ..SacV2Config::default() }), OBS, ACT, 1);
     let before = other.variables();
-    assert!(checkpoint::load(&dir, &mut other, None).is_err(), "a checkpoint of other sizes must not load");
+    assert!(checkpoint::load(&dir, None, &mut other, None).is_err(), "a checkpoint of other sizes must not load");
     assert_eq!(other.variables(), before);
     std::fs::write(dir.join("learner.safetensors"), b"garbage").unwrap();
-    assert!(checkpoint::load(&dir, &mut other, None).is_err());
-    assert!(checkpoint::load(&dir.join("missing"), &mut other, None).is_err());
+    assert!(checkpoint::load(&dir, None, &mut other, None).is_err());
+    assert!(checkpoint::load(&dir.join("missing"), None, &mut other, None).is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
