@@ -851,26 +851,45 @@ mod tests {
         assert!(!agent.all_finite());
     }
 
+    /// On both engines: TAC's q ramps over `--max-updates` in the
+    /// distributed learner, and the weights it broadcasts are the agent's policy.
     #[test]
     fn the_q_schedule_runs_over_max_updates_in_the_distributed_learner() {
+        use crate::candle::{DeviceSpec, Engine};
         use crate::sac_v1::VSacConfig;
         use crate::tac::{LogQForm, QSchedule, TacConfig};
-        let dir = std::env::temp_dir().join(format!("maxent-qsched-{}", std::process::id()));
-        let tac = TacConfig { q: 2.0, form: LogQForm::Factorised, schedule: Some(QSchedule::default()), base: VSacConfig { hidden: vec![8], ..VSacConfig::default() } };
-        let (mut t, _w) = trainer_with(&dir, Algo::Tac(tac), Some(100));
-        for i in 0..50 {
-            let x = i as f32 * 0.01;
-            t.p.replay.push(&[x, -x, x, 0.0], &[0.1], 1.0, &[x, x, -x, 0.1], false).unwrap();
+        for engine in [Engine::Fast, Engine::Candle] {
+            let dir = std::env::temp_dir().join(format!("maxent-qsched-{engine:?}-{}", std::process::id()));
+            let tac = TacConfig { q: 2.0, form: LogQForm::Factorised, schedule: Some(QSchedule::default()), base: VSacConfig { hidden: vec![8], ..VSacConfig::default() } };
+            let (mut t, w) = trainer_with(&dir, Algo::Tac(tac.clone()), Some(100));
+            t.p.agent = Agent::with_engine(engine, DeviceSpec::Cpu, &Algo::Tac(tac), t.p.spec.obs_dim, t.p.spec.act_dim, 1).unwrap();
+            for i in 0..50 {
+                let x = i as f32 * 0.01;
+                t.p.replay.push(&[x, -x, x, 0.0], &[0.1], 1.0, &[x, x, -x, 0.1], false).unwrap();
+            }
+            let mut batch = Batch::default();
+            let mut qs = vec![];
+            for _ in 0..100 {
+                t.step(&mut batch);
+                qs.push(t.metrics.q);
+            }
+            assert!((qs[0] - 1.0).abs() < 1e-6, "{engine:?}: q starts at 1: {}", qs[0]);
+            assert!(qs[99] > 1.9, "{engine:?}: and ramps to --q by the end: {}", qs[99]);
+            assert_eq!(t.p.agent.engine(), engine);
+            t.publish();
+            let bytes = w.borrow().clone().expect("published weights");
+            let Ok(Message::Policy(p)) = codec::decode(&bytes) else { panic!("a policy message") };
+            let net = maxent_proto::policy::PolicyNet::from_safetensors(&p.safetensors).unwrap();
+            let (_, params) = t.p.agent.policy().unwrap();
+            let obs = [0.1f32, -0.2, 0.3, 0.0];
+            let mut cache = crate::nn::Cache::default();
+            let want = t.p.agent.policy_arch().mean_action(&params, &obs, 1, &mut cache);
+            let (got, _) = net.act(&obs, 1, None).unwrap();
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g - w).abs() < 1e-5, "{engine:?}: the broadcast policy is the agent's: {got:?} vs {want:?}");
+            }
+            let _ = std::fs::remove_dir_all(&dir);
         }
-        let mut batch = Batch::default();
-        let mut qs = vec![];
-        for _ in 0..100 {
-            t.step(&mut batch);
-            qs.push(t.metrics.q);
-        }
-        assert!((qs[0] - 1.0).abs() < 1e-6, "q starts at 1: {}", qs[0]);
-        assert!(qs[99] > 1.9, "and ramps to --q by the end: {}", qs[99]);
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
