@@ -66,8 +66,21 @@ impl CandleMlp {
 }
 
 impl Module for CandleMlp {
+    /// The same function as [`relu_mlp`] over the `Linear` layers, with each
+    /// bias added as the rank-1 product `1 b^T`: autograd then forms the
+    /// bias gradient `1^T dY` as a matmul instead of candle's column sum
+    /// over the batch (15% of a CPU update, measured, before this).
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        relu_mlp(&self.layers, x)
+        let ones = Tensor::ones((x.dim(0)?, 1), x.dtype(), x.device())?;
+        let mut x = x.clone();
+        for (i, l) in self.layers.iter().enumerate() {
+            let b = l.bias().ok_or_else(|| candle_core::Error::Msg("a layer without bias".into()))?;
+            x = (x.matmul(&l.weight().t()?)? + ones.matmul(&b.unsqueeze(0)?)?)?;
+            if i + 1 < self.layers.len() {
+                x = x.relu()?;
+            }
+        }
+        Ok(x)
     }
 }
 
