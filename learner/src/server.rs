@@ -453,6 +453,8 @@ struct Trainer {
     last_good: (Agent, u64),
     metrics: Metrics,
     csv: MetricsCsv,
+    /// TensorBoard event file beside metrics.csv, the same rows.
+    tb: crate::tensorboard::EventWriter,
     status_retry: Retry,
     checkpoint_retry: Retry,
     checkpoint_pending: bool,
@@ -479,6 +481,7 @@ impl Trainer {
         let csv_path = p.cfg.out_dir.join("metrics.csv");
         let fresh = p.cfg.resume.is_none() || !csv_path.exists();
         let csv = MetricsCsv::new(&csv_path, CSV_HEADER, fresh);
+        let tb = if fresh { crate::tensorboard::EventWriter::fresh(&p.cfg.out_dir) } else { crate::tensorboard::EventWriter::new(&p.cfg.out_dir) };
         let last_good = (p.agent.clone(), updates);
         Trainer {
             limiter,
@@ -488,6 +491,7 @@ impl Trainer {
             last_good,
             metrics: Metrics::default(),
             csv,
+            tb,
             status_retry: Retry::new("status"),
             checkpoint_retry: Retry::new("checkpoint"),
             checkpoint_pending: false,
@@ -532,6 +536,9 @@ impl Trainer {
                     self.print_progress(&status, ups, ips, &control);
                 }
                 let row = self.metrics_row(&status, started.elapsed().as_secs_f64(), ups, ips);
+                if self.tb.csv_row(CSV_HEADER, &row).is_err() {
+                    self.p.stats.io_failures.add("tensorboard", 1);
+                }
                 self.csv.push(row, &self.p.stats.io_failures);
             }
         }

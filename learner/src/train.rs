@@ -154,6 +154,9 @@ pub struct Trainer {
     recent_returns: Vec<f64>,
     pub last_metrics: Metrics,
     csv: Option<std::fs::File>,
+    /// TensorBoard event file beside metrics.csv, the same rows.
+    tb: crate::tensorboard::EventWriter,
+    tb_failed: bool,
     started: Instant,
     steps_at_start: u64,
     updates_at_start: u64,
@@ -212,6 +215,8 @@ impl Trainer {
             recent_returns: Vec::new(),
             last_metrics: Metrics::default(),
             csv: Some(csv),
+            tb: if new_file { crate::tensorboard::EventWriter::fresh(&cfg.out_dir) } else { crate::tensorboard::EventWriter::new(&cfg.out_dir) },
+            tb_failed: false,
             started: Instant::now(),
             steps_at_start: global_step,
             updates_at_start: updates,
@@ -310,13 +315,18 @@ impl Trainer {
                 m.alpha
             );
         }
+        let fmt = |x: f64| if x.is_nan() { String::new() } else { format!("{x}") };
+        let mut row = format!("{},{sps:.1},{ups:.1},{},{}", self.global_step, fmt(ret), eval.map(fmt).unwrap_or_default());
+        for (_, v) in m.named() {
+            row.push_str(&format!(",{v}"));
+        }
         if let Some(f) = self.csv.as_mut() {
-            let fmt = |x: f64| if x.is_nan() { String::new() } else { format!("{x}") };
-            let mut row = format!("{},{sps:.1},{ups:.1},{},{}", self.global_step, fmt(ret), eval.map(fmt).unwrap_or_default());
-            for (_, v) in m.named() {
-                row.push_str(&format!(",{v}"));
-            }
             writeln!(f, "{row}")?;
+        }
+        if let Err(e) = self.tb.csv_row(CSV_HEADER, &row) {
+            if !std::mem::replace(&mut self.tb_failed, true) {
+                tracing::warn!("writing the TensorBoard event file in {} failed: {e} (metrics.csv goes on)", self.cfg.out_dir.display());
+            }
         }
         Ok(())
     }
