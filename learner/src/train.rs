@@ -157,6 +157,8 @@ pub struct Trainer {
     /// TensorBoard event file beside metrics.csv, the same rows.
     tb: crate::tensorboard::EventWriter,
     tb_failed: bool,
+    /// The progress bar, when stdout is a terminal (else the progress lines are printed).
+    bar: Option<indicatif::ProgressBar>,
     started: Instant,
     steps_at_start: u64,
     updates_at_start: u64,
@@ -217,6 +219,7 @@ impl Trainer {
             csv: Some(csv),
             tb: if new_file { crate::tensorboard::EventWriter::fresh(&cfg.out_dir) } else { crate::tensorboard::EventWriter::new(&cfg.out_dir) },
             tb_failed: false,
+            bar: None,
             started: Instant::now(),
             steps_at_start: global_step,
             updates_at_start: updates,
@@ -302,7 +305,7 @@ impl Trainer {
         let ret = if recent.is_empty() { f64::NAN } else { recent.iter().sum::<f64>() / recent.len() as f64 };
         let m = &self.last_metrics;
         if self.cfg.verbose {
-            println!(
+            let line = format!(
                 "step {:>8}/{} | SPS {:>6.0} | updates/s {:>6.0} | return {:>9.2} | eval {} | qf1_loss {:.4} | actor_loss {:.4} | alpha {:.4}",
                 self.global_step,
                 self.cfg.total_steps,
@@ -314,6 +317,17 @@ impl Trainer {
                 m.actor_loss,
                 m.alpha
             );
+            match &self.bar {
+                // On a terminal: the bar carries the numbers; evaluations also stay on screen above it.
+                Some(bar) => {
+                    bar.set_position(self.global_step);
+                    bar.set_message(format!("SPS {sps:.0} | updates/s {ups:.0} | return {ret:.1} | eval {}", self.evals.last().map(|e| format!("{:.1}", e.mean_return)).unwrap_or_else(|| "-".into())));
+                    if eval.is_some() {
+                        bar.println(line);
+                    }
+                }
+                None => println!("{line}"),
+            }
         }
         let fmt = |x: f64| if x.is_nan() { String::new() } else { format!("{x}") };
         let mut row = format!("{},{sps:.1},{ups:.1},{},{}", self.global_step, fmt(ret), eval.map(fmt).unwrap_or_default());
@@ -333,9 +347,16 @@ impl Trainer {
 
     /// Runs until `total_steps` or until `shutdown` is set; checkpoints at the end.
     pub fn run(&mut self, shutdown: &AtomicBool) -> anyhow::Result<Vec<EvalPoint>> {
+        use std::io::IsTerminal;
+        if self.cfg.verbose && std::io::stdout().is_terminal() {
+            self.bar = Some(progress_bar(self.cfg.total_steps, self.global_step));
+        }
         while self.global_step < self.cfg.total_steps && !shutdown.load(Ordering::Relaxed) {
             self.step()?;
             let st = self.global_step;
+            if let (Some(bar), true) = (&self.bar, st % 100 == 0) {
+                bar.set_position(st);
+            }
             let eval = if self.cfg.eval_every > 0 && st % self.cfg.eval_every == 0 { Some(self.eval()) } else { None };
             if st % self.cfg.log_every == 0 || eval.is_some() {
                 self.log(eval)?;
@@ -352,6 +373,20 @@ impl Trainer {
             tracing::warn!(count = self.unstable, "transitions dropped because MuJoCo went unstable");
         }
         self.checkpoint()?;
+        if let Some(bar) = self.bar.take() {
+            bar.finish();
+        }
         Ok(self.evals.clone())
     }
+}
+
+/// `learner train`'s bar: env steps of the total, ETA, and the latest numbers as its message.
+fn progress_bar(total: u64, at: u64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(total).with_position(at);
+    let style = indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {pos}/{len} env steps, ETA {eta} | {msg}")
+        .map(|s| s.progress_chars("=> "))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    bar.set_style(style);
+    bar.set_message("warm-up");
+    bar
 }
