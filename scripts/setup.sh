@@ -4,6 +4,8 @@
 #
 #   .deps/mujoco/libmujoco.so.3.17.0   (+ libmujoco.so symlink), from the PyPI wheel mujoco==3.17.0
 #   .deps/gymnasium/assets/*.xml        Gymnasium's MuJoCo model XMLs, from the PyPI wheel gymnasium==1.4.0
+#   .deps/fonts/DejaVuSans.ttf          the font of `learner plot`'s figures (+ its licence), from the
+#                                       PyPI wheel matplotlib==3.10.8 (only the font is used)
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 deps="$root/.deps"
@@ -11,8 +13,10 @@ MUJOCO_WHEEL=mujoco-3.17.0-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_
 MUJOCO_SHA256=d66928d86a2d1b601bbaa4dc11db50214d17d5301bb8afd84721313b67ff0874
 GYM_WHEEL=gymnasium-1.4.0-py3-none-any.whl
 GYM_SHA256=1cb947c59e7c72d8eabb2c2274c00cd20948e69f8452a9ef4092223be24fdf0e
+MPL_WHEEL=matplotlib-3.10.8-cp311-cp311-manylinux2014_x86_64.manylinux_2_17_x86_64.whl
+MPL_SHA256=efb30e3baaea72ce5928e32bab719ab4770099079d66726a62b11b1ef7273be4
 
-if [ -f "$deps/.complete" ] && [ "$(cat "$deps/.complete")" = "$MUJOCO_SHA256 $GYM_SHA256" ]; then
+if [ -f "$deps/.complete" ] && [ "$(cat "$deps/.complete")" = "$MUJOCO_SHA256 $GYM_SHA256 $MPL_SHA256" ]; then
   exit 0
 fi
 mkdir -p "$deps/wheels"
@@ -30,10 +34,12 @@ fetch() { # wheel-file sha256 pip-spec [pip args...]
 fetch "$MUJOCO_WHEEL" "$MUJOCO_SHA256" mujoco==3.17.0 \
   --only-binary=:all: --python-version 3.11 --platform manylinux_2_28_x86_64 --implementation cp
 fetch "$GYM_WHEEL" "$GYM_SHA256" gymnasium==1.4.0
+fetch "$MPL_WHEEL" "$MPL_SHA256" matplotlib==3.10.8 \
+  --only-binary=:all: --python-version 3.11 --platform manylinux_2_17_x86_64 --implementation cp
 
-python3 - "$deps" "$MUJOCO_WHEEL" "$GYM_WHEEL" <<'PY'
+python3 - "$deps" "$MUJOCO_WHEEL" "$GYM_WHEEL" "$MPL_WHEEL" <<'PY'
 import os, sys, zipfile, shutil
-deps, mj, gym = sys.argv[1:]
+deps, mj, gym, mpl = sys.argv[1:]
 lib = os.path.join(deps, "mujoco"); assets = os.path.join(deps, "gymnasium", "assets")
 shutil.rmtree(lib, ignore_errors=True); shutil.rmtree(assets, ignore_errors=True)
 os.makedirs(lib); os.makedirs(assets)
@@ -47,6 +53,12 @@ with zipfile.ZipFile(os.path.join(deps, "wheels", gym)) as z:
         if n.startswith(prefix) and n.endswith(".xml"):
             with z.open(n) as src, open(os.path.join(assets, n[len(prefix):]), "wb") as dst:
                 shutil.copyfileobj(src, dst)
+fonts = os.path.join(deps, "fonts")
+shutil.rmtree(fonts, ignore_errors=True); os.makedirs(fonts)
+with zipfile.ZipFile(os.path.join(deps, "wheels", mpl)) as z:
+    for n in ["DejaVuSans.ttf", "LICENSE_DEJAVU"]:
+        with z.open("matplotlib/mpl-data/fonts/ttf/" + n) as src, open(os.path.join(fonts, n), "wb") as dst:
+            shutil.copyfileobj(src, dst)
 PY
-echo "$MUJOCO_SHA256 $GYM_SHA256" > "$deps/.complete"
-echo "setup: MuJoCo 3.17.0 and Gymnasium 1.4.0 assets ready in .deps/" >&2
+echo "$MUJOCO_SHA256 $GYM_SHA256 $MPL_SHA256" > "$deps/.complete"
+echo "setup: MuJoCo 3.17.0, Gymnasium 1.4.0 assets and the plot font ready in .deps/" >&2

@@ -30,7 +30,7 @@ impl Cli {
             None => Some((&self.serve.engine, self.serve.threads)),
             Some(Command::Train(t)) => Some((&t.engine, t.threads)),
             Some(Command::Bench(b)) => Some((&b.engine, b.threads)),
-            Some(Command::Certs(_)) => None,
+            Some(Command::Certs(_)) | Some(Command::Plot(_)) => None,
         }
     }
 
@@ -202,6 +202,37 @@ pub enum Command {
     Bench(BenchArgs),
     /// Make a run's credentials for `--tls DIR`: a CA, the learner's and the actors' certificates.
     Certs(CertsArgs),
+    /// Learning curves over seeds as a PNG (a panel per env, mean and min/max band per setting), and a table.
+    Plot(PlotArgs),
+}
+
+/// `learner plot`.
+#[derive(Debug, Clone, Args)]
+pub struct PlotArgs {
+    /// Run directories (metrics.csv and meta.json), or directories holding runs (e.g. a grid's output).
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+    /// The PNG to write.
+    #[arg(long, default_value = "curves.png")]
+    pub out: PathBuf,
+    /// The metrics.csv column on the y axis.
+    #[arg(long, default_value = "charts/eval_return")]
+    pub metric: String,
+    /// Figure width, pixels.
+    #[arg(long, default_value_t = 1200)]
+    pub width: u32,
+    /// Figure height, pixels.
+    #[arg(long, default_value_t = 800)]
+    pub height: u32,
+    /// Title above the panels.
+    #[arg(long)]
+    pub title: Option<String>,
+    /// Env steps for the table, comma-separated (default: each setting's last step all its runs have).
+    #[arg(long, value_delimiter = ',')]
+    pub at: Vec<u64>,
+    /// Also write the table to this file (.md: markdown, otherwise CSV).
+    #[arg(long)]
+    pub table: Option<PathBuf>,
 }
 
 /// `learner certs`.
@@ -499,6 +530,20 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
                 println!("final deterministic evaluation at step {}: {:.2}", e.step, e.mean_return);
             }
             println!("outputs in {}", trainer.cfg.out_dir.display());
+            Ok(())
+        }
+        Command::Plot(p) => {
+            anyhow::ensure!((64..=8192).contains(&p.width) && (64..=8192).contains(&p.height), "--width and --height must be 64..8192 pixels");
+            let cfg = crate::plot::PlotConfig { dirs: p.dirs, out: p.out.clone(), metric: p.metric.clone(), size: (p.width, p.height), title: p.title, at: p.at };
+            let runs = crate::plot::plot(&cfg)?;
+            let rows = crate::plot::table(&runs, &cfg.at);
+            let md = crate::plot::markdown(&rows, &cfg.metric);
+            if let Some(t) = &p.table {
+                let text = if t.extension().is_some_and(|e| e == "md") { md.clone() } else { crate::plot::csv(&rows) };
+                std::fs::write(t, text).map_err(|e| anyhow::anyhow!("{}: {e}", t.display()))?;
+            }
+            print!("{md}");
+            println!("wrote {} ({} runs)", p.out.display(), runs.len());
             Ok(())
         }
         Command::Bench(b) => {

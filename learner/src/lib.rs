@@ -14,7 +14,7 @@
 //! - [`agent`], [`checkpoint`]: the seam over engines and algorithms; checkpoints and policy exports.
 //! - [`replay`], [`rate_limiter`]: the replay buffer and the samples-per-insert limiter.
 //! - [`train`], [`bench`], [`cli`], [`certs`]: `learner train`, `bench`, the command line, `certs`;
-//!   [`tensorboard`]: event files beside `metrics.csv`.
+//!   [`tensorboard`]: event files beside `metrics.csv`; [`plot`]: `learner plot`.
 //! - [`server`]: the distributed learner; [`ingest`]: what may reach its
 //!   replay buffer; [`durable`]: writes that survive a full disk.
 //!
@@ -36,6 +36,7 @@ pub mod tsallis;
 pub mod agent;
 pub mod candle;
 pub mod checkpoint;
+pub mod plot;
 pub mod tensorboard;
 pub mod train;
 pub mod bench;

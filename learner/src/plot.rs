@@ -1,0 +1,337 @@
+//! `learner plot`: learning curves over seeds, as in the SAC papers'
+//! figures: for each env a panel, for each setting a mean line and a
+//! min/max band over its seeds, of the deterministic evaluation return
+//! (`charts/eval_return`, or another metrics column) against env steps; and
+//! a table of mean, min and max at chosen env steps.
+//!
+//! A run is a directory with `metrics.csv` and the checkpoint's `meta.json`
+//! (its env). Runs are grouped into settings by directory name with the seed
+//! left out (`sac-seed1`, `sac-seed2` -> `sac`; `alpha=0.2,seed=3` ->
+//! `alpha=0.2`). A directory without `metrics.csv` stands for the runs in
+//! its subdirectories (an experiment grid's output).
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+/// DejaVu Sans (fetched by scripts/setup.sh from the matplotlib wheel; build.rs checks it is there).
+static FONT: &[u8] = include_bytes!(env!("MAXENT_FONT"));
+
+/// Errors of `learner plot`.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    #[error("{0}: {1}")]
+    Io(PathBuf, std::io::Error),
+    #[error("{0}: {1}")]
+    Csv(PathBuf, String),
+    #[error("no runs with a {metric} column under {dirs}")]
+    NoRuns { metric: String, dirs: String },
+    #[error("drawing: {0}")]
+    Draw(String),
+}
+
+/// What to plot.
+#[derive(Debug, Clone)]
+pub struct PlotConfig {
+    /// Run directories (or directories of runs).
+    pub dirs: Vec<PathBuf>,
+    /// The PNG to write.
+    pub out: PathBuf,
+    /// The metrics column on the y axis.
+    pub metric: String,
+    /// Figure size, pixels.
+    pub size: (u32, u32),
+    /// Title above the panels.
+    pub title: Option<String>,
+    /// Env steps for the table (default: the last step every run of a setting has).
+    pub at: Vec<u64>,
+}
+
+/// One run's curve.
+#[derive(Debug, Clone)]
+pub struct Run {
+    pub dir: PathBuf,
+    pub env: String,
+    pub setting: String,
+    /// (env step, value), in step order.
+    pub points: Vec<(u64, f64)>,
+}
+
+/// A setting's curve over seeds at each env step: (step, mean, min, max, runs).
+pub type Band = Vec<(u64, f64, f64, f64, usize)>;
+
+/// One table row: env, setting, env step, mean, min, max, runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Row {
+    pub env: String,
+    pub setting: String,
+    pub step: u64,
+    pub mean: f64,
+    pub min: f64,
+    pub max: f64,
+    pub runs: usize,
+}
+
+/// The directory name without its seed: `sac-seed1` -> `sac`, `alpha=0.2,seed=3` -> `alpha=0.2`.
+pub fn setting_of(name: &str) -> String {
+    let lower = name.to_ascii_lowercase();
+    let Some(at) = lower.find("seed") else { return name.to_string() };
+    let mut end = at + 4;
+    let b = name.as_bytes();
+    while end < b.len() && matches!(b[end], b'=' | b'_' | b'-') {
+        end += 1;
+    }
+    let digits = end;
+    while end < b.len() && b[end].is_ascii_digit() {
+        end += 1;
+    }
+    if end == digits {
+        return name.to_string(); // "seed" without a number is part of the name
+    }
+    let (head, tail) = (name[..at].trim_end_matches([',', '_', '-', '.']), name[end..].trim_start_matches([',', '_', '-', '.']));
+    match (head.is_empty(), tail.is_empty()) {
+        (true, true) => "run".into(),
+        (true, false) => tail.into(),
+        (false, true) => head.into(),
+        (false, false) => format!("{head},{tail}"),
+    }
+}
+
+/// Reads one run: its env from `meta.json` and the `metric` column of `metrics.csv`.
+pub fn read_run(dir: &Path, metric: &str) -> Result<Run, PlotError> {
+    let csv = dir.join("metrics.csv");
+    let text = std::fs::read_to_string(&csv).map_err(|e| PlotError::Io(csv.clone(), e))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| header.iter().position(|c| *c == name).ok_or_else(|| PlotError::Csv(csv.clone(), format!("no {name} column")));
+    let (step_col, value_col) = (col("global_step")?, col(metric)?);
+    let mut points: BTreeMap<u64, f64> = BTreeMap::new();
+    for (k, line) in lines.enumerate() {
+        let cells: Vec<&str> = line.split(',').collect();
+        let (Some(s), Some(v)) = (cells.get(step_col), cells.get(value_col)) else {
+            return Err(PlotError::Csv(csv.clone(), format!("row {} has {} cells", k + 2, cells.len())));
+        };
+        if let (Ok(s), Ok(v)) = (s.parse::<u64>(), v.parse::<f64>()) {
+            if v.is_finite() {
+                points.insert(s, v); // a resumed run may repeat a step: the later row wins
+            }
+        }
+    }
+    let env = std::fs::read(dir.join("meta.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<BTreeMap<String, String>>(&b).ok())
+        .and_then(|m| m.get("env_id").cloned())
+        .unwrap_or_else(|| "unknown env".into());
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    Ok(Run { dir: dir.to_path_buf(), env, setting: setting_of(&name), points: points.into_iter().collect() })
+}
+
+/// Every run under `dirs` (a directory with metrics.csv, or one level of subdirectories).
+pub fn find_runs(dirs: &[PathBuf], metric: &str) -> Result<Vec<Run>, PlotError> {
+    let mut runs = Vec::new();
+    for d in dirs {
+        if d.join("metrics.csv").exists() {
+            runs.push(read_run(d, metric)?);
+            continue;
+        }
+        let rd = std::fs::read_dir(d).map_err(|e| PlotError::Io(d.clone(), e))?;
+        let mut subs: Vec<PathBuf> = rd.flatten().map(|e| e.path()).filter(|p| p.join("metrics.csv").exists()).collect();
+        subs.sort();
+        for s in subs {
+            runs.push(read_run(&s, metric)?);
+        }
+    }
+    runs.retain(|r| !r.points.is_empty());
+    if runs.is_empty() {
+        let dirs = dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
+        return Err(PlotError::NoRuns { metric: metric.into(), dirs });
+    }
+    Ok(runs)
+}
+
+/// Mean, min and max over the runs at each env step any of them has.
+pub fn band(runs: &[&Run]) -> Band {
+    let mut at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for r in runs {
+        for &(s, v) in &r.points {
+            at.entry(s).or_default().push(v);
+        }
+    }
+    at.into_iter()
+        .map(|(s, v)| {
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            let (lo, hi) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+            (s, mean, lo, hi, v.len())
+        })
+        .collect()
+}
+
+/// Runs grouped by env, then setting.
+pub fn groups(runs: &[Run]) -> BTreeMap<String, BTreeMap<String, Vec<&Run>>> {
+    let mut g: BTreeMap<String, BTreeMap<String, Vec<&Run>>> = BTreeMap::new();
+    for r in runs {
+        g.entry(r.env.clone()).or_default().entry(r.setting.clone()).or_default().push(r);
+    }
+    g
+}
+
+/// The table: for each env and setting, at each of `at` (default: the last
+/// step all its runs have), the mean, min and max over its runs.
+pub fn table(runs: &[Run], at: &[u64]) -> Vec<Row> {
+    let mut rows = Vec::new();
+    for (env, settings) in groups(runs) {
+        for (setting, rs) in settings {
+            let b = band(&rs);
+            let steps: Vec<u64> = if at.is_empty() {
+                b.iter().rev().find(|p| p.4 == rs.len()).map(|p| vec![p.0]).unwrap_or_default()
+            } else {
+                at.to_vec()
+            };
+            for s in steps {
+                // The last evaluation at or before s.
+                if let Some(p) = b.iter().rev().find(|p| p.0 <= s) {
+                    rows.push(Row { env: env.clone(), setting: setting.clone(), step: s, mean: p.1, min: p.2, max: p.3, runs: p.4 });
+                }
+            }
+        }
+    }
+    rows
+}
+
+/// The table as markdown.
+pub fn markdown(rows: &[Row], metric: &str) -> String {
+    let mut s = format!("| env | setting | env steps | mean {metric} | min | max | runs |\n|---|---|---|---|---|---|---|\n");
+    for r in rows {
+        s.push_str(&format!("| {} | {} | {} | {:.1} | {:.1} | {:.1} | {} |\n", r.env, r.setting, r.step, r.mean, r.min, r.max, r.runs));
+    }
+    s
+}
+
+/// The table as CSV.
+pub fn csv(rows: &[Row]) -> String {
+    let mut s = String::from("env,setting,env_steps,mean,min,max,runs\n");
+    for r in rows {
+        s.push_str(&format!("{},{},{},{},{},{},{}\n", r.env, r.setting.replace(',', ";"), r.step, r.mean, r.min, r.max, r.runs));
+    }
+    s
+}
+
+/// The colours of the settings (matplotlib's tab10), in setting order.
+pub const PALETTE: [(u8, u8, u8); 10] =
+    [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)];
+
+/// Opacity of the min/max bands.
+pub const BAND_ALPHA: f64 = 0.2;
+
+/// An env-step axis label: 500, 2.5k, 40k, 1.2M.
+fn steps_label(x: f64) -> String {
+    let short = |v: f64, unit: &str| if (v - v.round()).abs() < 1e-9 { format!("{v:.0}{unit}") } else { format!("{v:.1}{unit}") };
+    if x >= 1e6 {
+        short(x / 1e6, "M")
+    } else if x >= 1e3 {
+        short(x / 1e3, "k")
+    } else {
+        format!("{x:.0}")
+    }
+}
+
+/// Draws the figure; returns the runs it drew.
+pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
+    let runs = find_runs(&cfg.dirs, &cfg.metric)?;
+    let g = groups(&runs);
+    // One colour per setting across panels.
+    let settings: Vec<String> = {
+        let mut v: Vec<String> = runs.iter().map(|r| r.setting.clone()).collect();
+        v.sort();
+        v.dedup();
+        v
+    };
+    let colour = |s: &str| {
+        let (r, gg, b) = PALETTE[settings.iter().position(|x| x == s).unwrap_or(0) % PALETTE.len()];
+        RGBColor(r, gg, b)
+    };
+    let draw = |e: &dyn std::fmt::Display| PlotError::Draw(e.to_string());
+    // ab_glyph keeps a reference: the font lives in the binary.
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).map_err(|_| PlotError::Draw("the embedded font does not load".into()))?;
+    let root = BitMapBackend::new(&cfg.out, cfg.size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| draw(&e))?;
+    let n_seeds = runs.len();
+    let title = cfg.title.clone().unwrap_or_else(|| format!("{} against env steps: mean and min-max over seeds ({n_seeds} runs)", cfg.metric));
+    let body = root.titled(&title, ("sans-serif", 22)).map_err(|e| draw(&e))?;
+    let cols = if g.len() > 1 { 2 } else { 1 };
+    let rows = g.len().div_ceil(cols);
+    let panels = body.split_evenly((rows, cols));
+    for ((env, by_setting), area) in g.iter().zip(panels.iter()) {
+        let bands: Vec<(&String, Band)> = by_setting.iter().map(|(s, rs)| (s, band(rs))).collect();
+        let x_max = bands.iter().flat_map(|(_, b)| b.iter().map(|p| p.0)).max().unwrap_or(1).max(1) as f64;
+        let (lo, hi) = bands.iter().flat_map(|(_, b)| b.iter()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, c), p| (a.min(p.2), c.max(p.3)));
+        let pad = ((hi - lo) * 0.05).max(1.0);
+        let mut chart = ChartBuilder::on(area)
+            .caption(env, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..x_max, (lo - pad)..(hi + pad))
+            .map_err(|e| draw(&e))?;
+        chart
+            .configure_mesh()
+            .x_desc("env steps")
+            .y_desc(cfg.metric.as_str())
+            .light_line_style(WHITE)
+            .x_label_formatter(&|x| steps_label(*x))
+            .draw()
+            .map_err(|e| draw(&e))?;
+        for (setting, b) in &bands {
+            let c = colour(setting);
+            let mut outline: Vec<(f64, f64)> = b.iter().map(|p| (p.0 as f64, p.3)).collect();
+            outline.extend(b.iter().rev().map(|p| (p.0 as f64, p.2)));
+            chart.draw_series(std::iter::once(Polygon::new(outline, c.mix(BAND_ALPHA).filled()))).map_err(|e| draw(&e))?;
+        }
+        for (setting, b) in &bands {
+            let c = colour(setting);
+            let seeds = by_setting[*setting].len();
+            chart
+                .draw_series(LineSeries::new(b.iter().map(|p| (p.0 as f64, p.1)), c.stroke_width(2)))
+                .map_err(|e| draw(&e))?
+                .label(format!("{setting} ({seeds} seed{})", if seeds == 1 { "" } else { "s" }))
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(|e| draw(&e))?;
+    }
+    root.present().map_err(|e| draw(&e))?;
+    Ok(runs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_seed_is_left_out_of_the_setting() {
+        assert_eq!(setting_of("sac-seed1"), "sac");
+        assert_eq!(setting_of("alpha=0.2,seed=3"), "alpha=0.2");
+        assert_eq!(setting_of("seed=3,algo=tac"), "algo=tac");
+        assert_eq!(setting_of("algo=sac,seed=12,q=1.5"), "algo=sac,q=1.5");
+        assert_eq!(setting_of("seed2"), "run");
+        assert_eq!(setting_of("seedless"), "seedless");
+        assert_eq!(setting_of("hopper"), "hopper");
+    }
+
+    #[test]
+    fn a_band_is_mean_min_and_max_per_step() {
+        let r = |pts: &[(u64, f64)]| Run { dir: PathBuf::new(), env: "E".into(), setting: "s".into(), points: pts.to_vec() };
+        let (a, b) = (r(&[(10, 1.0), (20, 4.0)]), r(&[(10, 3.0), (20, 8.0), (30, 9.0)]));
+        assert_eq!(band(&[&a, &b]), vec![(10, 2.0, 1.0, 3.0, 2), (20, 6.0, 4.0, 8.0, 2), (30, 9.0, 9.0, 9.0, 1)]);
+        let rows = table(&[a.clone(), b.clone()], &[]);
+        assert_eq!(rows, vec![Row { env: "E".into(), setting: "s".into(), step: 20, mean: 6.0, min: 4.0, max: 8.0, runs: 2 }], "the last step every run has");
+        let rows = table(&[a, b], &[15, 30]);
+        assert_eq!((rows[0].step, rows[0].mean, rows[1].mean, rows[1].runs), (15, 2.0, 9.0, 1), "the last evaluation at or before each step");
+    }
+}
