@@ -30,7 +30,7 @@ impl Cli {
             None => Some((&self.serve.engine, self.serve.threads)),
             Some(Command::Train(t)) => Some((&t.engine, t.threads)),
             Some(Command::Bench(b)) => Some((&b.engine, b.threads)),
-            Some(Command::Certs(_)) | Some(Command::Plot(_)) => None,
+            Some(Command::Certs(_)) | Some(Command::Plot(_)) | Some(Command::Experiment(_)) => None,
         }
     }
 
@@ -204,6 +204,21 @@ pub enum Command {
     Certs(CertsArgs),
     /// Learning curves over seeds as a PNG (a panel per env, mean and min/max band per setting), and a table.
     Plot(PlotArgs),
+    /// Run a grid of `learner train` cells (env x algorithm x settings x seeds) from a TOML file, resumably.
+    Experiment(ExperimentArgs),
+}
+
+/// `learner experiment`.
+#[derive(Debug, Clone, Args)]
+pub struct ExperimentArgs {
+    /// The grid file (see experiments/ and the README).
+    pub grid: PathBuf,
+    /// Cells at once (overrides the file's `parallel`; default: the cores).
+    #[arg(long)]
+    pub parallel: Option<usize>,
+    /// Output directory (overrides the file's `out`; default runs/<name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// `learner plot`.
@@ -530,6 +545,30 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
                 println!("final deterministic evaluation at step {}: {:.2}", e.step, e.mean_return);
             }
             println!("outputs in {}", trainer.cfg.out_dir.display());
+            Ok(())
+        }
+        Command::Experiment(e) => {
+            let text = std::fs::read_to_string(&e.grid).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
+            let mut grid = crate::experiment::GridFile::parse(&text).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
+            if let Some(n) = e.parallel {
+                anyhow::ensure!(n >= 1, "--parallel must be at least 1");
+                grid.parallel = Some(n);
+            }
+            if let Some(o) = e.out {
+                grid.out = Some(o);
+            }
+            let learner = std::env::current_exe()?;
+            let s = crate::experiment::run(&grid, &learner, shutdown)?;
+            println!(
+                "experiment {}: {} done before, {} finished now ({} resumed), {} failed, {} left",
+                grid.name,
+                s.skipped,
+                s.finished,
+                s.resumed,
+                s.failed.len(),
+                s.stopped
+            );
+            anyhow::ensure!(s.failed.is_empty(), "cells failed: {}", s.failed.join(" "));
             Ok(())
         }
         Command::Plot(p) => {

@@ -14,7 +14,8 @@
 //! - [`agent`], [`checkpoint`]: the seam over engines and algorithms; checkpoints and policy exports.
 //! - [`replay`], [`rate_limiter`]: the replay buffer and the samples-per-insert limiter.
 //! - [`train`], [`bench`], [`cli`], [`certs`]: `learner train`, `bench`, the command line, `certs`;
-//!   [`tensorboard`]: event files beside `metrics.csv`; [`plot`]: `learner plot`.
+//!   [`tensorboard`]: event files beside `metrics.csv`; [`plot`]: `learner plot`;
+//!   [`experiment`]: `learner experiment` (grids of train runs).
 //! - [`server`]: the distributed learner; [`ingest`]: what may reach its
 //!   replay buffer; [`durable`]: writes that survive a full disk.
 //!
@@ -36,6 +37,7 @@ pub mod tsallis;
 pub mod agent;
 pub mod candle;
 pub mod checkpoint;
+pub mod experiment;
 pub mod plot;
 pub mod tensorboard;
 pub mod train;

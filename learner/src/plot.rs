@@ -72,8 +72,18 @@ pub struct Row {
     pub runs: usize,
 }
 
-/// The directory name without its seed: `sac-seed1` -> `sac`, `alpha=0.2,seed=3` -> `alpha=0.2`.
+/// The directory name without its seed: `sac-seed1` -> `sac`, `alpha=0.2,seed=3` -> `alpha=0.2`;
+/// an `env=...` part (an experiment cell's) is left out too (the panel says the env).
 pub fn setting_of(name: &str) -> String {
+    let s = without_seed(name);
+    if s.contains("env=") {
+        let rest: Vec<&str> = s.split(',').filter(|t| !t.starts_with("env=")).collect();
+        return if rest.is_empty() { "run".into() } else { rest.join(",") };
+    }
+    s
+}
+
+fn without_seed(name: &str) -> String {
     let lower = name.to_ascii_lowercase();
     let Some(at) = lower.find("seed") else { return name.to_string() };
     let mut end = at + 4;
@@ -322,6 +332,8 @@ mod tests {
         assert_eq!(setting_of("seed2"), "run");
         assert_eq!(setting_of("seedless"), "seedless");
         assert_eq!(setting_of("hopper"), "hopper");
+        assert_eq!(setting_of("env=Hopper-v5,algo=sac,alpha=0.2,seed=1"), "algo=sac,alpha=0.2");
+        assert_eq!(setting_of("env=Hopper-v5,seed=1"), "run");
     }
 
     #[test]

@@ -1,0 +1,374 @@
+//! `learner experiment GRID.toml`: a grid of `learner train` runs (env x
+//! algorithm x settings x seeds), N at a time, resumable, and a summary.
+//!
+//! ```toml
+//! name = "ip-sac-vs-tac"          # output under runs/<name> unless `out` is given
+//! steps = 20000                   # env steps per cell
+//! seeds = [1, 2, 3]
+//! parallel = 2                    # cells at once (default: the cores)
+//! [common]                        # flags of every cell (learner train's, without the dashes)
+//! eval-every = 2500
+//! hidden = "64,64"
+//! [[grid]]                        # every combination of these is a cell (x seeds)
+//! env = ["InvertedPendulum-v5"]
+//! algo = ["sac", "tac"]
+//! [[grid]]                        # more tables: more cells (e.g. another alpha on another env)
+//! env = ["Humanoid-v5"]
+//! algo = ["sac-v1"]
+//! alpha = [0.5]
+//! ```
+//!
+//! Each cell runs `learner train` in `OUT/env=E,k=v,...,seed=S` (its log in
+//! `train.log` there) and is done when that exits successfully (`done`
+//! written). Started again, an experiment skips the cells that are done and
+//! resumes the others from their checkpoints (written every
+//! `checkpoint-every` env steps, default a tenth of the run, with the replay
+//! buffer, so a resumed cell continues as if never stopped; a cell stopped by
+//! SIGTERM checkpoints on its way out). A cell's process gets SIGTERM if the
+//! experiment dies. At the end the experiment writes `OUT/summary.md` (mean,
+//! min, max of the final evaluations over seeds) and `OUT/curves.png`.
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// A grid file.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridFile {
+    /// The experiment's name (its default output directory is `runs/<name>`).
+    pub name: String,
+    /// Output directory.
+    pub out: Option<PathBuf>,
+    /// Env steps per cell.
+    pub steps: u64,
+    /// Seeds of every setting.
+    pub seeds: Vec<u64>,
+    /// Cells run at once (default: the cores).
+    pub parallel: Option<usize>,
+    /// `learner train` flags of every cell (key without dashes = value).
+    #[serde(default)]
+    pub common: BTreeMap<String, toml::Value>,
+    /// Tables of axes; each table's product is a set of cells.
+    pub grid: Vec<BTreeMap<String, Vec<toml::Value>>>,
+}
+
+/// One cell: its settings (flag -> value, env first) and seed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Cell {
+    pub settings: Vec<(String, String)>,
+    pub seed: u64,
+}
+
+impl Cell {
+    /// The directory name: `env=Hopper-v5,algo=sac,alpha=0.2,seed=1`.
+    pub fn name(&self) -> String {
+        let mut parts: Vec<String> = self.settings.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        parts.push(format!("seed={}", self.seed));
+        parts.join(",")
+    }
+}
+
+fn value_text(v: &toml::Value) -> Result<String, String> {
+    match v {
+        toml::Value::String(s) => Ok(s.clone()),
+        toml::Value::Integer(i) => Ok(i.to_string()),
+        toml::Value::Float(f) => Ok(f.to_string()),
+        toml::Value::Boolean(b) => Ok(b.to_string()),
+        other => Err(format!("{other} is not a string, number or boolean")),
+    }
+}
+
+/// A flag name a grid may set: lower-case letters, digits and dashes.
+fn check_key(k: &str) -> Result<(), String> {
+    if k.is_empty() || !k.chars().all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '-') {
+        return Err(format!("{k:?} is not a learner train flag name (lower-case, dashes)"));
+    }
+    if matches!(k, "out" | "resume" | "seed" | "steps") {
+        return Err(format!("--{k} is set by the experiment itself"));
+    }
+    Ok(())
+}
+
+impl GridFile {
+    /// Parses a grid file.
+    pub fn parse(text: &str) -> Result<GridFile, String> {
+        let g: GridFile = toml::from_str(text).map_err(|e| e.to_string())?;
+        if g.seeds.is_empty() || g.grid.is_empty() || g.steps == 0 {
+            return Err("a grid needs steps > 0, at least one seed and at least one [[grid]] table".into());
+        }
+        for k in g.common.keys() {
+            check_key(k)?;
+        }
+        for t in &g.grid {
+            if !t.contains_key("env") {
+                return Err("every [[grid]] table needs an env list".into());
+            }
+            for (k, vs) in t {
+                check_key(k)?;
+                if vs.is_empty() {
+                    return Err(format!("{k} = [] gives no cells"));
+                }
+            }
+        }
+        Ok(g)
+    }
+
+    /// Every cell, in file order (seeds innermost).
+    pub fn cells(&self) -> Result<Vec<Cell>, String> {
+        let mut out = Vec::new();
+        for t in &self.grid {
+            // env first, then the other axes in name order.
+            let mut axes: Vec<(&String, &Vec<toml::Value>)> = t.iter().collect();
+            axes.sort_by_key(|(k, _)| (k.as_str() != "env", k.as_str() != "algo", (*k).clone()));
+            let mut combos: Vec<Vec<(String, String)>> = vec![vec![]];
+            for (k, vs) in axes {
+                let mut next = Vec::new();
+                for c in &combos {
+                    for v in vs {
+                        let mut c = c.clone();
+                        c.push((k.clone(), value_text(v)?));
+                        next.push(c);
+                    }
+                }
+                combos = next;
+            }
+            for settings in combos {
+                for &seed in &self.seeds {
+                    out.push(Cell { settings: settings.clone(), seed });
+                }
+            }
+        }
+        let mut names: Vec<String> = out.iter().map(Cell::name).collect();
+        names.sort();
+        if let Some(w) = names.windows(2).find(|w| w[0] == w[1]) {
+            return Err(format!("the cell {} appears twice", w[0]));
+        }
+        Ok(out)
+    }
+
+    /// The output directory.
+    pub fn out_dir(&self) -> PathBuf {
+        self.out.clone().unwrap_or_else(|| PathBuf::from("runs").join(&self.name))
+    }
+
+    /// `learner train`'s arguments for a cell in `dir`.
+    pub fn train_args(&self, cell: &Cell, dir: &Path) -> Result<Vec<String>, String> {
+        let mut flags: BTreeMap<String, String> = BTreeMap::new();
+        flags.insert("checkpoint-every".into(), (self.steps / 10).max(1).to_string());
+        flags.insert("checkpoint-buffer".into(), "true".into());
+        for (k, v) in &self.common {
+            flags.insert(k.clone(), value_text(v)?);
+        }
+        for (k, v) in &cell.settings {
+            flags.insert(k.clone(), v.clone());
+        }
+        let mut args = vec!["train".to_string(), "--steps".into(), self.steps.to_string(), "--seed".into(), cell.seed.to_string()];
+        args.extend(["--out".into(), dir.display().to_string()]);
+        for (k, v) in flags {
+            match v.as_str() {
+                "true" => args.push(format!("--{k}")),
+                "false" => {}
+                _ => args.extend([format!("--{k}"), v]),
+            }
+        }
+        if dir.join("learner.safetensors").exists() {
+            args.extend(["--resume".into(), dir.display().to_string()]);
+        }
+        Ok(args)
+    }
+}
+
+/// How an experiment went.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Summary {
+    /// Cells done before this start (skipped).
+    pub skipped: usize,
+    /// Cells run to the end now.
+    pub finished: usize,
+    /// Of those, cells that resumed from a checkpoint.
+    pub resumed: usize,
+    /// Cells whose `learner train` failed (their logs say why).
+    pub failed: Vec<String>,
+    /// Cells left when a shutdown stopped the experiment.
+    pub stopped: usize,
+}
+
+struct Running {
+    cell: String,
+    dir: PathBuf,
+    child: Child,
+    started: Instant,
+}
+
+/// The env steps a cell has reached (its metrics.csv's last row).
+fn reached(dir: &Path) -> u64 {
+    std::fs::read_to_string(dir.join("metrics.csv"))
+        .ok()
+        .and_then(|t| t.lines().last().and_then(|l| l.split(',').next()).and_then(|s| s.parse().ok()))
+        .unwrap_or(0)
+}
+
+/// Runs the grid with `learner` (the path of this binary) until every cell
+/// is done or `shutdown` is set (running cells then get SIGTERM, checkpoint
+/// and stop; they resume at the next start).
+pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Result<Summary> {
+    let out = grid.out_dir();
+    std::fs::create_dir_all(&out)?;
+    let cells = grid.cells().map_err(|e| anyhow::anyhow!("grid: {e}"))?;
+    let parallel = grid.parallel.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
+    let mut summary = Summary::default();
+    let mut queue: std::collections::VecDeque<Cell> = std::collections::VecDeque::new();
+    for c in cells {
+        if out.join(c.name()).join("done").exists() {
+            summary.skipped += 1;
+        } else {
+            queue.push_back(c);
+        }
+    }
+    println!("experiment {}: {} cells done, {} to run, {parallel} at a time, in {}", grid.name, summary.skipped, queue.len(), out.display());
+    let mut running: Vec<Running> = Vec::new();
+    let mut last_report = Instant::now();
+    loop {
+        while running.len() < parallel && !shutdown.load(Ordering::Relaxed) {
+            let Some(cell) = queue.pop_front() else { break };
+            let dir = out.join(cell.name());
+            std::fs::create_dir_all(&dir)?;
+            let args = grid.train_args(&cell, &dir).map_err(|e| anyhow::anyhow!("grid: {e}"))?;
+            let resumed = args.iter().any(|a| a == "--resume");
+            summary.resumed += usize::from(resumed);
+            let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("train.log"))?;
+            let mut cmd = Command::new(learner);
+            cmd.args(&args).stdout(Stdio::from(log.try_clone()?)).stderr(Stdio::from(log)).stdin(Stdio::null());
+            // The cell stops (and checkpoints) if the experiment dies.
+            // SAFETY: prctl in the forked child before exec, async-signal-safe.
+            unsafe {
+                use std::os::unix::process::CommandExt;
+                cmd.pre_exec(|| {
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+                    Ok(())
+                });
+            }
+            let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting {}: {e}", learner.display()))?;
+            println!("start  {}{}", cell.name(), if resumed { " (resuming from its checkpoint)" } else { "" });
+            running.push(Running { cell: cell.name(), dir, child, started: Instant::now() });
+        }
+        if running.is_empty() {
+            break;
+        }
+        if shutdown.load(Ordering::Relaxed) {
+            for r in &running {
+                // SAFETY: kill(2) on our own child.
+                unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
+            }
+        }
+        let mut k = 0;
+        while k < running.len() {
+            match running[k].child.try_wait()? {
+                None => k += 1,
+                Some(status) => {
+                    let r = running.swap_remove(k);
+                    let secs = r.started.elapsed().as_secs_f64();
+                    if status.success() && reached(&r.dir) >= grid.steps {
+                        std::fs::write(r.dir.join("done"), format!("finished in {secs:.0} s\n"))?;
+                        summary.finished += 1;
+                        println!("done   {} ({secs:.0} s)", r.cell);
+                    } else if shutdown.load(Ordering::Relaxed) {
+                        summary.stopped += 1;
+                        println!("paused {} at {} env steps (resumes at the next start)", r.cell, reached(&r.dir));
+                    } else {
+                        println!("FAILED {} ({status}; see {})", r.cell, r.dir.join("train.log").display());
+                        summary.failed.push(r.cell);
+                    }
+                }
+            }
+        }
+        if last_report.elapsed() > Duration::from_secs(30) && !running.is_empty() {
+            last_report = Instant::now();
+            let now: Vec<String> = running.iter().map(|r| format!("{} at {}/{}", r.cell, reached(&r.dir), grid.steps)).collect();
+            println!("running: {} | {} queued", now.join(" | "), queue.len());
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    summary.stopped += queue.len();
+    if summary.stopped == 0 {
+        let cfg = crate::plot::PlotConfig {
+            dirs: vec![out.clone()],
+            out: out.join("curves.png"),
+            metric: "charts/eval_return".into(),
+            size: (1200, 800),
+            title: Some(format!("{}: deterministic evaluation return, mean and min-max over seeds", grid.name)),
+            at: vec![],
+        };
+        match crate::plot::plot(&cfg) {
+            Ok(runs) => {
+                let md = crate::plot::markdown(&crate::plot::table(&runs, &[]), &cfg.metric);
+                std::fs::write(out.join("summary.md"), &md)?;
+                print!("{md}");
+                println!("wrote {} and {}", out.join("summary.md").display(), cfg.out.display());
+            }
+            Err(e) => println!("no summary: {e}"),
+        }
+    }
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GRID: &str = r#"
+name = "t"
+steps = 1000
+seeds = [1, 2]
+[common]
+hidden = "32,32"
+checkpoint-buffer = false
+[[grid]]
+env = ["InvertedPendulum-v5"]
+algo = ["sac", "tac"]
+[[grid]]
+env = ["Hopper-v5"]
+alpha = [0.5]
+"#;
+
+    #[test]
+    fn a_grid_is_the_product_of_each_table_times_the_seeds() {
+        let g = GridFile::parse(GRID).unwrap();
+        let names: Vec<String> = g.cells().unwrap().iter().map(Cell::name).collect();
+        assert_eq!(
+            names,
+            [
+                "env=InvertedPendulum-v5,algo=sac,seed=1",
+                "env=InvertedPendulum-v5,algo=sac,seed=2",
+                "env=InvertedPendulum-v5,algo=tac,seed=1",
+                "env=InvertedPendulum-v5,algo=tac,seed=2",
+                "env=Hopper-v5,alpha=0.5,seed=1",
+                "env=Hopper-v5,alpha=0.5,seed=2",
+            ]
+        );
+        let cell = &g.cells().unwrap()[4];
+        let args = g.train_args(cell, Path::new("/x")).unwrap();
+        assert_eq!(
+            args.join(" "),
+            "train --steps 1000 --seed 1 --out /x --alpha 0.5 --checkpoint-every 100 --env Hopper-v5 --hidden 32,32",
+            "common flags, the cell's settings, checkpoints every tenth; a false flag is left out"
+        );
+    }
+
+    #[test]
+    fn bad_grids_are_refused_with_a_reason() {
+        for (bad, why) in [
+            ("name='t'\nsteps=1\nseeds=[]\n[[grid]]\nenv=['A']", "seed"),
+            ("name='t'\nsteps=1\nseeds=[1]\n[[grid]]\nalgo=['sac']", "env"),
+            ("name='t'\nsteps=1\nseeds=[1]\n[[grid]]\nenv=['A']\nout=['x']", "set by the experiment"),
+            ("name='t'\nsteps=1\nseeds=[1]\n[[grid]]\nenv=['A']\nAlpha=[1]", "flag name"),
+            ("name='t'\nsteps=1\nseeds=[1, 1]\n[[grid]]\nenv=['A']", "twice"),
+            ("name='t'\nsteps=1\nseeds=[1]\ntypo=3\n[[grid]]\nenv=['A']", "unknown field"),
+        ] {
+            let err = GridFile::parse(bad).and_then(|g| g.cells().map(|_| ())).unwrap_err();
+            assert!(err.contains(why), "{bad:?}: {err}");
+        }
+    }
+}
