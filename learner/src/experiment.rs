@@ -25,7 +25,8 @@
 //! `checkpoint-every` env steps, default a tenth of the run, with the replay
 //! buffer, so a resumed cell continues as if never stopped; a cell stopped by
 //! SIGTERM checkpoints on its way out). A cell's process gets SIGTERM if the
-//! experiment dies. At the end the experiment writes `OUT/summary.md` (mean,
+//! experiment dies. On a terminal each running cell has a progress bar;
+//! otherwise a status line every 30 s says where the running cells are. At the end the experiment writes `OUT/summary.md` (mean,
 //! min, max of the final evaluations over seeds) and `OUT/curves.png`.
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -200,6 +201,31 @@ struct Running {
     dir: PathBuf,
     child: Child,
     started: Instant,
+    /// The cell's bar, on a terminal.
+    bar: Option<indicatif::ProgressBar>,
+}
+
+/// Where the experiment's lines go: above the cells' bars on a terminal, else stdout.
+struct Out(Option<indicatif::MultiProgress>);
+
+impl Out {
+    fn line(&self, s: String) {
+        match &self.0 {
+            Some(m) => {
+                let _ = m.println(s);
+            }
+            None => println!("{s}"),
+        }
+    }
+
+    fn bar(&self, cell: &str, steps: u64, at: u64) -> Option<indicatif::ProgressBar> {
+        let m = self.0.as_ref()?;
+        let style = indicatif::ProgressStyle::with_template("{prefix} [{bar:25}] {pos}/{len} env steps, ETA {eta}")
+            .map(|s| s.progress_chars("=> "))
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+        let b = m.add(indicatif::ProgressBar::new(steps).with_position(at).with_style(style).with_prefix(cell.to_string()));
+        Some(b)
+    }
 }
 
 /// The env steps a cell has reached (its metrics.csv's last row).
@@ -230,6 +256,10 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
     println!("experiment {}: {} cells done, {} to run, {parallel} at a time, in {}", grid.name, summary.skipped, queue.len(), out.display());
     let mut running: Vec<Running> = Vec::new();
     let mut last_report = Instant::now();
+    let out_lines = {
+        use std::io::IsTerminal;
+        Out(std::io::stdout().is_terminal().then(indicatif::MultiProgress::new))
+    };
     loop {
         while running.len() < parallel && !shutdown.load(Ordering::Relaxed) {
             let Some(cell) = queue.pop_front() else { break };
@@ -251,8 +281,9 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
                 });
             }
             let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting {}: {e}", learner.display()))?;
-            println!("start  {}{}", cell.name(), if resumed { " (resuming from its checkpoint)" } else { "" });
-            running.push(Running { cell: cell.name(), dir, child, started: Instant::now() });
+            out_lines.line(format!("start  {}{}", cell.name(), if resumed { " (resuming from its checkpoint)" } else { "" }));
+            let bar = out_lines.bar(&cell.name(), grid.steps, reached(&dir));
+            running.push(Running { cell: cell.name(), dir, child, started: Instant::now(), bar });
         }
         if running.is_empty() {
             break;
@@ -269,22 +300,30 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
                 None => k += 1,
                 Some(status) => {
                     let r = running.swap_remove(k);
+                    if let Some(b) = &r.bar {
+                        b.finish_and_clear();
+                    }
                     let secs = r.started.elapsed().as_secs_f64();
                     if status.success() && reached(&r.dir) >= grid.steps {
                         std::fs::write(r.dir.join("done"), format!("finished in {secs:.0} s\n"))?;
                         summary.finished += 1;
-                        println!("done   {} ({secs:.0} s)", r.cell);
+                        out_lines.line(format!("done   {} ({secs:.0} s)", r.cell));
                     } else if shutdown.load(Ordering::Relaxed) {
                         summary.stopped += 1;
-                        println!("paused {} at {} env steps (resumes at the next start)", r.cell, reached(&r.dir));
+                        out_lines.line(format!("paused {} at {} env steps (resumes at the next start)", r.cell, reached(&r.dir)));
                     } else {
-                        println!("FAILED {} ({status}; see {})", r.cell, r.dir.join("train.log").display());
+                        out_lines.line(format!("FAILED {} ({status}; see {})", r.cell, r.dir.join("train.log").display()));
                         summary.failed.push(r.cell);
                     }
                 }
             }
         }
-        if last_report.elapsed() > Duration::from_secs(30) && !running.is_empty() {
+        for r in &running {
+            if let Some(b) = &r.bar {
+                b.set_position(reached(&r.dir));
+            }
+        }
+        if out_lines.0.is_none() && last_report.elapsed() > Duration::from_secs(30) && !running.is_empty() {
             last_report = Instant::now();
             let now: Vec<String> = running.iter().map(|r| format!("{} at {}/{}", r.cell, reached(&r.dir), grid.steps)).collect();
             println!("running: {} | {} queued", now.join(" | "), queue.len());
