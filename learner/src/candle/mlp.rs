@@ -151,12 +151,16 @@ impl VarAdam {
         let AdamRule { beta1: b1, beta2: b2, eps, .. } = self.rule;
         let (step_size, bc2_sqrt) = self.rule.corrections(self.t);
         for ((var, m), v) in self.vars.iter().zip(&mut self.m).zip(&mut self.v) {
+            // A variable's gradient still records the op that made it (a
+            // matmul with the variable): detached, so the moments do not
+            // chain every update's graph to the previous one (that chain
+            // grew by one link per update and overflowed the stack when dropped).
             let g = match grads.get(var.as_tensor()) {
-                Some(g) => g.clone(),
+                Some(g) => g.detach(),
                 None => var.as_tensor().zeros_like()?,
             };
-            *m = (m.affine(b1 as f64, 0.0)? + g.affine((1.0 - b1) as f64, 0.0)?)?;
-            *v = (v.affine(b2 as f64, 0.0)? + g.sqr()?.affine((1.0 - b2) as f64, 0.0)?)?;
+            *m = (m.affine(b1 as f64, 0.0)? + g.affine((1.0 - b1) as f64, 0.0)?)?.detach();
+            *v = (v.affine(b2 as f64, 0.0)? + g.sqr()?.affine((1.0 - b2) as f64, 0.0)?)?.detach();
             let denom = (v.sqrt()? / bc2_sqrt as f64)?.affine(1.0, eps as f64)?;
             let next = (var.as_tensor() - (m.affine(step_size as f64, 0.0)? / denom)?)?;
             var.set(&next)?;

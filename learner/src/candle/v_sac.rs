@@ -498,3 +498,38 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod long_run {
+    use crate::agent::{Agent, Algo};
+    use crate::candle::{DeviceSpec, Engine};
+
+    /// Many updates keep no graph from one update to the next: the learner
+    /// (SAC v2, SAC v1, TAC) is dropped after 3000 updates on a thread with
+    /// a 256 KiB stack. Before Adam's moments were detached, each update
+    /// added a link to a chain of tensors whose recursive drop overflowed
+    /// the stack (and the chain leaked ~4 KB per update).
+    #[test]
+    fn three_thousand_updates_leave_no_chain_of_graphs() {
+        let algos = [
+            Algo::Sac(crate::sac_v2::SacV2Config { hidden: vec![8], ..Default::default() }),
+            Algo::SacV1(crate::sac_v1::VSacConfig { hidden: vec![8], ..Default::default() }),
+            Algo::Tac(crate::tac::TacConfig { base: crate::sac_v1::VSacConfig { hidden: vec![8], ..Default::default() }, ..Default::default() }),
+        ];
+        for algo in algos {
+            let name = algo.name();
+            let t = std::thread::Builder::new()
+                .stack_size(256 << 10)
+                .spawn(move || {
+                    let mut agent = Agent::with_engine(Engine::Candle, DeviceSpec::Cpu, &algo, 3, 1, 1).unwrap();
+                    let b = crate::candle::testing::batch(8, 3, 1, 5, false);
+                    for _ in 0..3000 {
+                        agent.update(&b).unwrap();
+                    }
+                    drop(agent);
+                })
+                .unwrap();
+            assert!(t.join().is_ok(), "{name}: the learner drops on a small stack after 3000 updates");
+        }
+    }
+}
