@@ -24,6 +24,14 @@ pub enum EntropyTerm {
 }
 
 impl EntropyTerm {
+    /// The entropic index: 1 for Shannon, q for Tsallis (the `losses/q` metric).
+    pub fn q(&self) -> f32 {
+        match self {
+            EntropyTerm::Shannon => 1.0,
+            EntropyTerm::Tsallis(t) => t.q,
+        }
+    }
+
     /// The term per sample and its derivative w.r.t. each `log pi_i`.
     pub fn eval(&self, s: &Sample, act_dim: usize, term: &mut Vec<f32>, d_dims: &mut Vec<f32>) {
         match self {

@@ -226,10 +226,7 @@ impl VSac {
         self.qf2.step();
         self.pi.step();
         crate::nn::polyak(&mut self.vf_target, &self.vf.params, self.cfg.tau);
-        let q = match &self.cfg.entropy {
-            EntropyTerm::Shannon => 1.0,
-            EntropyTerm::Tsallis(t) => t.q,
-        };
+        let q = self.cfg.entropy.q();
         Metrics {
             qf1_loss,
             qf2_loss,

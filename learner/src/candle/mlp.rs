@@ -233,3 +233,14 @@ pub fn flat_grads(vars: &[Var], grads: &GradStore) -> candle_core::Result<Vec<f3
 pub fn fixed(net: &CandleMlp) -> Vec<Tensor> {
     net.vars().iter().map(|v| v.as_tensor().detach()).collect()
 }
+
+/// J_Q for twin critics: `E[1/2 (Q_i(s, a) - y)^2]` for i = 1, 2 (1812.05905
+/// eq. 5; 1801.01290 eq. 7), `y` held fixed. Returns (qf1_loss, qf2_loss, Q1(s, a), Q2(s, a)).
+pub fn twin_critic_loss(qf1: &CandleMlp, qf2: &CandleMlp, obs_act: &Tensor, next_q_value: &Tensor) -> candle_core::Result<(Tensor, Tensor, Tensor, Tensor)> {
+    let qf1_a_values = qf1.forward(obs_act)?.squeeze(1)?;
+    let qf2_a_values = qf2.forward(obs_act)?.squeeze(1)?;
+    debug_assert_eq!(qf1_a_values.dims(), next_q_value.dims(), "Q and its target");
+    let qf1_loss = ((&qf1_a_values - next_q_value)?.sqr()?.mean_all()? * 0.5)?;
+    let qf2_loss = ((&qf2_a_values - next_q_value)?.sqr()?.mean_all()? * 0.5)?;
+    Ok((qf1_loss, qf2_loss, qf1_a_values, qf2_a_values))
+}

@@ -114,12 +114,7 @@ impl CandleSacV2 {
     /// J_Q (1812.05905 eq. 5): `J_Q(phi_i) = E[1/2 (Q_i(s, a) - y)^2]` for each critic.
     /// Returns (qf1_loss, qf2_loss, Q1(s, a), Q2(s, a)).
     fn critic_loss(&self, obs_act: &Tensor, next_q_value: &Tensor) -> Result<(Tensor, Tensor, Tensor, Tensor), CandleError> {
-        let qf1_a_values = self.qf1.forward(obs_act)?.squeeze(1)?;
-        let qf2_a_values = self.qf2.forward(obs_act)?.squeeze(1)?;
-        debug_assert_eq!(qf1_a_values.dims(), next_q_value.dims(), "Q and its target");
-        let qf1_loss = ((&qf1_a_values - next_q_value)?.sqr()?.mean_all()? * 0.5)?;
-        let qf2_loss = ((&qf2_a_values - next_q_value)?.sqr()?.mean_all()? * 0.5)?;
-        Ok((qf1_loss, qf2_loss, qf1_a_values, qf2_a_values))
+        Ok(super::mlp::twin_critic_loss(&self.qf1, &self.qf2, obs_act, next_q_value)?)
     }
 
     /// J_pi (1812.05905 eq. 7): `E_s,eps[alpha log pi(f(eps; s)|s) - min_i Q_i(s, f(eps; s))]`,

@@ -144,12 +144,7 @@ impl CandleVSac {
     /// J_Q (1801.01290 eq. 7): `J_Q(theta_i) = E[1/2 (Q_i(s, a) - y)^2]` for each critic.
     /// Returns (qf1_loss, qf2_loss, Q1(s, a), Q2(s, a)).
     fn critic_loss(&self, obs_act: &Tensor, next_q_value: &Tensor) -> Result<(Tensor, Tensor, Tensor, Tensor), CandleError> {
-        let qf1_a_values = self.qf1.forward(obs_act)?.squeeze(1)?;
-        let qf2_a_values = self.qf2.forward(obs_act)?.squeeze(1)?;
-        debug_assert_eq!(qf1_a_values.dims(), next_q_value.dims(), "Q and its target");
-        let qf1_loss = ((&qf1_a_values - next_q_value)?.sqr()?.mean_all()? * 0.5)?;
-        let qf2_loss = ((&qf2_a_values - next_q_value)?.sqr()?.mean_all()? * 0.5)?;
-        Ok((qf1_loss, qf2_loss, qf1_a_values, qf2_a_values))
+        Ok(super::mlp::twin_critic_loss(&self.qf1, &self.qf2, obs_act, next_q_value)?)
     }
 
     /// J_V (1801.01290 eq. 5): `J_V(psi) = E_s[1/2 (V_psi(s) - (min_i Q_i(s, a) - alpha H(a|s)))^2]`,
@@ -207,10 +202,7 @@ impl CandleVSac {
         self.qf2_adam.step(&grads)?;
         self.pi_adam.step(&grads)?;
         polyak(&mut self.vf_target, self.vf.vars(), self.cfg.tau)?;
-        let q = match &self.cfg.entropy {
-            EntropyTerm::Shannon => 1.0,
-            EntropyTerm::Tsallis(t) => t.q,
-        };
+        let q = self.cfg.entropy.q();
         Ok(Metrics {
             qf1_loss: qf1_loss.to_scalar::<f32>()?,
             qf2_loss: qf2_loss.to_scalar::<f32>()?,
