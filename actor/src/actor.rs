@@ -88,6 +88,9 @@ pub struct ActorStatus {
     /// zenoh sessions opened so far (1 + relinks after the learner fell silent).
     #[serde(default)]
     pub links: u64,
+    /// Publication-to-application latencies of the last (up to 128) weights applied, microseconds, oldest first.
+    #[serde(default)]
+    pub recent_apply_latency_us: Vec<u64>,
 }
 
 /// Counters of one actor (shared with the network tasks).
@@ -107,7 +110,16 @@ pub struct ActorStats {
     pub refused: Refusals,
     /// Return of the last episode, f64 bits (NaN bits: none yet).
     pub last_episode_return: AtomicU64,
+    /// Publication-to-application latencies of the last [`RECENT_LATENCIES`] weights applied, microseconds, oldest first.
+    pub recent_apply_latency_us: Mutex<VecDeque<u64>>,
 }
+
+/// Batches waiting in the outbox beyond which an actor whose learner is
+/// there stops stepping until the sender catches up (backpressure).
+pub const OUTBOX_HIGH_WATER: usize = 4;
+
+/// How many apply latencies the status keeps (`ActorStatus::recent_apply_latency_us`).
+pub const RECENT_LATENCIES: usize = 128;
 
 /// A bounded outbox of encoded batches, bounded in count and in bytes: the
 /// oldest are dropped (and counted) to make room.
@@ -158,6 +170,32 @@ impl Outbox {
 /// The newest weights received, not yet applied.
 type WeightSlot = Arc<Mutex<Option<PolicyWeights>>>;
 
+/// Wakes the env loop when the learner's control or new weights arrive, so
+/// a paused actor (or an evaluator waiting for a new policy) sleeps instead
+/// of polling: with 64 actors on a 2-core machine, polling every
+/// millisecond cost the learner a share of a core.
+#[derive(Debug, Default)]
+struct Wake {
+    generation: Mutex<u64>,
+    changed: std::sync::Condvar,
+}
+
+impl Wake {
+    fn notify(&self) {
+        *self.generation.lock().unwrap_or_else(|e| e.into_inner()) += 1;
+        self.changed.notify_all();
+    }
+    /// The current generation (read it before looking at what may change).
+    fn generation(&self) -> u64 {
+        *self.generation.lock().unwrap_or_else(|e| e.into_inner())
+    }
+    /// Waits until the generation differs from `seen`, or `timeout`.
+    fn wait(&self, seen: u64, timeout: Duration) {
+        let g = self.generation.lock().unwrap_or_else(|e| e.into_inner());
+        let _ = self.changed.wait_timeout_while(g, timeout, |g| *g == seen);
+    }
+}
+
 /// The acting half: policy copy, transition accumulation, sequence numbers.
 pub struct Actor {
     id: String,
@@ -175,6 +213,8 @@ pub struct Actor {
     episode_step: Vec<u32>,
     slot: WeightSlot,
     stats: Arc<ActorStats>,
+    /// Whether the last actions were uniformly random (warm-up, no policy yet, a failed policy).
+    random: bool,
 }
 
 fn now_us() -> u64 {
@@ -196,6 +236,7 @@ impl Actor {
             obs: vec![],
             pending,
             episode_step: vec![0; n],
+            random: true,
             slot,
             stats,
         }
@@ -216,7 +257,13 @@ impl Actor {
                 self.policy = Some(p);
                 self.stats.policy_version.store(w.version, Ordering::Relaxed);
                 self.stats.weights_applied.fetch_add(1, Ordering::Relaxed);
-                self.stats.last_apply_latency_us.store(now_us().saturating_sub(w.published_us), Ordering::Relaxed);
+                let latency = now_us().saturating_sub(w.published_us);
+                self.stats.last_apply_latency_us.store(latency, Ordering::Relaxed);
+                let mut recent = self.stats.recent_apply_latency_us.lock().unwrap_or_else(|e| e.into_inner());
+                if recent.len() == RECENT_LATENCIES {
+                    recent.pop_front();
+                }
+                recent.push_back(latency);
             }
             Err((code, detail)) => self.stats.refused.count(code, "policy", &detail),
         }
@@ -231,12 +278,16 @@ impl Actor {
     /// Uniform random while `warmup` or before any weights; deterministic if asked.
     pub fn select_action(&mut self, warmup: bool, deterministic: bool) -> (Vec<f32>, Vec<f32>) {
         let ad = self.spec.act_dim;
+        self.random = true;
         match (&self.policy, warmup) {
             (Some(p), false) => {
                 let eps: Option<Vec<f32>> =
                     (!deterministic).then(|| (0..self.n * ad).map(|_| self.rng.sample::<f32, _>(StandardNormal)).collect());
                 match p.act(&self.obs, self.n, eps.as_deref()) {
-                    Ok(a) => a,
+                    Ok(a) => {
+                        self.random = false;
+                        a
+                    }
                     Err(e) => {
                         self.stats.refused.count("policy/failed_to_act", "policy", &e);
                         self.random_action()
@@ -278,7 +329,8 @@ impl Actor {
             }
             let p = &mut self.pending;
             if p.is_empty() {
-                p.policy_version = self.gate.applied().1;
+                // 0: uniformly random actions (what the learner counts as warm-up).
+                p.policy_version = if self.random { 0 } else { self.gate.applied().1 };
             }
             p.obs.extend_from_slice(&self.obs[i * od..(i + 1) * od]);
             p.actions.extend_from_slice(&action[i * ad..(i + 1) * ad]);
@@ -366,6 +418,8 @@ struct Shared {
     stats: Arc<ActorStats>,
     slot: WeightSlot,
     control: Arc<Mutex<Control>>,
+    /// Notified when `control` or `slot` changes.
+    wake: Arc<Wake>,
     outbox: Arc<Outbox>,
     episodes: Arc<tokio::sync::Mutex<tokio::sync::mpsc::UnboundedReceiver<EpisodeResult>>>,
     learner_alive: Arc<AtomicBool>,
@@ -390,6 +444,8 @@ impl Shared {
                 let mut s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
                 if s.as_ref().is_none_or(|old| old.epoch != w.epoch || w.version > old.version) {
                     *s = Some(w);
+                    drop(s);
+                    self.wake.notify();
                 }
             }
             Err((code, detail)) => self.stats.refused.count(code, "policy", &detail),
@@ -548,6 +604,7 @@ impl Link {
                         other_epoch = 0;
                         sh3.hear();
                         *sh3.control.lock().unwrap_or_else(|e| e.into_inner()) = c;
+                        sh3.wake.notify();
                         // The learner's control (every 200 ms) is proof of life too: after a
                         // partition a zenoh client may get its subscriptions back without the
                         // learner's liveliness token being replayed to it.
@@ -635,6 +692,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         slot: Arc::new(Mutex::new(None)),
         // Paused until the learner's first control arrives (it may be pausing everyone).
         control: Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0 })),
+        wake: Arc::new(Wake::default()),
         outbox: Arc::new(Outbox::new(cfg.outbox_capacity, cfg.outbox_bytes)),
         episodes: Arc::new(tokio::sync::Mutex::new(ep_rx)),
         learner_alive: Arc::new(AtomicBool::new(false)),
@@ -657,7 +715,8 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
     // The env loop, on its own thread.
     let stop = Arc::new(AtomicBool::new(false));
     let env_loop = {
-        let (stop, stats, outbox, control, slot) = (stop.clone(), stats.clone(), sh.outbox.clone(), sh.control.clone(), sh.slot.clone());
+        let (stop, stats, outbox, control, slot, wake) = (stop.clone(), stats.clone(), sh.outbox.clone(), sh.control.clone(), sh.slot.clone(), sh.wake.clone());
+        let learner_alive = sh.learner_alive.clone();
         let (cfg, spec, id) = (cfg.clone(), spec.clone(), id.clone());
         std::thread::Builder::new().name("env-loop".into()).spawn(move || -> anyhow::Result<()> {
             let n = if cfg.eval { 1 } else { cfg.envs };
@@ -666,15 +725,24 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
             actor.observe_first(venv.obs());
             let mut evaluated_version = (0u64, 0u64);
             while !stop.load(Ordering::Relaxed) {
+                let seen = wake.generation();
                 actor.update();
                 let c = control.lock().unwrap_or_else(|e| e.into_inner()).clone();
                 if cfg.eval {
                     // One deterministic episode per new policy version.
                     if actor.applied() == evaluated_version || c.warmup {
-                        std::thread::sleep(Duration::from_millis(20));
+                        wake.wait(seen, Duration::from_millis(100));
                         continue;
                     }
                 } else if c.paused {
+                    // Until the control or the weights change (the stop flag: within 100 ms).
+                    wake.wait(seen, Duration::from_millis(100));
+                    continue;
+                } else if learner_alive.load(Ordering::Relaxed) && outbox.len() >= OUTBOX_HIGH_WATER {
+                    // The link carries less than the envs make (a WAN, a warm-up at
+                    // full speed): wait for the sender instead of queueing. The
+                    // outbox is for a learner that is away, not a send queue, and
+                    // what is queued here the learner's rate limiter cannot see.
                     std::thread::sleep(Duration::from_millis(1));
                     continue;
                 }
@@ -761,6 +829,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                         last_episode_return: Some(f64::from_bits(stats.last_episode_return.load(Ordering::Relaxed))).filter(|r| r.is_finite()),
                         outbox_bytes: sh.outbox.bytes(),
                         links,
+                        recent_apply_latency_us: stats.recent_apply_latency_us.lock().unwrap_or_else(|e| e.into_inner()).iter().copied().collect(),
                     };
                     let tmp = p.with_extension("tmp");
                     if std::fs::write(&tmp, serde_json::to_vec(&st).unwrap_or_default()).is_ok() {

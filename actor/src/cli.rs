@@ -150,7 +150,10 @@ fn model(xml: Option<PathBuf>) -> ModelSource {
 pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) -> anyhow::Result<()> {
     let Some(command) = cli.command else {
         let a = cli.actor;
-        let mut zenoh = zenoh::Config::try_from(&a.zenoh)?;
+        // An actor is a zenoh client of its learner unless told otherwise: one
+        // session to the learner, no listening port, no mesh with other actors.
+        let args = crate::net::ZenohArgs { mode: Some(a.zenoh.mode.unwrap_or(crate::net::Mode::Client)), ..a.zenoh.clone() };
+        let mut zenoh = zenoh::Config::try_from(&args)?;
         match &a.zenoh.tls {
             Some(dir) => crate::net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
             None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),

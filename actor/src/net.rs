@@ -9,7 +9,10 @@
 //! whose certificate the run's CA signed, and its zenoh access control
 //! ([`learner_acl`]) lets each certificate's common name do only what its
 //! role does; an actor ([`secure_actor`]) is a zenoh client presenting
-//! `actor.pem` (or `actor-<id>.pem`) and trusting only the run's CA.
+//! `actor.pem` (or `actor-<id>.pem`) and trusting only the run's CA; a
+//! site router ([`secure_router`], `learner router`) between a site's
+//! actors and the learner presents `router.pem` on both sides and applies
+//! the learner's access control to the actors behind it.
 use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
@@ -25,7 +28,8 @@ pub enum Mode {
 /// The zenoh options of a maxent process.
 #[derive(Debug, Clone, Default, Args)]
 pub struct ZenohArgs {
-    /// Session mode (default: peer).
+    /// Session mode (default: peer for the learner, client for an actor and
+    /// router for `learner router`; with --tls an actor is always a client).
     #[arg(long, value_enum)]
     pub mode: Option<Mode>,
     /// Endpoints to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
@@ -90,6 +94,8 @@ impl TryFrom<&ZenohArgs> for zenoh::Config {
 /// The certificate common names of the two roles.
 pub const LEARNER_CN: &str = "learner";
 pub const ACTOR_CN: &str = "actor";
+/// The common name of a site router's certificate (`learner router --tls DIR`).
+pub const ROUTER_CN: &str = "router";
 
 /// The common name of the certificate made for actor `id` (`learner certs --actor-id ID`).
 pub fn actor_cn(id: &str) -> String {
@@ -128,14 +134,35 @@ fn only_tls_endpoints(c: &zenoh::Config, which: &str) -> Result<(), ZenohConfigE
 /// require client certificates signed by `ca.pem`, TLS only, and
 /// [`learner_acl`] for run `run`.
 pub fn secure_learner(c: &mut zenoh::Config, dir: &std::path::Path, run: &str) -> Result<(), ZenohConfigError> {
-    let err = |e: zenoh::Error| ZenohConfigError(e.to_string());
     let tls = format!(
         "{{ root_ca_certificate: {}, listen_certificate: {}, listen_private_key: {}, enable_mtls: true, verify_name_on_connect: true }}",
         need(dir, "ca.pem")?,
         need(dir, "learner.pem")?,
         need(dir, "learner.key")?
     );
-    c.insert_json5("transport/link/tls", &tls).map_err(err)?;
+    secure_node(c, dir, run, &tls)
+}
+
+/// A site router's side of `--tls DIR` (`learner router`): listen for the
+/// site's actors and connect to the learner with `router.pem`/`router.key`
+/// (CN `router`), trusting only `ca.pem`, TLS only, and the same
+/// [`learner_acl`] as the learner for the actors behind it, so a per-actor
+/// certificate is held to its own keys at the router; the learner, in turn,
+/// gives the router what the shared actor certificate may do.
+pub fn secure_router(c: &mut zenoh::Config, dir: &std::path::Path, run: &str) -> Result<(), ZenohConfigError> {
+    let (cert, key) = (need(dir, "router.pem")?, need(dir, "router.key")?);
+    let tls = format!(
+        "{{ root_ca_certificate: {}, listen_certificate: {cert}, listen_private_key: {key}, connect_certificate: {cert}, connect_private_key: {key}, enable_mtls: true, verify_name_on_connect: true }}",
+        need(dir, "ca.pem")?
+    );
+    c.insert_json5("mode", "\"router\"").map_err(|e| ZenohConfigError(e.to_string()))?;
+    secure_node(c, dir, run, &tls)
+}
+
+/// TLS settings `tls`, TLS endpoints only, and [`learner_acl`] for run `run` with the ids in `actor-ids.txt`.
+fn secure_node(c: &mut zenoh::Config, dir: &std::path::Path, run: &str, tls: &str) -> Result<(), ZenohConfigError> {
+    let err = |e: zenoh::Error| ZenohConfigError(e.to_string());
+    c.insert_json5("transport/link/tls", tls).map_err(err)?;
     c.insert_json5("transport/link/protocols", "[\"tls\"]").map_err(err)?;
     only_tls_endpoints(c, "listen")?;
     only_tls_endpoints(c, "connect")?;
@@ -177,6 +204,9 @@ pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&st
 ///   `control`, query `info` and `policy/latest`, watch `alive/learner`.
 /// - `actor-<id>` (one per id in `actor-ids.txt`): the same, but
 ///   `transitions/<id>` and `alive/<id>` only.
+/// - `router` (a site router, `learner router`): what `actor` may do, for
+///   every actor behind it (the router holds each of them to its own
+///   certificate's rules with this same access control).
 ///
 /// Actors never get `put` on `policy`/`control`, `declare_queryable` or
 /// `reply`: their weights, control and query answers never reach anyone.
@@ -217,12 +247,13 @@ pub fn learner_acl(run: &str, actor_ids: &[&str]) -> String {
     let mut subjects = vec![
         format!("{{ id: \"learner\", cert_common_names: [\"{LEARNER_CN}\"] }}"),
         format!("{{ id: \"actor\", cert_common_names: [\"{ACTOR_CN}\"] }}"),
+        format!("{{ id: \"router\", cert_common_names: [\"{ROUTER_CN}\"] }}"),
     ];
     let mut shared: Vec<String> = common.iter().map(|s| s.to_string()).collect();
     shared.extend(["any_actor_put".to_string(), "any_actor_token".to_string()]);
     let mut policies = vec![
         format!("{{ id: \"p_learner\", rules: [\"learner_in\", \"learner_out\"], subjects: [\"learner\"] }}"),
-        format!("{{ id: \"p_actor\", rules: [{}], subjects: [\"actor\"] }}", quote(&shared)),
+        format!("{{ id: \"p_actor\", rules: [{}], subjects: [\"actor\", \"router\"] }}", quote(&shared)),
     ];
     for (i, id) in actor_ids.iter().enumerate() {
         rules.push(rule(&format!("own_put_{i}"), &["put"], "ingress", &[k(&format!("transitions/{id}"))]));

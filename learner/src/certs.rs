@@ -7,6 +7,7 @@
 //! | `learner.pem`, `learner.key` | the learner's certificate (CN `learner`, server and client auth, SANs from `--san`) | the learner host |
 //! | `actor.pem`, `actor.key` | the shared actor certificate (CN `actor`: any actor id) | actor hosts |
 //! | `actor-<id>.pem`, `actor-<id>.key` | per-actor certificates (CN `actor-<id>`: that id only) | the actor `--id <id>` |
+//! | `router.pem`, `router.key` | a site router's certificate (CN `router`, server and client auth, SANs from `--router-san`): what the shared actor certificate may do, for the actors behind it | a `learner router` host |
 //! | `actor-ids.txt` | the ids with their own certificate (the learner's access control reads it) | the learner host |
 //!
 //! Keys are ECDSA P-256 (rustls/ring verifies them), PKCS#8 PEM, written
@@ -15,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose as Eku, IsCa, Issuer, KeyPair, KeyUsagePurpose as Ku, PKCS_ECDSA_P256_SHA256};
 
-use maxent_actor::net::{actor_cn, ACTOR_CN, ACTOR_IDS_FILE, LEARNER_CN};
+use maxent_actor::net::{actor_cn, ACTOR_CN, ACTOR_IDS_FILE, LEARNER_CN, ROUTER_CN};
 
 /// What to make.
 #[derive(Debug, Clone)]
@@ -24,6 +25,8 @@ pub struct CertsConfig {
     pub out: PathBuf,
     /// Names the learner is reached by (DNS names or IP addresses), its certificate's SANs.
     pub learner_names: Vec<String>,
+    /// Names a site router (`learner router`) is reached by, its certificate's SANs (besides localhost, 127.0.0.1 and `router`).
+    pub router_names: Vec<String>,
     /// Actor ids that get their own certificate.
     pub actor_ids: Vec<String>,
     /// Validity of every certificate, days.
@@ -118,6 +121,13 @@ pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
     }
     leaf("learner", LEARNER_CN, names, vec![Eku::ServerAuth, Eku::ClientAuth])?;
     leaf("actor", ACTOR_CN, vec![], vec![Eku::ClientAuth])?;
+    let mut router_names = vec!["localhost".to_string(), "127.0.0.1".to_string(), ROUTER_CN.to_string()];
+    for n in &cfg.router_names {
+        if !router_names.contains(n) {
+            router_names.push(n.clone());
+        }
+    }
+    leaf("router", ROUTER_CN, router_names, vec![Eku::ServerAuth, Eku::ClientAuth])?;
     for id in &cfg.actor_ids {
         let cn = actor_cn(id);
         leaf(&cn, &cn, vec![], vec![Eku::ClientAuth])?;
@@ -140,10 +150,10 @@ mod tests {
     fn makes_a_ca_and_leaves_and_refuses_to_overwrite() {
         let d = std::env::temp_dir().join(format!("maxent-certs-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
-        let cfg = CertsConfig { out: d.clone(), learner_names: vec!["10.0.0.1".into(), "learner.lan".into()], actor_ids: vec!["a1".into()], days: 30, reuse_ca: false, force: false };
+        let cfg = CertsConfig { out: d.clone(), learner_names: vec!["10.0.0.1".into(), "learner.lan".into()], router_names: vec!["10.0.9.1".into()], actor_ids: vec!["a1".into()], days: 30, reuse_ca: false, force: false };
         let files = make(&cfg).unwrap();
-        assert_eq!(files.len(), 9);
-        for f in ["ca.pem", "learner.pem", "actor.pem", "actor-a1.pem"] {
+        assert_eq!(files.len(), 11);
+        for f in ["ca.pem", "learner.pem", "actor.pem", "actor-a1.pem", "router.pem"] {
             assert!(std::fs::read_to_string(d.join(f)).unwrap().starts_with("-----BEGIN CERTIFICATE-----"), "{f}");
         }
         #[cfg(unix)]

@@ -30,7 +30,7 @@ impl Cli {
             None => Some((&self.serve.engine, self.serve.threads)),
             Some(Command::Train(t)) => Some((&t.engine, t.threads)),
             Some(Command::Bench(b)) => Some((&b.engine, b.threads)),
-            Some(Command::Certs(_)) | Some(Command::Plot(_)) | Some(Command::Experiment(_)) => None,
+            Some(Command::Certs(_)) | Some(Command::Plot(_)) | Some(Command::Experiment(_)) | Some(Command::Router(_)) => None,
         }
     }
 
@@ -245,8 +245,50 @@ pub enum Command {
     Certs(CertsArgs),
     /// Learning curves over seeds as a PNG (a panel per env, mean and min/max band per setting), and a table.
     Plot(PlotArgs),
+    /// A site's zenoh router: actors connect to it, it connects to the learner (`--listen` for the actors, `--connect` to the learner).
+    Router(RouterArgs),
     /// Run a grid of `learner train` cells (env x algorithm x settings x seeds) from a TOML file, resumably.
     Experiment(ExperimentArgs),
+}
+
+/// `learner router`.
+#[derive(Debug, Clone, Args)]
+pub struct RouterArgs {
+    #[command(flatten)]
+    pub zenoh: maxent_actor::net::ZenohArgs,
+    /// The run whose actors this router serves (needed with --tls: its access control names the run's keys).
+    #[arg(long, env = "MAXENT_RUN")]
+    pub run: Option<String>,
+    /// Seconds between looks at who is connected (logged when it changes).
+    #[arg(long, default_value_t = 10.0)]
+    pub log_every: f64,
+    /// Write who is connected (sessions by kind) to this JSON file every --log-every seconds.
+    #[arg(long)]
+    pub status: Option<PathBuf>,
+}
+
+impl RouterArgs {
+    /// The router's configuration: zenoh in router mode, with `--tls` its certificate and the run's access control.
+    pub fn config(&self) -> anyhow::Result<crate::router::RouterConfig> {
+        anyhow::ensure!(self.log_every.is_finite() && self.log_every > 0.0, "--log-every must be a positive number of seconds, got {}", self.log_every);
+        anyhow::ensure!(!self.zenoh.listen.is_empty() || self.zenoh.config.is_some(), "learner router needs --listen ENDPOINT for the actors to connect to");
+        anyhow::ensure!(!self.zenoh.connect.is_empty() || self.zenoh.config.is_some(), "learner router needs --connect ENDPOINT of the learner (or of another router)");
+        if let Some(m) = self.zenoh.mode {
+            anyhow::ensure!(m == maxent_actor::net::Mode::Router, "learner router is always --mode router");
+        }
+        let mut zenoh = zenoh::Config::try_from(&maxent_actor::net::ZenohArgs { mode: Some(maxent_actor::net::Mode::Router), ..self.zenoh.clone() })?;
+        // Its sessions are read from zenoh's admin space (read-only; with --tls
+        // the access control keeps everyone else out of `@/**`).
+        zenoh
+            .insert_json5("adminspace", "{ enabled: true, permissions: { read: true, write: false } }")
+            .map_err(|e| anyhow::anyhow!("zenoh configuration: {e}"))?;
+        if let Some(dir) = &self.zenoh.tls {
+            let run = self.run.as_deref().ok_or_else(|| anyhow::anyhow!("learner router --tls needs --run NAME: its access control is the run's"))?;
+            maxent_proto::Keys::new(run)?;
+            maxent_actor::net::secure_router(&mut zenoh, dir, run)?;
+        }
+        Ok(crate::router::RouterConfig { zenoh, log_every: std::time::Duration::from_secs_f64(self.log_every), status: self.status.clone() })
+    }
 }
 
 /// `learner experiment`.
@@ -303,6 +345,9 @@ pub struct CertsArgs {
     /// A name or address the actors reach the learner by (repeatable; localhost, 127.0.0.1 and `learner` are always in).
     #[arg(long = "san")]
     pub san: Vec<String>,
+    /// A name or address the actors of a site reach its router (`learner router`) by (repeatable; localhost, 127.0.0.1 and `router` are always in).
+    #[arg(long = "router-san")]
+    pub router_san: Vec<String>,
     /// An actor id that gets its own certificate, allowed only its own keys (repeatable).
     #[arg(long = "actor-id")]
     pub actor_id: Vec<String>,
@@ -577,6 +622,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             let files = crate::certs::make(&crate::certs::CertsConfig {
                 out: c.out.clone(),
                 learner_names: c.san,
+                router_names: c.router_san,
                 actor_ids: c.actor_id,
                 days: c.days,
                 reuse_ca: c.reuse_ca,
@@ -584,6 +630,17 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             })?;
             println!("wrote {} files to {} (the .key files are private: keep ca.key offline)", files.len(), c.out.display());
             Ok(())
+        }
+        Command::Router(r) => {
+            let cfg = r.config()?;
+            let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+            let flag = shutdown.clone();
+            let stop = async move {
+                while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                }
+            };
+            rt.block_on(crate::router::run(cfg, stop))
         }
         Command::Train(t) => {
             let mut cfg = crate::train::TrainConfig::new(&t.env, t.algo.algo()?);

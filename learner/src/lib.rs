@@ -17,7 +17,8 @@
 //!   [`tensorboard`]: event files beside `metrics.csv`; [`plot`]: `learner plot`;
 //!   [`experiment`]: `learner experiment` (grids of train runs).
 //! - [`server`]: the distributed learner; [`ingest`]: what may reach its
-//!   replay buffer; [`durable`]: writes that survive a full disk.
+//!   replay buffer; [`durable`]: writes that survive a full disk;
+//!   [`router`]: `learner router`, a site's zenoh router in front of its actors.
 //!
 //! # Data flow
 //! ```text
@@ -48,3 +49,4 @@ pub mod server;
 pub mod ingest;
 pub mod durable;
 pub mod certs;
+pub mod router;

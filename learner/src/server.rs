@@ -109,6 +109,11 @@ pub struct Stats {
     pub returns: Mutex<(Vec<f64>, Vec<f64>)>,
     /// Set while the rate limiter pauses the actors (the ingest gate enforces it).
     pub paused: Arc<AtomicBool>,
+    /// Transitions of uniformly random actions (batches of policy version 0)
+    /// inserted beyond `--start-steps`: warm-up that arrived late (in flight
+    /// over a slow link when the pause came), which the rate limiter does not
+    /// count as owed updates.
+    pub warmup_surplus: AtomicU64,
 }
 
 /// Bytes charged to the ingest budget per queued sample on top of its payload.
@@ -126,6 +131,9 @@ pub struct Status {
     pub inserted: u64,
     pub policy_version: u64,
     pub actors_alive: Vec<String>,
+    /// Transitions of random actions inserted beyond `--start-steps` (not owed updates by the rate limiter).
+    #[serde(default)]
+    pub warmup_surplus: u64,
     pub received: u64,
     pub rejected: u64,
     pub lost_batches: u64,
@@ -197,6 +205,8 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         };
         stats.updates.store(get("updates")?, Ordering::Relaxed);
         stats.inserted.store(get("inserted")?, Ordering::Relaxed);
+        // Absent in checkpoints before it existed: none.
+        stats.warmup_surplus.store(meta.entries.get("warmup_surplus").and_then(|v| v.parse().ok()).unwrap_or(0), Ordering::Relaxed);
         version = get("policy_version")?;
         resumed_from = get("updates")?;
         if let Some(r) = meta.entries.get("rng.replay") {
@@ -482,6 +492,8 @@ impl Trainer {
         let base = if (p.replay.len() as u64) < inserted.min(p.cfg.start_steps) { (inserted, updates) } else { (0, 0) };
         if base.0 > 0 {
             tracing::info!(inserted, updates, "resumed without a replay buffer: refilling {} transitions before updating", p.cfg.start_steps);
+            // The baseline holds everything inserted before; a new warm-up surplus starts from 0.
+            p.stats.warmup_surplus.store(0, Ordering::Relaxed);
         }
         let csv_path = p.cfg.out_dir.join("metrics.csv");
         let fresh = p.cfg.resume.is_none() || !csv_path.exists();
@@ -520,7 +532,7 @@ impl Trainer {
             while let Ok(b) = self.p.batches.try_recv() {
                 self.insert(b);
             }
-            let (ins, upd) = (self.inserted - self.base.0, self.updates - self.base.1);
+            let (ins, upd) = self.limiter_counts();
             if self.limiter.can_update(ins, upd) && !self.p.replay.is_empty() {
                 self.step(&mut batch);
             } else if let Ok(b) = self.p.batches.recv_timeout(Duration::from_millis(2)) {
@@ -591,6 +603,13 @@ impl Trainer {
         }
     }
 
+    /// (inserted, updates) as the rate limiter counts them: from the
+    /// baseline, without the warm-up surplus.
+    fn limiter_counts(&self) -> (u64, u64) {
+        let surplus = self.p.stats.warmup_surplus.load(Ordering::Relaxed);
+        ((self.inserted - self.base.0).saturating_sub(surplus), self.updates - self.base.1)
+    }
+
     /// Inserts an admitted batch (sizes and finiteness were checked at ingest).
     fn insert(&mut self, (b, bytes): (TransitionBatch, usize)) {
         let (o, a) = (self.p.spec.obs_dim, self.p.spec.act_dim);
@@ -601,6 +620,9 @@ impl Trainer {
             let pushed = self.p.replay.push_from(stream, step, &b.obs[k * o..(k + 1) * o], &b.actions[k * a..(k + 1) * a], b.rewards[k], &b.next_obs[k * o..(k + 1) * o], b.terminated[k]);
             if pushed.is_ok() {
                 self.inserted += 1;
+                if b.policy_version == 0 && self.inserted - self.base.0 > self.p.cfg.start_steps {
+                    self.p.stats.warmup_surplus.fetch_add(1, Ordering::Relaxed);
+                }
             }
             if b.terminated[k] || b.truncated[k] {
                 self.p.replay.end_stream(stream);
@@ -608,8 +630,11 @@ impl Trainer {
         }
         self.p.budget.release(bytes);
         let s = &self.p.stats;
-        s.lag_sum.fetch_add(self.p.version.saturating_sub(b.policy_version).saturating_mul(b.len() as u64), Ordering::Relaxed);
-        s.lag_count.fetch_add(b.len() as u64, Ordering::Relaxed);
+        if b.policy_version > 0 {
+            // Random actions have no policy to lag behind.
+            s.lag_sum.fetch_add(self.p.version.saturating_sub(b.policy_version).saturating_mul(b.len() as u64), Ordering::Relaxed);
+            s.lag_count.fetch_add(b.len() as u64, Ordering::Relaxed);
+        }
         s.inserted.store(self.inserted, Ordering::Relaxed);
     }
 
@@ -658,7 +683,7 @@ impl Trainer {
 
     /// The control message, sent when it changes; also sets the pause the ingest gate enforces.
     fn control(&mut self) -> Control {
-        let (ins, upd) = (self.inserted - self.base.0, self.updates - self.base.1);
+        let (ins, upd) = self.limiter_counts();
         let control = Control {
             epoch: self.p.epoch,
             warmup: self.inserted < self.p.cfg.start_steps,
@@ -682,7 +707,7 @@ impl Trainer {
         if !self.p.agent.all_finite() {
             self.roll_back("a parameter");
         }
-        let r = save(&self.p.cfg, &self.p.agent, &self.p.replay, &self.p.replay_rng, self.updates, self.inserted, self.p.version);
+        let r = save(&self.p.cfg, &self.p.agent, &self.p.replay, &self.p.replay_rng, self.updates, self.inserted, self.p.version, self.limiter_counts().0);
         if self.checkpoint_retry.record(r, &self.p.stats.io_failures) {
             self.checkpoint_pending = false;
             self.checkpoints += 1;
@@ -722,6 +747,7 @@ impl Trainer {
             inserted: self.inserted,
             policy_version: self.p.version,
             actors_alive: alive,
+            warmup_surplus: stats.warmup_surplus.load(Ordering::Relaxed),
             received: stats.received.load(Ordering::Relaxed),
             rejected: stats.rejections.total(),
             lost_batches: stats.lost_batches.load(Ordering::Relaxed),
@@ -787,11 +813,14 @@ impl Trainer {
     }
 }
 
-fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &ChaCha8Rng, updates: u64, inserted: u64, version: u64) -> anyhow::Result<()> {
+#[allow(clippy::too_many_arguments)]
+fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &ChaCha8Rng, updates: u64, inserted: u64, version: u64, counted: u64) -> anyhow::Result<()> {
     let mut meta = CheckpointMeta::default();
     let e = &mut meta.entries;
     e.insert("updates".into(), updates.to_string());
     e.insert("inserted".into(), inserted.to_string());
+    // What the rate limiter does not count of `inserted` (see Stats::warmup_surplus).
+    e.insert("warmup_surplus".into(), inserted.saturating_sub(counted).to_string());
     e.insert("policy_version".into(), version.to_string());
     e.insert("rng.replay".into(), checkpoint::rng_state(replay_rng));
     e.insert("env_id".into(), cfg.env.clone());
@@ -922,6 +951,50 @@ mod tests {
             }
             let _ = std::fs::remove_dir_all(&dir);
         }
+    }
+
+    /// Random-action transitions (policy version 0) beyond `--start-steps`
+    /// are warm-up that arrived late: the rate limiter neither owes updates
+    /// for them nor pauses the actors over them; policy transitions count
+    /// as before, and the surplus survives a checkpoint.
+    #[test]
+    fn a_late_warm_up_surplus_is_not_owed_updates() {
+        let dir = std::env::temp_dir().join(format!("maxent-surplus-{}", std::process::id()));
+        let (mut t, _w) = trainer(&dir);
+        t.p.cfg.start_steps = 10;
+        t.limiter.min_size = 10;
+        let spec = t.p.spec.clone();
+        let batch = |version: u64, n: usize| {
+            let mut b = TransitionBatch::empty("a".into(), version);
+            b.obs = vec![0.1; n * spec.obs_dim];
+            b.next_obs = vec![0.1; n * spec.obs_dim];
+            b.actions = vec![0.0; n * spec.act_dim];
+            b.rewards = vec![1.0; n];
+            b.terminated = vec![false; n];
+            b.truncated = vec![false; n];
+            b.env_index = vec![0; n];
+            b.episode_step = (0..n as u32).collect();
+            b
+        };
+        // 60 random transitions: 10 of warm-up, 50 of surplus.
+        t.insert((batch(0, 60), 0));
+        assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 50);
+        assert_eq!(t.limiter_counts(), (10, 0));
+        let c = t.control();
+        assert!(!c.paused, "50 surplus transitions > error buffer 10, yet no pause");
+        // Only the error buffer's 10 updates ahead (60 counted would allow 60).
+        assert!(t.limiter.can_update(t.limiter_counts().0, 9) && !t.limiter.can_update(t.limiter_counts().0, 10), "and no updates are owed for them");
+        // 20 transitions of a policy: 20 updates owed; beyond the error buffer, a pause.
+        t.insert((batch(3, 20), 0));
+        assert_eq!(t.limiter_counts(), (30, 0));
+        assert!(t.control().paused, "20 owed updates > error buffer 10: pause");
+        assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 50, "policy transitions are not surplus");
+        // The checkpoint keeps what the limiter does not count.
+        save(&t.p.cfg, &t.p.agent, &t.p.replay, &t.p.replay_rng, t.updates, t.inserted, t.p.version, t.limiter_counts().0).unwrap();
+        let mut agent = t.p.agent.clone();
+        let meta = checkpoint::load(&dir, None, &mut agent, None).unwrap();
+        assert_eq!(meta.entries.get("warmup_surplus").map(String::as_str), Some("50"));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// Episodes from several actors and envs interleave in the learner's

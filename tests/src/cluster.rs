@@ -95,6 +95,11 @@ pub fn learner_at(endpoint: &str, run: &str, out: &Path, extra: &[&str]) -> Proc
 
 /// [`learner_at`] with its log in `log_dir` (e.g. when `out` is a tiny disk).
 pub fn learner_logged(endpoint: &str, run: &str, out: &Path, log_dir: &Path, extra: &[&str]) -> Proc {
+    spawn("learner", &learner_args(endpoint, run, out, extra), &log_dir.join(format!("learner-{}.log", std::process::id())))
+}
+
+/// The arguments [`learner_at`] gives the learner (makes `out`).
+pub fn learner_args(endpoint: &str, run: &str, out: &Path, extra: &[&str]) -> Vec<String> {
     std::fs::create_dir_all(out).expect("out dir");
     let mut args: Vec<String> = vec![
         "--listen".into(),
@@ -107,7 +112,7 @@ pub fn learner_logged(endpoint: &str, run: &str, out: &Path, log_dir: &Path, ext
         "0.5".into(),
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
-    spawn("learner", &args, &log_dir.join(format!("learner-{}.log", std::process::id())))
+    args
 }
 
 /// Starts `actor --connect tcp/127.0.0.1:<port> --run <run> --id <id> --status <dir>/<id>.json extra...`.
@@ -117,6 +122,11 @@ pub fn actor(port: u16, run: &str, id: &str, dir: &Path, extra: &[&str]) -> Proc
 
 /// Starts `actor --connect <endpoint> --run <run> --id <id> --status <dir>/<id>.json extra...`.
 pub fn actor_at(endpoint: &str, run: &str, id: &str, dir: &Path, extra: &[&str]) -> Proc {
+    spawn("actor", &actor_args(endpoint, run, id, dir, extra), &dir.join(format!("{id}.log")))
+}
+
+/// The arguments [`actor_at`] gives the actor (makes `dir`; the status file is `<dir>/<id>.json`).
+pub fn actor_args(endpoint: &str, run: &str, id: &str, dir: &Path, extra: &[&str]) -> Vec<String> {
     std::fs::create_dir_all(dir).expect("dir");
     let mut args: Vec<String> = vec![
         "--connect".into(),
@@ -129,7 +139,7 @@ pub fn actor_at(endpoint: &str, run: &str, id: &str, dir: &Path, extra: &[&str])
         dir.join(format!("{id}.json")).display().to_string(),
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
-    spawn("actor", &args, &dir.join(format!("{id}.log")))
+    args
 }
 
 /// Reads a learner's status.json, if written yet.

@@ -40,3 +40,4 @@ pub fn temp_dir(name: &str) -> PathBuf {
 }
 pub mod cluster;
 pub mod hostile;
+pub mod netns;

@@ -211,6 +211,7 @@ fn main() -> anyhow::Result<()> {
     maxent_learner::certs::make(&maxent_learner::certs::CertsConfig {
         out: pki.clone(),
         learner_names: vec![],
+        router_names: vec![],
         actor_ids: vec![],
         days: 1,
         reuse_ca: false,

@@ -1,0 +1,181 @@
+#!/usr/bin/env python3
+"""Scaling of the distributed learner on this machine (a benchmark, not a test).
+
+For each actor count N: a learner (Hopper-v5, SAC v2, the default rate
+limiter: one update per inserted transition) and N actor processes of one
+env each on loopback; after warm-up (learning started, 500 updates, all N
+actors alive), SECONDS of:
+
+- env steps/s (inserted transitions/s: the rate limiter holds it at the
+  update rate) and learner updates/s, also as a share of `learner bench`
+  (the single-process update rate, measured before and after the sweep in
+  the same run);
+- the weight broadcast, publication -> applied in each actor (every
+  actor's latencies of the weights applied in the window), p50 and p99;
+- policy lag (versions, the learner's mean over inserted batches);
+- resident memory: the learner's, and the actors' mean and max (VmRSS).
+
+Run by scripts/bench-scaling.sh (which builds first):
+  scripts/bench-scaling.sh [--seconds 60] [--actors "1 2 4 8 16 32 64"] [--actor-mode client|peer] [--json FILE]
+"""
+import argparse
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BIN = os.path.join(ROOT, "target", "release")
+
+
+def free_port():
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def read_json(path):
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
+
+
+def rss_mib(pid):
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def bench_updates():
+    out = subprocess.run([os.path.join(BIN, "learner"), "bench", "--updates", "1000", "--json"], check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])["updates_per_s"]
+
+
+def pct(xs, q):
+    if not xs:
+        return float("nan")
+    xs = sorted(xs)
+    k = min(len(xs) - 1, max(0, int(round(q / 100.0 * (len(xs) - 1)))))
+    return xs[k]
+
+
+def one(n, seconds, mode, bench):
+    d = tempfile.mkdtemp(prefix=f"maxent-scale-{n}-")
+    port = free_port()
+    env = dict(os.environ, RUST_LOG="warn")
+    procs = []
+    lp = subprocess.Popen(
+        [os.path.join(BIN, "learner"), "--listen", f"tcp/127.0.0.1:{port}", "--run", "scale", "--env", "Hopper-v5",
+         "--start-steps", "5000", "--checkpoint-every", "0", "--out", d, "--log-every", "1"],
+        stdout=open(os.path.join(d, "learner.log"), "w"), stderr=subprocess.STDOUT, env=env)
+    procs.append(lp)
+    actors = []
+    for i in range(1, n + 1):
+        p = subprocess.Popen(
+            [os.path.join(BIN, "actor"), "--connect", f"tcp/127.0.0.1:{port}", "--run", "scale", "--id", f"a{i}",
+             "--mode", mode, "--status", os.path.join(d, f"a{i}.json")],
+            stdout=open(os.path.join(d, f"a{i}.log"), "w"), stderr=subprocess.STDOUT, env=env)
+        actors.append(p)
+        procs.append(p)
+    try:
+        t0 = time.time()
+        while True:
+            s = read_json(os.path.join(d, "status.json"))
+            if s and s["updates"] >= 500 and len(s["actors_alive"]) >= n:
+                break
+            if time.time() - t0 > 900:
+                raise SystemExit(f"{n} actors: no warm-up after 900 s (status: {s})")
+            for p in procs:
+                if p.poll() is not None:
+                    raise SystemExit(f"{n} actors: a process exited ({p.args[0]}, status {p.returncode}); logs in {d}")
+            time.sleep(0.5)
+        warm = time.time() - t0
+        s0 = read_json(os.path.join(d, "status.json"))
+        a0 = {i: (read_json(os.path.join(d, f"a{i}.json")) or {}).get("weights_applied", 0) for i in range(1, n + 1)}
+        time.sleep(seconds)
+        s1 = read_json(os.path.join(d, "status.json"))
+        lat = []
+        applied = 0
+        for i in range(1, n + 1):
+            a = read_json(os.path.join(d, f"a{i}.json")) or {}
+            k = a.get("weights_applied", 0) - a0[i]
+            applied += k
+            recent = a.get("recent_apply_latency_us", [])
+            if k > 0:
+                lat.extend(recent[-k:])
+        learner_rss = rss_mib(lp.pid)
+        actor_rss = [rss_mib(p.pid) for p in actors]
+        dt = seconds
+        ups = (s1["updates"] - s0["updates"]) / dt
+        row = {
+            "actors": n,
+            "mode": mode,
+            "warmup_s": round(warm, 1),
+            "env_steps_per_s": (s1["inserted"] - s0["inserted"]) / dt,
+            "updates_per_s": ups,
+            "of_bench": ups / bench,
+            "broadcast_p50_ms": pct(lat, 50) / 1000.0,
+            "broadcast_p99_ms": pct(lat, 99) / 1000.0,
+            "broadcasts_applied": applied,
+            "policy_lag": s1["mean_policy_lag"],
+            "learner_rss_mib": learner_rss,
+            "actor_rss_mean_mib": statistics.mean(actor_rss),
+            "actor_rss_max_mib": max(actor_rss),
+            "lost_batches": s1["lost_batches"],
+            "rejected": s1["rejected"],
+        }
+        return row
+    finally:
+        for p in procs:
+            try:
+                p.send_signal(signal.SIGKILL)
+            except OSError:
+                pass
+        for p in procs:
+            p.wait()
+        subprocess.run(["rm", "-rf", d])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=60)
+    ap.add_argument("--actors", default="1 2 4 8 16 32 64")
+    ap.add_argument("--actor-mode", default="client", choices=["client", "peer"])
+    ap.add_argument("--json", help="also write the rows to this file")
+    a = ap.parse_args()
+    counts = [int(x) for x in a.actors.split()]
+    b0 = bench_updates()
+    print(f"learner bench before: {b0:.1f} updates/s", flush=True)
+    rows = []
+    hdr = f"{'actors':>6} {'env steps/s':>11} {'updates/s':>9} {'of bench':>8} {'bcast p50':>9} {'bcast p99':>9} {'lag':>5} {'learner MiB':>11} {'actor MiB':>13}"
+    for n in counts:
+        r = one(n, a.seconds, a.actor_mode, b0)
+        rows.append(r)
+        if len(rows) == 1:
+            print(hdr)
+        print(f"{r['actors']:>6} {r['env_steps_per_s']:>11.0f} {r['updates_per_s']:>9.1f} {r['of_bench']:>8.0%} {r['broadcast_p50_ms']:>7.1f}ms {r['broadcast_p99_ms']:>7.1f}ms "
+              f"{r['policy_lag']:>5.2f} {r['learner_rss_mib']:>11.0f} {r['actor_rss_mean_mib']:>6.0f}/{r['actor_rss_max_mib']:<6.0f}", flush=True)
+    b1 = bench_updates()
+    print(f"learner bench after: {b1:.1f} updates/s (shares above are of the bench before; mean of both: {(b0 + b1) / 2:.1f})")
+    print(f"actor mode: {a.actor_mode}; broadcast = publication -> applied in the actor; actor MiB = mean/max resident")
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"bench_before": b0, "bench_after": b1, "rows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
