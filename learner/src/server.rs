@@ -110,9 +110,10 @@ pub struct Stats {
     /// Set while the rate limiter pauses the actors (the ingest gate enforces it).
     pub paused: Arc<AtomicBool>,
     /// Transitions of uniformly random actions (batches of policy version 0)
-    /// inserted beyond `--start-steps`: warm-up that arrived late (in flight
-    /// over a slow link when the pause came), which the rate limiter does not
-    /// count as owed updates.
+    /// that arrived after `--start-steps` were in the buffer: warm-up that was
+    /// in flight (over a slow link, when the pause came) or from an actor
+    /// without weights yet. Discarded, not inserted: `--start-steps` is how
+    /// much random data the run asked for.
     pub warmup_surplus: AtomicU64,
 }
 
@@ -131,7 +132,7 @@ pub struct Status {
     pub inserted: u64,
     pub policy_version: u64,
     pub actors_alive: Vec<String>,
-    /// Transitions of random actions inserted beyond `--start-steps` (not owed updates by the rate limiter).
+    /// Transitions of random actions that arrived after `--start-steps` were in the buffer (discarded).
     #[serde(default)]
     pub warmup_surplus: u64,
     pub received: u64,
@@ -205,8 +206,6 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         };
         stats.updates.store(get("updates")?, Ordering::Relaxed);
         stats.inserted.store(get("inserted")?, Ordering::Relaxed);
-        // Absent in checkpoints before it existed: none.
-        stats.warmup_surplus.store(meta.entries.get("warmup_surplus").and_then(|v| v.parse().ok()).unwrap_or(0), Ordering::Relaxed);
         version = get("policy_version")?;
         resumed_from = get("updates")?;
         if let Some(r) = meta.entries.get("rng.replay") {
@@ -492,8 +491,6 @@ impl Trainer {
         let base = if (p.replay.len() as u64) < inserted.min(p.cfg.start_steps) { (inserted, updates) } else { (0, 0) };
         if base.0 > 0 {
             tracing::info!(inserted, updates, "resumed without a replay buffer: refilling {} transitions before updating", p.cfg.start_steps);
-            // The baseline holds everything inserted before; a new warm-up surplus starts from 0.
-            p.stats.warmup_surplus.store(0, Ordering::Relaxed);
         }
         let csv_path = p.cfg.out_dir.join("metrics.csv");
         let fresh = p.cfg.resume.is_none() || !csv_path.exists();
@@ -603,16 +600,19 @@ impl Trainer {
         }
     }
 
-    /// (inserted, updates) as the rate limiter counts them: from the
-    /// baseline, without the warm-up surplus.
+    /// (inserted, updates) as the rate limiter counts them: from the baseline.
     fn limiter_counts(&self) -> (u64, u64) {
-        let surplus = self.p.stats.warmup_surplus.load(Ordering::Relaxed);
-        ((self.inserted - self.base.0).saturating_sub(surplus), self.updates - self.base.1)
+        (self.inserted - self.base.0, self.updates - self.base.1)
     }
 
     /// Inserts an admitted batch (sizes and finiteness were checked at ingest).
     fn insert(&mut self, (b, bytes): (TransitionBatch, usize)) {
         let (o, a) = (self.p.spec.obs_dim, self.p.spec.act_dim);
+        if b.policy_version == 0 && self.inserted - self.base.0 >= self.p.cfg.start_steps {
+            self.p.stats.warmup_surplus.fetch_add(b.len() as u64, Ordering::Relaxed);
+            self.p.budget.release(bytes);
+            return;
+        }
         for k in 0..b.len() {
             // Each env of each actor incarnation is one stream of episodes.
             let stream = episode_stream(&b.actor_id, b.incarnation, b.env_index[k]);
@@ -620,9 +620,6 @@ impl Trainer {
             let pushed = self.p.replay.push_from(stream, step, &b.obs[k * o..(k + 1) * o], &b.actions[k * a..(k + 1) * a], b.rewards[k], &b.next_obs[k * o..(k + 1) * o], b.terminated[k]);
             if pushed.is_ok() {
                 self.inserted += 1;
-                if b.policy_version == 0 && self.inserted - self.base.0 > self.p.cfg.start_steps {
-                    self.p.stats.warmup_surplus.fetch_add(1, Ordering::Relaxed);
-                }
             }
             if b.terminated[k] || b.truncated[k] {
                 self.p.replay.end_stream(stream);
@@ -707,7 +704,7 @@ impl Trainer {
         if !self.p.agent.all_finite() {
             self.roll_back("a parameter");
         }
-        let r = save(&self.p.cfg, &self.p.agent, &self.p.replay, &self.p.replay_rng, self.updates, self.inserted, self.p.version, self.limiter_counts().0);
+        let r = save(&self.p.cfg, &self.p.agent, &self.p.replay, &self.p.replay_rng, self.updates, self.inserted, self.p.version);
         if self.checkpoint_retry.record(r, &self.p.stats.io_failures) {
             self.checkpoint_pending = false;
             self.checkpoints += 1;
@@ -813,14 +810,11 @@ impl Trainer {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &ChaCha8Rng, updates: u64, inserted: u64, version: u64, counted: u64) -> anyhow::Result<()> {
+fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &ChaCha8Rng, updates: u64, inserted: u64, version: u64) -> anyhow::Result<()> {
     let mut meta = CheckpointMeta::default();
     let e = &mut meta.entries;
     e.insert("updates".into(), updates.to_string());
     e.insert("inserted".into(), inserted.to_string());
-    // What the rate limiter does not count of `inserted` (see Stats::warmup_surplus).
-    e.insert("warmup_surplus".into(), inserted.saturating_sub(counted).to_string());
     e.insert("policy_version".into(), version.to_string());
     e.insert("rng.replay".into(), checkpoint::rng_state(replay_rng));
     e.insert("env_id".into(), cfg.env.clone());
@@ -953,12 +947,13 @@ mod tests {
         }
     }
 
-    /// Random-action transitions (policy version 0) beyond `--start-steps`
-    /// are warm-up that arrived late: the rate limiter neither owes updates
-    /// for them nor pauses the actors over them; policy transitions count
-    /// as before, and the surplus survives a checkpoint.
+    /// Random-action transitions (policy version 0) that arrive after
+    /// `--start-steps` are in the buffer (warm-up that was in flight) are
+    /// discarded and counted: they neither fill the buffer nor make the
+    /// rate limiter owe updates and pause the actors; policy transitions
+    /// count as before.
     #[test]
-    fn a_late_warm_up_surplus_is_not_owed_updates() {
+    fn random_transitions_after_the_warm_up_are_discarded_and_counted() {
         let dir = std::env::temp_dir().join(format!("maxent-surplus-{}", std::process::id()));
         let (mut t, _w) = trainer(&dir);
         t.p.cfg.start_steps = 10;
@@ -976,24 +971,23 @@ mod tests {
             b.episode_step = (0..n as u32).collect();
             b
         };
-        // 60 random transitions: 10 of warm-up, 50 of surplus.
-        t.insert((batch(0, 60), 0));
-        assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 50);
-        assert_eq!(t.limiter_counts(), (10, 0));
-        let c = t.control();
-        assert!(!c.paused, "50 surplus transitions > error buffer 10, yet no pause");
-        // Only the error buffer's 10 updates ahead (60 counted would allow 60).
-        assert!(t.limiter.can_update(t.limiter_counts().0, 9) && !t.limiter.can_update(t.limiter_counts().0, 10), "and no updates are owed for them");
-        // 20 transitions of a policy: 20 updates owed; beyond the error buffer, a pause.
+        // Warm-up: batches of 6 random transitions; the one that crosses 10 is
+        // kept whole, the ones after it are surplus.
+        for _ in 0..2 {
+            t.insert((batch(0, 6), 0));
+        }
+        assert_eq!((t.inserted, t.p.replay.len()), (12, 12));
+        for _ in 0..8 {
+            t.insert((batch(0, 6), 0));
+        }
+        assert_eq!((t.inserted, t.p.replay.len()), (12, 12), "48 late random transitions are not inserted");
+        assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 48);
+        assert!(!t.control().paused, "nor owed updates");
+        // 20 transitions of a policy: 22 updates owed; beyond the error buffer, a pause.
         t.insert((batch(3, 20), 0));
-        assert_eq!(t.limiter_counts(), (30, 0));
-        assert!(t.control().paused, "20 owed updates > error buffer 10: pause");
-        assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 50, "policy transitions are not surplus");
-        // The checkpoint keeps what the limiter does not count.
-        save(&t.p.cfg, &t.p.agent, &t.p.replay, &t.p.replay_rng, t.updates, t.inserted, t.p.version, t.limiter_counts().0).unwrap();
-        let mut agent = t.p.agent.clone();
-        let meta = checkpoint::load(&dir, None, &mut agent, None).unwrap();
-        assert_eq!(meta.entries.get("warmup_surplus").map(String::as_str), Some("50"));
+        assert_eq!((t.inserted, t.p.replay.len()), (32, 32));
+        assert!(t.control().paused, "22 owed updates > error buffer 10: pause");
+        assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 48, "policy transitions are not surplus");
         let _ = std::fs::remove_dir_all(&dir);
     }
 
