@@ -61,7 +61,7 @@ pub fn batch(spec: &EnvSpec, id: &str, incarnation: u64, seq: u64, n: usize) -> 
         actor_id: id.into(),
         seq,
         incarnation,
-        policy_version: 0,
+        policy_version: 1, // a policy's actions (random ones after --start-steps are discarded)
         obs: vec![0.01; n * spec.obs_dim],
         actions: vec![0.0; n * spec.act_dim],
         rewards: vec![1.0; n],

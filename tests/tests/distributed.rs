@@ -152,7 +152,7 @@ fn bad_payloads_are_rejected_counted_and_never_enter_the_buffer() {
         actor_id: "probe".into(),
         seq,
         incarnation: 1,
-        policy_version: 0,
+        policy_version: 1, // a policy's actions (random ones after --start-steps are discarded)
         obs: vec![0.1; 32 * 11],
         actions: vec![0.5; 32 * 3],
         rewards: vec![1.0; 32],
