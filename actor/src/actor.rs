@@ -3,7 +3,10 @@
 //! learner says warm-up is on), publishes transition batches stamped with
 //! actor id, sequence number and policy version, and survives the learner
 //! going away: a bounded outbox keeps the newest batches (dropping, and
-//! counting, the oldest) until the learner's liveliness token is back.
+//! counting, the oldest) until the learner's liveliness token is back. Flow
+//! control: an actor has at most `--max-unacked` batches beyond the learner's
+//! acknowledgement (its control's `acks`) in flight, on a slow link and while
+//! the learner is away alike.
 //!
 //! Acme's actor seams: [`Actor::select_action`], [`Actor::observe_first`],
 //! [`Actor::observe`], [`Actor::update`]. What the network may change in
@@ -49,6 +52,11 @@ pub struct ActorConfig {
     pub batch_size: usize,
     /// Batches kept while the learner is away.
     pub outbox_capacity: usize,
+    /// Flow control: batches sent but not yet acknowledged by the learner
+    /// (its control's `acks`) beyond which the actor stops stepping until
+    /// they are; 0: no limit. Bounds what a slow link holds when the rate
+    /// limiter pauses.
+    pub max_unacked: usize,
     /// Bytes of encoded batches kept while the learner is away (whichever bound is hit first).
     pub outbox_bytes: usize,
     /// Without a word from the learner for this long (its control comes every
@@ -91,6 +99,12 @@ pub struct ActorStatus {
     /// Publication-to-application latencies of the last (up to 128) weights applied, microseconds, oldest first.
     #[serde(default)]
     pub recent_apply_latency_us: Vec<u64>,
+    /// Times the env loop waited for the learner's acknowledgements (flow control, `--max-unacked`).
+    #[serde(default)]
+    pub flow_waits: u64,
+    /// Times the flow-control window slid after 2 s without an acknowledgement from a learner that was there.
+    #[serde(default)]
+    pub ack_timeouts: u64,
 }
 
 /// Counters of one actor (shared with the network tasks).
@@ -112,11 +126,23 @@ pub struct ActorStats {
     pub last_episode_return: AtomicU64,
     /// Publication-to-application latencies of the last [`RECENT_LATENCIES`] weights applied, microseconds, oldest first.
     pub recent_apply_latency_us: Mutex<VecDeque<u64>>,
+    /// The learner's acknowledgement of this actor id (its control's `acks`): incarnation, next sequence number.
+    pub acked_incarnation: AtomicU64,
+    pub acked_next_seq: AtomicU64,
+    /// Times the env loop waited for acknowledgements (flow control).
+    pub flow_waits: AtomicU64,
+    /// Times the window slid without an acknowledgement ([`ACK_TIMEOUT`]).
+    pub ack_timeouts: AtomicU64,
 }
 
 /// Batches waiting in the outbox beyond which an actor whose learner is
 /// there stops stepping until the sender catches up (backpressure).
 pub const OUTBOX_HIGH_WATER: usize = 4;
+
+/// A learner that is there but has acknowledged nothing new for this long
+/// (it refused what was in flight) does not hold the actor back: the flow
+/// control window slides.
+pub const ACK_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// How many apply latencies the status keeps (`ActorStatus::recent_apply_latency_us`).
 pub const RECENT_LATENCIES: usize = 128;
@@ -267,6 +293,11 @@ impl Actor {
             }
             Err((code, detail)) => self.stats.refused.count(code, "policy", &detail),
         }
+    }
+
+    /// Batches made so far (the next batch's sequence number) and this process's incarnation.
+    pub fn made(&self) -> (u64, u64) {
+        (self.seq, self.incarnation)
     }
 
     /// (learner epoch, version) of the applied weights.
@@ -596,13 +627,20 @@ impl Link {
         // Control: warm-up and pause, of the learner's epoch only.
         let control_sub = session.declare_subscriber(keys.control()).with(RingChannel::new(1)).await.map_err(zerr)?;
         let sh3 = sh.clone();
+        let ack_id = id.clone();
         tasks.push(tokio::spawn(async move {
             let mut other_epoch = 0u32;
             while let Ok(sample) = control_sub.recv_async().await {
                 match accept_control(&sample.payload().to_bytes(), sh3.stats.learner_epoch.load(Ordering::Relaxed)) {
-                    Ok(c) => {
+                    Ok(mut c) => {
                         other_epoch = 0;
                         sh3.hear();
+                        // Only this actor's acknowledgement is kept (the env loop reads the control every step).
+                        if let Some(a) = c.acks.iter().find(|a| a.actor_id == ack_id) {
+                            sh3.stats.acked_incarnation.store(a.incarnation, Ordering::Relaxed);
+                            sh3.stats.acked_next_seq.store(a.next_seq, Ordering::Relaxed);
+                        }
+                        c.acks = Vec::new();
                         *sh3.control.lock().unwrap_or_else(|e| e.into_inner()) = c;
                         sh3.wake.notify();
                         // The learner's control (every 200 ms) is proof of life too: after a
@@ -691,7 +729,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         stats: Arc::new(ActorStats { last_episode_return: AtomicU64::new(f64::NAN.to_bits()), ..ActorStats::default() }),
         slot: Arc::new(Mutex::new(None)),
         // Paused until the learner's first control arrives (it may be pausing everyone).
-        control: Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0 })),
+        control: Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0, acks: vec![] })),
         wake: Arc::new(Wake::default()),
         outbox: Arc::new(Outbox::new(cfg.outbox_capacity, cfg.outbox_bytes)),
         episodes: Arc::new(tokio::sync::Mutex::new(ep_rx)),
@@ -724,6 +762,9 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
             let mut actor = Actor::new(id.clone(), spec.clone(), n, seed, slot, stats.clone());
             actor.observe_first(venv.obs());
             let mut evaluated_version = (0u64, 0u64);
+            // Flow control: batches made before this learner epoch are not its to acknowledge.
+            let mut ack_floor = (0u64, 0u64);
+            let mut last_ack = (0u64, Instant::now());
             while !stop.load(Ordering::Relaxed) {
                 let seen = wake.generation();
                 actor.update();
@@ -736,6 +777,30 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                     }
                 } else if c.paused {
                     // Until the control or the weights change (the stop flag: within 100 ms).
+                    wake.wait(seen, Duration::from_millis(100));
+                    continue;
+                } else if cfg.max_unacked > 0 && {
+                    // Flow control, also while the learner is away: then the outbox
+                    // holds at most the window, and a learner that comes back is not
+                    // flooded with data it did not ask for.
+                    let (made, incarnation) = actor.made();
+                    let acked = if stats.acked_incarnation.load(Ordering::Relaxed) == incarnation { stats.acked_next_seq.load(Ordering::Relaxed) } else { 0 };
+                    if ack_floor.0 != c.epoch || acked != last_ack.0 {
+                        if ack_floor.0 != c.epoch {
+                            ack_floor = (c.epoch, made);
+                        }
+                        last_ack = (acked, Instant::now());
+                    } else if learner_alive.load(Ordering::Relaxed) && last_ack.1.elapsed() > ACK_TIMEOUT {
+                        // The learner is there but acknowledges nothing (it refused the
+                        // batches in flight): slide the window rather than wait forever.
+                        stats.ack_timeouts.fetch_add(1, Ordering::Relaxed);
+                        ack_floor.1 = made;
+                        last_ack.1 = Instant::now();
+                    }
+                    made.saturating_sub(acked.max(ack_floor.1)) >= cfg.max_unacked as u64
+                } {
+                    // Until the next control (its acknowledgements), or 100 ms.
+                    stats.flow_waits.fetch_add(1, Ordering::Relaxed);
                     wake.wait(seen, Duration::from_millis(100));
                     continue;
                 } else if learner_alive.load(Ordering::Relaxed) && outbox.len() >= OUTBOX_HIGH_WATER {
@@ -830,6 +895,8 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                         outbox_bytes: sh.outbox.bytes(),
                         links,
                         recent_apply_latency_us: stats.recent_apply_latency_us.lock().unwrap_or_else(|e| e.into_inner()).iter().copied().collect(),
+                        flow_waits: stats.flow_waits.load(Ordering::Relaxed),
+                        ack_timeouts: stats.ack_timeouts.load(Ordering::Relaxed),
                     };
                     let tmp = p.with_extension("tmp");
                     if std::fs::write(&tmp, serde_json::to_vec(&st).unwrap_or_default()).is_ok() {

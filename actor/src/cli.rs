@@ -49,6 +49,10 @@ pub struct ActorArgs {
     /// Batches kept while the learner is away (the oldest are dropped, and counted).
     #[arg(long, default_value_t = 4096)]
     pub outbox: usize,
+    /// Flow control: batches in flight (sent, not yet acknowledged by the learner) beyond which
+    /// the actor waits; bounds what a slow link (a WAN) holds when the rate limiter pauses. 0: no limit.
+    #[arg(long, default_value_t = 16)]
+    pub max_unacked: usize,
     /// MiB of batches kept while the learner is away (whichever of --outbox and this is hit first).
     #[arg(long, default_value_t = 128)]
     pub outbox_mib: usize,
@@ -168,6 +172,7 @@ pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) ->
             eval: a.eval,
             batch_size: a.batch_size,
             outbox_capacity: a.outbox,
+            max_unacked: a.max_unacked,
             outbox_bytes: a.outbox_mib.saturating_mul(1 << 20),
             relink_after: relink_after(a.relink_after_s)?,
             model: model(a.xml),

@@ -11,7 +11,7 @@
 //! [`Trainer::guard`]: an update whose losses are not finite is rolled back
 //! to the last finite variables, and non-finite parameters are never
 //! published or saved.
-use std::collections::{BTreeMap, HashSet};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
@@ -115,6 +115,52 @@ pub struct Stats {
     /// without weights yet. Discarded, not inserted: `--start-steps` is how
     /// much random data the run asked for.
     pub warmup_surplus: AtomicU64,
+}
+
+/// The flow-control acknowledgements the control message carries
+/// ([`Control::acks`]): per actor id, its newest incarnation and the next
+/// sequence number the ingest gate expects from it.
+#[derive(Debug, Default)]
+pub struct Acks {
+    map: Mutex<HashMap<String, (u64, u64, u64)>>,
+    /// Set when an entry moved since the last control message.
+    dirty: AtomicBool,
+    clock: AtomicU64,
+}
+
+/// At most this many actors are acknowledged (the least recently heard are forgotten).
+pub const MAX_ACKS: usize = 4096;
+
+/// How often the control message goes out while acknowledgements move, besides on change and every 200 ms.
+pub const ACK_PERIOD: Duration = Duration::from_millis(50);
+
+impl Acks {
+    /// Batch `seq` of `actor`'s `incarnation` was admitted (a gap before it counted lost).
+    pub fn record(&self, actor: &str, incarnation: u64, seq: u64) {
+        let t = self.clock.fetch_add(1, Ordering::Relaxed);
+        let mut m = self.map.lock().unwrap_or_else(|e| e.into_inner());
+        match m.get_mut(actor) {
+            Some(e) if e.0 > incarnation => return,
+            Some(e) => *e = (incarnation, seq.saturating_add(1), t),
+            None => {
+                if m.len() >= MAX_ACKS {
+                    if let Some(oldest) = m.iter().min_by_key(|(_, v)| v.2).map(|(k, _)| k.clone()) {
+                        m.remove(&oldest);
+                    }
+                }
+                m.insert(actor.to_string(), (incarnation, seq.saturating_add(1), t));
+            }
+        }
+        self.dirty.store(true, Ordering::Relaxed);
+    }
+
+    /// Every entry, by actor id.
+    pub fn snapshot(&self) -> Vec<maxent_proto::msg::Ack> {
+        let m = self.map.lock().unwrap_or_else(|e| e.into_inner());
+        let mut v: Vec<_> = m.iter().map(|(id, &(incarnation, next_seq, _))| maxent_proto::msg::Ack { actor_id: id.clone(), incarnation, next_seq }).collect();
+        v.sort_by(|a, b| a.actor_id.cmp(&b.actor_id));
+        v
+    }
 }
 
 /// Bytes charged to the ingest budget per queued sample on top of its payload.
@@ -226,7 +272,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let budget = Arc::new(QueueBudget::new(cfg.ingest.queue_bytes));
     let (batch_tx, batch_rx) = mpsc::channel::<(TransitionBatch, usize)>();
     let (weights_tx, weights_rx) = watch::channel::<Option<Arc<Vec<u8>>>>(None);
-    let first_control = Control { epoch, warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0 };
+    let first_control = Control { epoch, warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0, acks: vec![] };
     let (control_tx, control_rx) = watch::channel(first_control);
 
     // Ingest: the byte budget in zenoh's callback, then the gate (never waits on training).
@@ -250,8 +296,9 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
             .await
             .map_err(zerr)?
     };
+    let acks = Arc::new(Acks::default());
     let ingest = {
-        let (stats, budget) = (stats.clone(), budget.clone());
+        let (stats, budget, acks) = (stats.clone(), budget.clone(), acks.clone());
         let mut gate = TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone());
         tokio::spawn(async move {
             while let Ok(sample) = raw_rx.recv_async().await {
@@ -260,6 +307,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
                 match gate.admit(key, &sample.payload().to_bytes()) {
                     Ok(a) => {
                         stats.lost_batches.fetch_add(a.lost, Ordering::Relaxed);
+                        acks.record(&a.batch.actor_id, a.batch.incarnation, a.batch.seq);
                         if batch_tx.send((a.batch, n)).is_err() {
                             budget.release(n);
                             break;
@@ -361,16 +409,26 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
             }
         }
     });
-    // Control: on change and every 200 ms (so late joiners learn the state).
+    // Control: on change, every ACK_PERIOD while acknowledgements move, and
+    // every 200 ms (so late joiners learn the state).
     let control_pub = session.declare_publisher(keys.control()).await.map_err(zerr)?;
     let mut crx = control_rx;
     let control_task = tokio::spawn(async move {
-        loop {
-            let c = crx.borrow_and_update().clone();
+        'publish: loop {
+            let mut c = crx.borrow_and_update().clone();
+            acks.dirty.store(false, Ordering::Relaxed);
+            c.acks = acks.snapshot();
             let _ = control_pub.put(codec::encode(&Message::Control(c))).await;
-            tokio::select! {
-                r = crx.changed() => if r.is_err() { break },
-                _ = tokio::time::sleep(Duration::from_millis(200)) => {}
+            let sent = Instant::now();
+            loop {
+                tokio::select! {
+                    r = crx.changed() => if r.is_err() { break 'publish } else { continue 'publish },
+                    _ = tokio::time::sleep(ACK_PERIOD) => {
+                        if acks.dirty.load(Ordering::Relaxed) || sent.elapsed() >= Duration::from_millis(200) {
+                            continue 'publish;
+                        }
+                    }
+                }
             }
         }
     });
@@ -566,6 +624,7 @@ impl Trainer {
             policy_version: self.p.version,
             inserted: self.inserted,
             updates: self.updates,
+            acks: vec![],
         });
         let status = self.status(0.0, 0.0, &control);
         self.status_retry = Retry::new("status");
@@ -688,6 +747,7 @@ impl Trainer {
             policy_version: self.p.version,
             inserted: self.inserted,
             updates: self.updates,
+            acks: vec![],
         };
         self.p.stats.paused.store(control.paused, Ordering::Relaxed);
         let changed = self.last_control.as_ref().is_none_or(|c| c.warmup != control.warmup || c.paused != control.paused || c.policy_version != control.policy_version);
@@ -878,7 +938,7 @@ mod tests {
         };
         let (_tx, rx) = mpsc::channel();
         let (wtx, wrx) = watch::channel(None);
-        let (ctx, _crx) = watch::channel(Control { epoch: 1, warmup: true, paused: false, policy_version: 0, inserted: 0, updates: 0 });
+        let (ctx, _crx) = watch::channel(Control { epoch: 1, warmup: true, paused: false, policy_version: 0, inserted: 0, updates: 0, acks: vec![] });
         let parts = TrainerParts {
             agent: Agent::new(&algo, spec.obs_dim, spec.act_dim, 1),
             replay: ReplayBuffer::new(100, spec.obs_dim, spec.act_dim).unwrap(),
@@ -945,6 +1005,33 @@ mod tests {
             }
             let _ = std::fs::remove_dir_all(&dir);
         }
+    }
+
+    /// The acknowledgements the control carries: the next sequence number of
+    /// each actor's newest incarnation; an older incarnation cannot move it
+    /// back; at most MAX_ACKS actors, the least recently heard forgotten.
+    #[test]
+    fn acks_follow_each_actors_newest_incarnation_and_stay_bounded() {
+        let a = Acks::default();
+        a.record("a1", 10, 0);
+        a.record("a1", 10, 4);
+        a.record("a2", 7, 2);
+        assert!(a.dirty.load(Ordering::Relaxed));
+        let v = a.snapshot();
+        assert_eq!(v.len(), 2);
+        assert_eq!((v[0].actor_id.as_str(), v[0].incarnation, v[0].next_seq), ("a1", 10, 5));
+        assert_eq!((v[1].actor_id.as_str(), v[1].incarnation, v[1].next_seq), ("a2", 7, 3));
+        a.record("a1", 9, 100);
+        assert_eq!(a.snapshot()[0].next_seq, 5, "an older incarnation is ignored");
+        a.record("a1", 11, 0);
+        assert_eq!((a.snapshot()[0].incarnation, a.snapshot()[0].next_seq), (11, 1), "a restarted actor starts over");
+        for i in 0..MAX_ACKS + 10 {
+            a.record(&format!("x{i}"), 1, 0);
+        }
+        let v = a.snapshot();
+        assert_eq!(v.len(), MAX_ACKS);
+        assert!(!v.iter().any(|x| x.actor_id == "a2"), "the least recently heard are forgotten first");
+        assert!(v.iter().any(|x| x.actor_id == format!("x{}", MAX_ACKS + 9)));
     }
 
     /// Random-action transitions (policy version 0) that arrive after

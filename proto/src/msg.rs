@@ -135,6 +135,19 @@ pub struct Control {
     pub inserted: u64,
     /// Updates done.
     pub updates: u64,
+    /// Flow control: for each actor incarnation the learner has admitted
+    /// batches from (recently), the next sequence number it expects. An actor
+    /// keeps at most `--max-unacked` batches beyond its entry in flight, so
+    /// what a slow link holds when the rate limiter pauses is bounded.
+    pub acks: Vec<Ack>,
+}
+
+/// The learner has admitted every batch of `actor_id`'s `incarnation` below `next_seq` (or counted it lost).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Ack {
+    pub actor_id: String,
+    pub incarnation: u64,
+    pub next_seq: u64,
 }
 
 /// Every message, as the codec carries it.

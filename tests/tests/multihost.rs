@@ -107,7 +107,6 @@ fn wan_lab(lab: &mut Lab) -> (String, String, String, String) {
 }
 
 #[test]
-#[ignore = "not yet in CI: over the WAN the run learns too slowly for CI (see the README, Across hosts); run with --ignored"]
 fn direct_actors_across_a_lossy_wan_survive_a_30s_link_cut_and_the_run_learns() {
     let _g = serial();
     let dir = temp_dir("multihost-direct");
@@ -210,7 +209,6 @@ fn direct_actors_across_a_lossy_wan_survive_a_30s_link_cut_and_the_run_learns() 
 }
 
 #[test]
-#[ignore = "not yet in CI: over the WAN the run learns too slowly for CI (see the README, Across hosts); run with --ignored"]
 fn actors_behind_a_site_router_reach_the_learner_only_through_it_and_learn() {
     let _g = serial();
     let dir = temp_dir("multihost-router");
