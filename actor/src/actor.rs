@@ -550,7 +550,26 @@ impl Link {
     /// `env_id`: the env this actor already runs (`None` on its first link).
     async fn open(cfg: ActorConfig, keys: Keys, id: String, sh: Shared, env_id: Option<String>) -> anyhow::Result<(Link, RunInfo)> {
         let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-        let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
+        // A zenoh client's open returns only once it has reached its endpoint,
+        // and blocks the task while it tries: each try is bounded (the
+        // actor's client connect timeout, 1 s) so a shutdown is heard between tries.
+        let client = cfg.zenoh.get_json("mode").is_ok_and(|m| m.contains("client"));
+        let mut wait = WaitNotes::new();
+        let session = loop {
+            match zenoh::open(cfg.zenoh.clone()).await {
+                Ok(s) => break s,
+                Err(e) if client => {
+                    if let Some(waited) = wait.due() {
+                        match waited {
+                            None => tracing::info!(run = %cfg.run, "waiting for the learner (its endpoint: {e})"),
+                            Some(w) => tracing::info!(run = %cfg.run, waited_s = w.as_secs(), "still waiting for the learner (its endpoint)"),
+                        }
+                    }
+                    tokio::time::sleep(Duration::from_millis(200)).await;
+                }
+                Err(e) => return Err(anyhow::anyhow!("zenoh open: {e}")),
+            }
+        };
         let token = session.liveliness().declare_token(keys.alive(&id)).await.map_err(zerr)?;
         let mut tasks = Vec::new();
 

@@ -162,6 +162,11 @@ pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) ->
             Some(dir) => crate::net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
             None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),
         }
+        // A client's open blocks until it connects: try for 1 s at a time (the actor
+        // retries), so Ctrl-C / SIGTERM stops a waiting actor within a second or two.
+        zenoh
+            .insert_json5("connect/timeout_ms", "{ router: -1, peer: -1, client: 1000 }")
+            .map_err(|e| anyhow::anyhow!("zenoh configuration: {e}"))?;
         let cfg = crate::actor::ActorConfig {
             zenoh,
             run: a.run,

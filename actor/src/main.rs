@@ -5,7 +5,7 @@ use clap::Parser;
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn,mujoco=warn".into()))
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn,zenoh::net::runtime::orchestrator=error,mujoco=warn".into()))
         .with_writer(std::io::stderr)
         .init();
     let cli = maxent_actor::cli::Cli::parse();
