@@ -748,7 +748,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         stats: Arc::new(ActorStats { last_episode_return: AtomicU64::new(f64::NAN.to_bits()), ..ActorStats::default() }),
         slot: Arc::new(Mutex::new(None)),
         // Paused until the learner's first control arrives (it may be pausing everyone).
-        control: Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0, acks: vec![] })),
+        control: Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0, acks: vec![], window: 0 })),
         wake: Arc::new(Wake::default()),
         outbox: Arc::new(Outbox::new(cfg.outbox_capacity, cfg.outbox_bytes)),
         episodes: Arc::new(tokio::sync::Mutex::new(ep_rx)),
@@ -816,7 +816,9 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                         ack_floor.1 = made;
                         last_ack.1 = Instant::now();
                     }
-                    made.saturating_sub(acked.max(ack_floor.1)) >= cfg.max_unacked as u64
+                    // The learner's advice: its error buffer shared among the actors alive.
+                    let window = if c.window > 0 { (c.window / cfg.batch_size.max(1) as u64).max(1).min(cfg.max_unacked as u64) } else { cfg.max_unacked as u64 };
+                    made.saturating_sub(acked.max(ack_floor.1)) >= window
                 } {
                     // Until the next control (its acknowledgements), or 100 ms.
                     stats.flow_waits.fetch_add(1, Ordering::Relaxed);

@@ -159,7 +159,7 @@ mod tests {
 
     #[test]
     fn control_of_another_epoch_is_ignored() {
-        let c = Control { epoch: 7, warmup: false, paused: true, policy_version: 3, inserted: 1, updates: 1, acks: vec![] };
+        let c = Control { epoch: 7, warmup: false, paused: true, policy_version: 3, inserted: 1, updates: 1, acks: vec![], window: 0 };
         assert!(accept_control(&codec::encode(&Message::Control(c.clone())), 7).is_ok());
         assert_eq!(accept_control(&codec::encode(&Message::Control(c)), 8).map_err(|e| e.0), Err("epoch/other"));
     }

@@ -272,7 +272,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let budget = Arc::new(QueueBudget::new(cfg.ingest.queue_bytes));
     let (batch_tx, batch_rx) = mpsc::channel::<(TransitionBatch, usize)>();
     let (weights_tx, weights_rx) = watch::channel::<Option<Arc<Vec<u8>>>>(None);
-    let first_control = Control { epoch, warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0, acks: vec![] };
+    let first_control = Control { epoch, warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0, acks: vec![], window: 0 };
     let (control_tx, control_rx) = watch::channel(first_control);
 
     // Ingest: the byte budget in zenoh's callback, then the gate (never waits on training).
@@ -413,11 +413,14 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     // every 200 ms (so late joiners learn the state).
     let control_pub = session.declare_publisher(keys.control()).await.map_err(zerr)?;
     let mut crx = control_rx;
+    let (alive_stats, error_buffer) = (stats.clone(), cfg.error_buffer);
     let control_task = tokio::spawn(async move {
         'publish: loop {
             let mut c = crx.borrow_and_update().clone();
             acks.dirty.store(false, Ordering::Relaxed);
             c.acks = acks.snapshot();
+            let alive = alive_stats.alive.lock().unwrap_or_else(|e| e.into_inner()).len().max(1) as u64;
+            c.window = ((error_buffer.max(0.0) as u64) / alive).max(1);
             let _ = control_pub.put(codec::encode(&Message::Control(c))).await;
             let sent = Instant::now();
             loop {
@@ -624,7 +627,7 @@ impl Trainer {
             policy_version: self.p.version,
             inserted: self.inserted,
             updates: self.updates,
-            acks: vec![],
+            acks: vec![], window: 0,
         });
         let status = self.status(0.0, 0.0, &control);
         self.status_retry = Retry::new("status");
@@ -747,7 +750,7 @@ impl Trainer {
             policy_version: self.p.version,
             inserted: self.inserted,
             updates: self.updates,
-            acks: vec![],
+            acks: vec![], window: 0,
         };
         self.p.stats.paused.store(control.paused, Ordering::Relaxed);
         let changed = self.last_control.as_ref().is_none_or(|c| c.warmup != control.warmup || c.paused != control.paused || c.policy_version != control.policy_version);
@@ -938,7 +941,7 @@ mod tests {
         };
         let (_tx, rx) = mpsc::channel();
         let (wtx, wrx) = watch::channel(None);
-        let (ctx, _crx) = watch::channel(Control { epoch: 1, warmup: true, paused: false, policy_version: 0, inserted: 0, updates: 0, acks: vec![] });
+        let (ctx, _crx) = watch::channel(Control { epoch: 1, warmup: true, paused: false, policy_version: 0, inserted: 0, updates: 0, acks: vec![], window: 0 });
         let parts = TrainerParts {
             agent: Agent::new(&algo, spec.obs_dim, spec.act_dim, 1),
             replay: ReplayBuffer::new(100, spec.obs_dim, spec.act_dim).unwrap(),

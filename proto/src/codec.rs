@@ -270,7 +270,7 @@ mod tests {
             Message::Transitions(batch(&spec, 7)),
             Message::Policy(PolicyWeights { epoch: 11, version: 1, updates: 5, published_us: 7, safetensors: vec![1, 2, 3] }),
             Message::Episode(EpisodeResult { actor_id: "x".into(), episode_return: 12.5, length: 100, eval: true, policy_version: 3 }),
-            Message::Control(Control { epoch: 5, warmup: true, paused: false, policy_version: 0, inserted: 10, updates: 0, acks: vec![] }),
+            Message::Control(Control { epoch: 5, warmup: true, paused: false, policy_version: 0, inserted: 10, updates: 0, acks: vec![], window: 0 }),
         ];
         for m in msgs {
             let b = encode(&m);
@@ -282,7 +282,7 @@ mod tests {
 
     #[test]
     fn header_problems_are_named() {
-        let m = encode(&Message::Control(Control { epoch: 1, warmup: false, paused: false, policy_version: 1, inserted: 0, updates: 0, acks: vec![] }));
+        let m = encode(&Message::Control(Control { epoch: 1, warmup: false, paused: false, policy_version: 1, inserted: 0, updates: 0, acks: vec![], window: 0 }));
         assert_eq!(decode(&m[..3]), Err(DecodeError::TooShort(3)));
         let mut bad = m.clone();
         bad[0] = b'X';

@@ -140,6 +140,11 @@ pub struct Control {
     /// keeps at most `--max-unacked` batches beyond its entry in flight, so
     /// what a slow link holds when the rate limiter pauses is bounded.
     pub acks: Vec<Ack>,
+    /// Flow control: transitions each actor may have in flight beyond its
+    /// acknowledgement (the rate limiter's error buffer shared among the
+    /// actors alive); an actor keeps `min(--max-unacked, max(1, window /
+    /// batch size))` batches in flight. 0: no advice.
+    pub window: u64,
 }
 
 /// The learner has admitted every batch of `actor_id`'s `incarnation` below `next_seq` (or counted it lost).

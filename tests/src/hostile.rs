@@ -47,7 +47,7 @@ pub fn policy_msg(epoch: u64, version: u64, file: Vec<u8>) -> Vec<u8> {
 
 /// A control message on the wire.
 pub fn control_msg(epoch: u64, paused: bool) -> Vec<u8> {
-    codec::encode(&Message::Control(Control { epoch, warmup: false, paused, policy_version: u64::MAX, inserted: 0, updates: 0, acks: vec![] }))
+    codec::encode(&Message::Control(Control { epoch, warmup: false, paused, policy_version: u64::MAX, inserted: 0, updates: 0, acks: vec![], window: 0 }))
 }
 
 /// An info reply on the wire.

@@ -183,7 +183,7 @@ fn bad_payloads_are_rejected_counted_and_never_enter_the_buffer() {
     let mut inf_obs = good(0);
     inf_obs.next_obs[0] = f32::INFINITY;
     bad.push((tk.clone(), codec::encode(&Message::Transitions(inf_obs))));
-    let wrong_kind = Message::Control(Control { epoch: 0, warmup: false, paused: false, policy_version: 1, inserted: 0, updates: 0, acks: vec![] });
+    let wrong_kind = Message::Control(Control { epoch: 0, warmup: false, paused: false, policy_version: 1, inserted: 0, updates: 0, acks: vec![], window: 0 });
     bad.push((tk.clone(), codec::encode(&wrong_kind)));
     let nan_return = EpisodeResult { actor_id: "probe".into(), episode_return: f64::NAN, length: 3, eval: false, policy_version: 0 };
     bad.push((ek.clone(), codec::encode(&Message::Episode(nan_return))));
