@@ -174,7 +174,7 @@ fn direct_actors_across_a_lossy_wan_survive_a_30s_link_cut_and_the_run_learns() 
     eprintln!(
         "WAN: {read} packets, {lost} lost by the emulator; cut at updates {}: the learner dropped c1 after {:?} (None: still listed at 30 s), c1 saw the learner away after {:.1} s; \
          during the cut c1 stepped {} env steps, outbox peak {max_outbox} batches, dropped {} batches; after the link came back: listed again in {:.1} s \
-         (c1 links {} -> {}), sending again in {:.1} s; learner lost batches {} (seq gaps), rejections {:?}; b1 dropped {}, links {}; \
+         (c1's zenoh sessions {} before, {} at the end), sending again in {:.1} s; learner lost batches {} (seq gaps), rejections {:?}; b1 dropped {}, links {}; \
          learned to {:?} at {} env steps, {} updates",
         st.updates,
         t_gone.map(|t| t.as_secs_f64()),
@@ -183,7 +183,7 @@ fn direct_actors_across_a_lossy_wan_survive_a_30s_link_cut_and_the_run_learns() 
         during.batches_dropped,
         t_back.as_secs_f64(),
         c_away.links,
-        back.links,
+        c1.links,
         t_sent.as_secs_f64(),
         s.lost_batches,
         s.rejections,
