@@ -484,10 +484,31 @@ impl Shared {
     }
 }
 
+/// `zenoh::open` on a thread of its own (a client's open blocks its thread
+/// until it connects or its connect timeout passes). If the returned future
+/// is dropped, the thread finishes its try and closes what it opened.
+async fn open_session(cfg: zenoh::Config) -> Result<zenoh::Session, String> {
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    std::thread::Builder::new()
+        .name("zenoh-open".into())
+        .spawn(move || {
+            let _ = tx.send(zenoh::Wait::wait(zenoh::open(cfg)).map_err(|e| e.to_string()));
+        })
+        .map_err(|e| format!("cannot start a thread: {e}"))?;
+    rx.await.map_err(|_| "the zenoh open thread stopped".to_string())?
+}
+
+/// Whether a failed open is zenoh not reaching its endpoint (worth another
+/// try) rather than a configuration error (which no retry mends).
+fn is_connect_failure(e: &str) -> bool {
+    e.contains("Unable to connect") || e.contains("Timeout") || e.contains("timed out") || e.contains("onnection refused")
+}
+
 /// Asks `policy/latest` once and offers every reply.
 async fn fetch_latest(session: &zenoh::Session, keys: &Keys, sh: &Shared) {
     let get = session.get(keys.policy_latest()).consolidation(zenoh::query::ConsolidationMode::None).target(zenoh::query::QueryTarget::All);
-    if let Ok(replies) = get.timeout(Duration::from_secs(2)).await {
+    // Long enough for a policy file over a slow WAN.
+    if let Ok(replies) = get.timeout(Duration::from_secs(10)).await {
         while let Ok(reply) = replies.recv_async().await {
             if let Ok(sample) = reply.result() {
                 sh.offer(&sample.payload().to_bytes());
@@ -551,14 +572,15 @@ impl Link {
     async fn open(cfg: ActorConfig, keys: Keys, id: String, sh: Shared, env_id: Option<String>) -> anyhow::Result<(Link, RunInfo)> {
         let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
         // A zenoh client's open returns only once it has reached its endpoint,
-        // and blocks the task while it tries: each try is bounded (the
-        // actor's client connect timeout, 1 s) so a shutdown is heard between tries.
+        // and blocks the thread it runs on while it tries (each try bounded by
+        // the client connect timeout): it runs on a thread of its own, so a
+        // shutdown is heard at once.
         let client = cfg.zenoh.get_json("mode").is_ok_and(|m| m.contains("client"));
         let mut wait = WaitNotes::new();
         let session = loop {
-            match zenoh::open(cfg.zenoh.clone()).await {
+            match open_session(cfg.zenoh.clone()).await {
                 Ok(s) => break s,
-                Err(e) if client => {
+                Err(e) if client && is_connect_failure(&e) => {
                     if let Some(waited) = wait.due() {
                         match waited {
                             None => tracing::info!(run = %cfg.run, "waiting for the learner (its endpoint: {e})"),
@@ -695,6 +717,7 @@ impl Link {
             loop {
                 if sh4.learner_alive.load(Ordering::Relaxed) {
                     if let Some(b) = sh4.outbox.pop() {
+                        sh4.wake.notify(); // an env loop waiting on a full outbox
                         if tx_pub.put(b).await.is_ok() {
                             sh4.stats.batches_sent.fetch_add(1, Ordering::Relaxed);
                         }
@@ -783,7 +806,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
             let mut evaluated_version = (0u64, 0u64);
             // Flow control: batches made before this learner epoch are not its to acknowledge.
             let mut ack_floor = (0u64, 0u64);
-            let mut last_ack = (0u64, Instant::now());
+            let (mut last_ack, mut blocked_since) = (0u64, None::<Instant>);
             while !stop.load(Ordering::Relaxed) {
                 let seen = wake.generation();
                 actor.update();
@@ -804,21 +827,25 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                     // flooded with data it did not ask for.
                     let (made, incarnation) = actor.made();
                     let acked = if stats.acked_incarnation.load(Ordering::Relaxed) == incarnation { stats.acked_next_seq.load(Ordering::Relaxed) } else { 0 };
-                    if ack_floor.0 != c.epoch || acked != last_ack.0 {
-                        if ack_floor.0 != c.epoch {
-                            ack_floor = (c.epoch, made);
-                        }
-                        last_ack = (acked, Instant::now());
-                    } else if learner_alive.load(Ordering::Relaxed) && last_ack.1.elapsed() > ACK_TIMEOUT {
-                        // The learner is there but acknowledges nothing (it refused the
-                        // batches in flight): slide the window rather than wait forever.
-                        stats.ack_timeouts.fetch_add(1, Ordering::Relaxed);
-                        ack_floor.1 = made;
-                        last_ack.1 = Instant::now();
+                    if ack_floor.0 != c.epoch {
+                        ack_floor = (c.epoch, made);
+                    }
+                    if acked != last_ack {
+                        (last_ack, blocked_since) = (acked, None);
                     }
                     // The learner's advice: its error buffer shared among the actors alive.
                     let window = if c.window > 0 { (c.window / cfg.batch_size.max(1) as u64).max(1).min(cfg.max_unacked as u64) } else { cfg.max_unacked as u64 };
-                    made.saturating_sub(acked.max(ack_floor.1)) >= window
+                    let full = made.saturating_sub(acked.max(ack_floor.1)) >= window;
+                    if !full {
+                        blocked_since = None;
+                    } else if learner_alive.load(Ordering::Relaxed) && blocked_since.get_or_insert_with(Instant::now).elapsed() > ACK_TIMEOUT {
+                        // The learner is there but has acknowledged nothing for a while
+                        // (it refused what was in flight): slide the window rather than
+                        // wait forever.
+                        stats.ack_timeouts.fetch_add(1, Ordering::Relaxed);
+                        (ack_floor.1, blocked_since) = (made, None);
+                    }
+                    full && ack_floor.1 != made
                 } {
                     // Until the next control (its acknowledgements), or 100 ms.
                     stats.flow_waits.fetch_add(1, Ordering::Relaxed);
@@ -829,7 +856,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                     // full speed): wait for the sender instead of queueing. The
                     // outbox is for a learner that is away, not a send queue, and
                     // what is queued here the learner's rate limiter cannot see.
-                    std::thread::sleep(Duration::from_millis(1));
+                    wake.wait(seen, Duration::from_millis(20));
                     continue;
                 }
                 let (unit, scaled) = actor.select_action(c.warmup && !cfg.eval, cfg.eval);
@@ -887,6 +914,15 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
             }
             _ = tick.tick() => {
                 ticks += 1;
+                // Past the warm-up without any weights (the join-time fetch failed, the
+                // broadcasts were dropped on a slow link): ask again every 5 s, since the
+                // learner discards random transitions once its warm-up is done.
+                if ticks % 5 == 0 && stats.weights_applied.load(Ordering::Relaxed) == 0 && !sh.control.lock().unwrap_or_else(|e| e.into_inner()).warmup {
+                    if let Some(l) = &link {
+                        let (session, keys, sh) = (l.session.clone(), keys.clone(), sh.clone());
+                        tokio::spawn(async move { fetch_latest(&session, &keys, &sh).await });
+                    }
+                }
                 if let (Some(after), true) = (cfg.relink_after, link.is_some()) {
                     let silent = sh.silent_for();
                     if silent > after {

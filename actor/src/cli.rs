@@ -46,7 +46,8 @@ pub struct ActorArgs {
     /// Transitions per published batch.
     #[arg(long, default_value_t = 64)]
     pub batch_size: usize,
-    /// Batches kept while the learner is away (the oldest are dropped, and counted).
+    /// Batches kept while the learner is away (the oldest are dropped, and counted); with flow
+    /// control (--max-unacked > 0) at most that many are ever unacknowledged, so this bound is for --max-unacked 0.
     #[arg(long, default_value_t = 4096)]
     pub outbox: usize,
     /// Flow control: batches in flight (sent, not yet acknowledged by the learner) beyond which
@@ -162,10 +163,10 @@ pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) ->
             Some(dir) => crate::net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
             None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),
         }
-        // A client's open blocks until it connects: try for 1 s at a time (the actor
-        // retries), so Ctrl-C / SIGTERM stops a waiting actor within a second or two.
+        // A client's open blocks until it connects: each try is bounded (10 s: TCP,
+        // TLS and zenoh's handshake over a long WAN), and the actor tries again.
         zenoh
-            .insert_json5("connect/timeout_ms", "{ router: -1, peer: -1, client: 1000 }")
+            .insert_json5("connect/timeout_ms", "{ router: -1, peer: -1, client: 10000 }")
             .map_err(|e| anyhow::anyhow!("zenoh configuration: {e}"))?;
         let cfg = crate::actor::ActorConfig {
             zenoh,

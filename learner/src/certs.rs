@@ -7,7 +7,7 @@
 //! | `learner.pem`, `learner.key` | the learner's certificate (CN `learner`, server and client auth, SANs from `--san`) | the learner host |
 //! | `actor.pem`, `actor.key` | the shared actor certificate (CN `actor`: any actor id) | actor hosts |
 //! | `actor-<id>.pem`, `actor-<id>.key` | per-actor certificates (CN `actor-<id>`: that id only) | the actor `--id <id>` |
-//! | `router.pem`, `router.key` | a site router's certificate (CN `router`, server and client auth, SANs from `--router-san`): what the shared actor certificate may do, for the actors behind it | a `learner router` host |
+//! | `router.pem`, `router.key` | with `--router-san`: a site router's certificate (CN `router`, server and client auth, SANs `router` and each `--router-san`): what the shared actor certificate may do, for the actors behind it | a `learner router` host |
 //! | `actor-ids.txt` | the ids with their own certificate (the learner's access control reads it) | the learner host |
 //!
 //! Keys are ECDSA P-256 (rustls/ring verifies them), PKCS#8 PEM, written
@@ -25,7 +25,7 @@ pub struct CertsConfig {
     pub out: PathBuf,
     /// Names the learner is reached by (DNS names or IP addresses), its certificate's SANs.
     pub learner_names: Vec<String>,
-    /// Names a site router (`learner router`) is reached by, its certificate's SANs (besides localhost, 127.0.0.1 and `router`).
+    /// Names a site router (`learner router`) is reached by, its certificate's SANs (besides `router`); none: no router certificate.
     pub router_names: Vec<String>,
     /// Actor ids that get their own certificate.
     pub actor_ids: Vec<String>,
@@ -121,13 +121,17 @@ pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
     }
     leaf("learner", LEARNER_CN, names, vec![Eku::ServerAuth, Eku::ClientAuth])?;
     leaf("actor", ACTOR_CN, vec![], vec![Eku::ClientAuth])?;
-    let mut router_names = vec!["localhost".to_string(), "127.0.0.1".to_string(), ROUTER_CN.to_string()];
-    for n in &cfg.router_names {
-        if !router_names.contains(n) {
-            router_names.push(n.clone());
+    // Only when asked for: a router certificate can serve actors that dial
+    // one of its names, so it names the router hosts only.
+    if !cfg.router_names.is_empty() {
+        let mut router_names = vec![ROUTER_CN.to_string()];
+        for n in &cfg.router_names {
+            if !router_names.contains(n) {
+                router_names.push(n.clone());
+            }
         }
+        leaf("router", ROUTER_CN, router_names, vec![Eku::ServerAuth, Eku::ClientAuth])?;
     }
-    leaf("router", ROUTER_CN, router_names, vec![Eku::ServerAuth, Eku::ClientAuth])?;
     for id in &cfg.actor_ids {
         let cn = actor_cn(id);
         leaf(&cn, &cn, vec![], vec![Eku::ClientAuth])?;

@@ -270,7 +270,7 @@ pub struct RouterArgs {
 impl RouterArgs {
     /// The router's configuration: zenoh in router mode, with `--tls` its certificate and the run's access control.
     pub fn config(&self) -> anyhow::Result<crate::router::RouterConfig> {
-        anyhow::ensure!(self.log_every.is_finite() && self.log_every > 0.0, "--log-every must be a positive number of seconds, got {}", self.log_every);
+        anyhow::ensure!(self.log_every.is_finite() && (0.1..=86_400.0).contains(&self.log_every), "--log-every must be between 0.1 and 86400 seconds, got {}", self.log_every);
         anyhow::ensure!(!self.zenoh.listen.is_empty() || self.zenoh.config.is_some(), "learner router needs --listen ENDPOINT for the actors to connect to");
         anyhow::ensure!(!self.zenoh.connect.is_empty() || self.zenoh.config.is_some(), "learner router needs --connect ENDPOINT of the learner (or of another router)");
         if let Some(m) = self.zenoh.mode {
@@ -345,7 +345,7 @@ pub struct CertsArgs {
     /// A name or address the actors reach the learner by (repeatable; localhost, 127.0.0.1 and `learner` are always in).
     #[arg(long = "san")]
     pub san: Vec<String>,
-    /// A name or address the actors of a site reach its router (`learner router`) by (repeatable; localhost, 127.0.0.1 and `router` are always in).
+    /// A name or address the actors of a site reach its router (`learner router`) by (repeatable): makes router.pem/.key.
     #[arg(long = "router-san")]
     pub router_san: Vec<String>,
     /// An actor id that gets its own certificate, allowed only its own keys (repeatable).

@@ -128,8 +128,10 @@ pub struct Acks {
     clock: AtomicU64,
 }
 
-/// At most this many actors are acknowledged (the least recently heard are forgotten).
-pub const MAX_ACKS: usize = 4096;
+/// At most this many actors are acknowledged (the least recently heard are
+/// forgotten; an actor whose liveliness goes is forgotten at once). As the
+/// ingest gate's default `--max-actors`.
+pub const MAX_ACKS: usize = 1024;
 
 /// How often the control message goes out while acknowledgements move, besides on change and every 200 ms.
 pub const ACK_PERIOD: Duration = Duration::from_millis(50);
@@ -152,6 +154,13 @@ impl Acks {
             }
         }
         self.dirty.store(true, Ordering::Relaxed);
+    }
+
+    /// Forgets `actor` (its liveliness went: the control no longer carries it).
+    pub fn forget(&self, actor: &str) {
+        if self.map.lock().unwrap_or_else(|e| e.into_inner()).remove(actor).is_some() {
+            self.dirty.store(true, Ordering::Relaxed);
+        }
     }
 
     /// Every entry, by actor id.
@@ -345,7 +354,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     // Liveliness of actors (bounded: at most max_actors ids are tracked).
     let alive_sub = session.liveliness().declare_subscriber(keys.alive_all()).history(true).await.map_err(zerr)?;
     let alive_task = {
-        let (stats, max) = (stats.clone(), cfg.ingest.max_actors);
+        let (stats, max, acks) = (stats.clone(), cfg.ingest.max_actors, acks.clone());
         tokio::spawn(async move {
             let mut warned = false;
             while let Ok(sample) = alive_sub.recv_async().await {
@@ -368,6 +377,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
                     SampleKind::Delete => {
                         tracing::info!(actor = %codec::short(&id, 64), "actor gone");
                         a.remove(&id);
+                        acks.forget(&id);
                     }
                 }
             }
@@ -413,14 +423,17 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     // every 200 ms (so late joiners learn the state).
     let control_pub = session.declare_publisher(keys.control()).await.map_err(zerr)?;
     let mut crx = control_rx;
-    let (alive_stats, error_buffer) = (stats.clone(), cfg.error_buffer);
+    let (alive_stats, error_buffer, ratio) = (stats.clone(), cfg.error_buffer, cfg.updates_per_insert);
     let control_task = tokio::spawn(async move {
         'publish: loop {
             let mut c = crx.borrow_and_update().clone();
             acks.dirty.store(false, Ordering::Relaxed);
             c.acks = acks.snapshot();
-            let alive = alive_stats.alive.lock().unwrap_or_else(|e| e.into_inner()).len().max(1) as u64;
-            c.window = ((error_buffer.max(0.0) as u64) / alive).max(1);
+            // The error buffer (updates) in transitions, shared among the actors
+            // alive; no advice in the warm-up (the rate limiter does not pause
+            // then, and random transitions beyond it are discarded anyway).
+            let alive = alive_stats.alive.lock().unwrap_or_else(|e| e.into_inner()).len().max(1) as f64;
+            c.window = if c.warmup { 0 } else { (error_buffer / ratio.max(1e-9) / alive).clamp(1.0, 1e12) as u64 };
             let _ = control_pub.put(codec::encode(&Message::Control(c))).await;
             let sent = Instant::now();
             loop {

@@ -135,15 +135,16 @@ pub struct Control {
     pub inserted: u64,
     /// Updates done.
     pub updates: u64,
-    /// Flow control: for each actor incarnation the learner has admitted
-    /// batches from (recently), the next sequence number it expects. An actor
+    /// Flow control: for each live actor the learner has admitted batches
+    /// from (its newest incarnation), the next sequence number it expects. An actor
     /// keeps at most `--max-unacked` batches beyond its entry in flight, so
     /// what a slow link holds when the rate limiter pauses is bounded.
     pub acks: Vec<Ack>,
     /// Flow control: transitions each actor may have in flight beyond its
-    /// acknowledgement (the rate limiter's error buffer shared among the
-    /// actors alive); an actor keeps `min(--max-unacked, max(1, window /
-    /// batch size))` batches in flight. 0: no advice.
+    /// acknowledgement (the rate limiter's error buffer, in transitions,
+    /// shared among the actors alive); an actor keeps `min(--max-unacked,
+    /// max(1, window / batch size))` batches in flight. 0: no advice (the
+    /// warm-up).
     pub window: u64,
 }
 

@@ -1,7 +1,7 @@
 //! Throwaway hosts for multi-host tests: Linux network namespaces, each with
 //! its own interfaces, addresses and routes, joined by veth links.
 //!
-//! A [`Lab`] names its namespaces `mx<pid>-<name>`, so two test processes
+//! A [`Lab`] names its namespaces `mxlab<pid>-<name>`, so two test processes
 //! never share one, and deletes every namespace it made when it is dropped
 //! (also when the test panics), after killing whatever still runs in them.
 //! A new `Lab` first removes namespaces of earlier test processes that are
@@ -36,6 +36,7 @@ pub fn require_netns() {
     assert!(root, "the multi-host tests make network namespaces and need root (CI runs as root)");
     assert!(try_sh(&["ip", "-V"]), "the multi-host tests need `ip` (Debian's iproute2)");
     assert!(Path::new("/dev/net/tun").exists(), "the multi-host tests need /dev/net/tun for the WAN emulator");
+    assert!(try_sh(&["python3", "-c", "pass"]), "the multi-host tests need python3 (to time a TCP handshake inside a namespace)");
 }
 
 /// A set of network namespaces made by this process.
@@ -60,13 +61,13 @@ fn kill_all_in(ns: &str) {
 }
 
 impl Lab {
-    /// A new lab; first removes stale `mx<pid>-*` namespaces of processes that have exited.
+    /// A new lab; first removes stale `mxlab<pid>-*` namespaces of processes that have exited.
     pub fn new() -> Lab {
         require_netns();
         let out = Command::new("ip").args(["netns", "list"]).output().expect("ip netns list");
         for line in String::from_utf8_lossy(&out.stdout).lines() {
             let name = line.split_whitespace().next().unwrap_or("");
-            let Some(rest) = name.strip_prefix("mx") else { continue };
+            let Some(rest) = name.strip_prefix("mxlab") else { continue };
             let Some((pid, _)) = rest.split_once('-') else { continue };
             if let Ok(pid) = pid.parse::<i32>() {
                 if !pid_alive(pid) {
@@ -75,7 +76,7 @@ impl Lab {
                 }
             }
         }
-        Lab { prefix: format!("mx{}", std::process::id()), made: vec![] }
+        Lab { prefix: format!("mxlab{}", std::process::id()), made: vec![] }
     }
 
     /// Makes namespace `name` (its loopback up); returns its full name.
