@@ -578,15 +578,26 @@ impl Link {
         let client = cfg.zenoh.get_json("mode").is_ok_and(|m| m.contains("client"));
         let mut wait = WaitNotes::new();
         let session = loop {
-            match open_session(cfg.zenoh.clone()).await {
-                Ok(s) => break s,
-                Err(e) if client && is_connect_failure(&e) => {
-                    if let Some(waited) = wait.due() {
-                        match waited {
-                            None => tracing::info!(run = %cfg.run, "waiting for the learner (its endpoint: {e})"),
-                            Some(w) => tracing::info!(run = %cfg.run, waited_s = w.as_secs(), "still waiting for the learner (its endpoint)"),
+            let attempt = open_session(cfg.zenoh.clone());
+            tokio::pin!(attempt);
+            // Say so while a try is under way (once, then backing off).
+            let r = loop {
+                tokio::select! {
+                    r = &mut attempt => break r,
+                    _ = tokio::time::sleep(Duration::from_millis(500)), if client => {
+                        if let Some(waited) = wait.due() {
+                            match waited {
+                                None => tracing::info!(run = %cfg.run, "waiting for the learner (connecting to its endpoint)"),
+                                Some(w) => tracing::info!(run = %cfg.run, waited_s = w.as_secs(), "still waiting for the learner (connecting to its endpoint)"),
+                            }
                         }
                     }
+                }
+            };
+            match r {
+                Ok(s) => break s,
+                Err(e) if client && is_connect_failure(&e) => {
+                    tracing::debug!("zenoh open: {e}; trying again");
                     tokio::time::sleep(Duration::from_millis(200)).await;
                 }
                 Err(e) => return Err(anyhow::anyhow!("zenoh open: {e}")),
