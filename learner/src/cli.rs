@@ -602,18 +602,27 @@ pub struct BenchArgs {
     pub json: bool,
 }
 
+/// Runs `task(stop)` on a 2-worker tokio runtime, `stop` resolving once `shutdown` is set
+/// (the distributed learner and `learner router`).
+fn until_shutdown<T, F>(shutdown: &std::sync::Arc<AtomicBool>, task: impl FnOnce(std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>) -> F) -> anyhow::Result<T>
+where
+    F: std::future::Future<Output = anyhow::Result<T>>,
+{
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
+    let flag = shutdown.clone();
+    let stop = Box::pin(async move {
+        while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+    });
+    rt.block_on(task(stop))
+}
+
 /// Runs a parsed command line until done or `shutdown`.
 pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()> {
     let Some(command) = cli.command else {
         let cfg = cli.serve.config()?;
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-        let flag = shutdown.clone();
-        let stop = async move {
-            while !flag.load(std::sync::atomic::Ordering::Relaxed) {
-                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-            }
-        };
-        let summary = rt.block_on(crate::server::run(cfg, stop))?;
+        let summary = until_shutdown(shutdown, |stop| crate::server::run(cfg, stop))?;
         println!("stopped after {} updates; outputs in {}", summary.status.updates, cli.serve.out.display());
         return Ok(());
     };
@@ -633,14 +642,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
         }
         Command::Router(r) => {
             let cfg = r.config()?;
-            let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?;
-            let flag = shutdown.clone();
-            let stop = async move {
-                while !flag.load(std::sync::atomic::Ordering::Relaxed) {
-                    tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-                }
-            };
-            rt.block_on(crate::router::run(cfg, stop))
+            until_shutdown(shutdown, |stop| crate::router::run(cfg, stop))
         }
         Command::Train(t) => {
             let mut cfg = crate::train::TrainConfig::new(&t.env, t.algo.algo()?);
