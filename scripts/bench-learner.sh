@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # SAC v2 updates per second on CPU: the Rust learner's two engines
-# (`learner bench --engine fast|candle`) vs the same update in PyTorch
-# (tests/bench/torch_sac_update.py), at Hopper sizes
+# (`learner bench --engine fast|candle`; the fast one also with
+# `--matmul amx`, bf16 operands on AMX, where the CPU has AMX) vs the same
+# update in PyTorch (tests/bench/torch_sac_update.py; also with
+# `--autocast-bf16`, its own bf16 path), at Hopper sizes
 # (obs 11, act 3, batch 256, 256 x 256 hidden). A benchmark, not a test: it
 # checks no targets, it prints a table.
 #
@@ -10,7 +12,8 @@
 # --rounds R: runs per implementation and thread count (default 3).
 # --updates N: timed updates per run, after 50 untimed warmup ones (default 1000).
 # --threads LIST: thread counts, space-separated (default "1 2").
-# --keep FILE: also write every run's JSON line there ("fast T {...}" / "candle T {...}" / "torch T {...}").
+# --keep FILE: also write every run's JSON line there ("fast T {...}" / "fast-bf16 T {...}" /
+#   "candle T {...}" / "torch T {...}" / "torch-bf16 T {...}").
 #
 # Per round and thread count it runs `learner bench --algo sac --engine fast`,
 # `... --engine candle` and torch_sac_update.py one process at a time, the
@@ -96,24 +99,42 @@ learner="$root/target/release/learner"
 
 out=$(mktemp)
 trap 'rm -f "$out"' EXIT
-run_rust() { # engine threads
-  local line
-  line=$(RUST_LOG=${RUST_LOG:-warn} "$learner" bench --algo sac --engine "$1" --updates "$updates" --threads "$2" --json)
-  echo "$1 $2 $line" >>"$out"
+run_rust() { # engine threads [matmul]
+  local line side=$1
+  [ "${3:-f32}" = f32 ] || side="$1-bf16"
+  line=$(RUST_LOG=${RUST_LOG:-warn} "$learner" bench --algo sac --engine "$1" --updates "$updates" --threads "$2" --matmul "${3:-f32}" --json)
+  echo "$side $2 $line" >>"$out"
 }
-run_torch() { # threads
-  local line
+run_torch() { # threads [--autocast-bf16]
+  local line side=torch
+  [ -z "${2:-}" ] || side=torch-bf16
   line=$(OMP_NUM_THREADS=$1 MKL_NUM_THREADS=$1 OMP_WAIT_POLICY=${OMP_WAIT_POLICY:-PASSIVE} \
-    "$py" tests/bench/torch_sac_update.py --updates "$updates" --threads "$1" --json)
-  echo "torch $1 $line" >>"$out"
+    "$py" tests/bench/torch_sac_update.py --updates "$updates" --threads "$1" ${2:-} --json)
+  echo "$side $1 $line" >>"$out"
+}
+# The AMX path only where this CPU and kernel run it (`--matmul amx` is an error elsewhere).
+if amx_err=$("$learner" bench --algo sac --updates 1 --matmul amx --json 2>&1 >/dev/null); then
+  amx=1
+else
+  amx=
+  echo "bench-learner: no fast-bf16 rows: ${amx_err##*Error: }" >&2
+fi
+rust_all() { # threads
+  run_rust fast "$1"
+  [ -z "$amx" ] || run_rust fast "$1" amx
+  run_rust candle "$1"
+}
+torch_all() { # threads
+  run_torch "$1"
+  run_torch "$1" --autocast-bf16
 }
 echo "bench-learner: $updates updates per run, $rounds rounds, threads $threads" >&2
 for ((r = 1; r <= rounds; r++)); do
   for t in $threads; do
     if ((r % 2)); then
-      run_rust fast "$t"; run_rust candle "$t"; run_torch "$t"
+      rust_all "$t"; torch_all "$t"
     else
-      run_torch "$t"; run_rust candle "$t"; run_rust fast "$t"
+      torch_all "$t"; rust_all "$t"
     fi
   done
 done
@@ -130,18 +151,21 @@ for line in open(sys.argv[1]):
 threads = sorted({t for _, t in runs})
 med = {k: st.median(v) for k, v in runs.items()}
 print(f"{'impl':<7}{'threads':>8}{'median/s':>11}{'min-max/s':>15}{'runs':>6}")
-sides = ("fast", "candle", "torch")
+sides = [s for s in ("fast", "fast-bf16", "candle", "torch", "torch-bf16") if any(k[0] == s for k in runs)]
+engines = [s for s in sides if not s.startswith("torch")]
 for side in sides:
     for t in threads:
         v = runs[(side, t)]
-        print(f"{side:<7}{t:>8}{med[(side, t)]:>11.1f}{f'{min(v):.1f}-{max(v):.1f}':>15}{len(v):>6}")
-for engine in ("fast", "candle"):
+        print(f"{side:<11}{t:>8}{med[(side, t)]:>11.1f}{f'{min(v):.1f}-{max(v):.1f}':>15}{len(v):>6}")
+for engine in engines:
     for t in threads:
         print(f"{engine}/torch at {t} thread{'s' if t > 1 else ''}: {med[(engine, t)] / med[('torch', t)]:.2f}x")
 best = {side: max(threads, key=lambda t: med[(side, t)]) for side in sides}
-tb = best["torch"]
-for engine in ("fast", "candle"):
+# PyTorch's best: fp32 or bf16 autocast, at its best thread count.
+torch_best = max(("torch", "torch-bf16"), key=lambda s: med[(s, best[s])])
+tb = best[torch_best]
+for engine in engines:
     eb = best[engine]
-    print(f"{engine}-best / PyTorch-best: {med[(engine, eb)]:.1f} ({eb}T) / {med[('torch', tb)]:.1f} ({tb}T)"
-          f" = {med[(engine, eb)] / med[('torch', tb)]:.2f}x")
+    print(f"{engine}-best / PyTorch-best: {med[(engine, eb)]:.1f} ({eb}T) / {med[(torch_best, tb)]:.1f} ({torch_best} {tb}T)"
+          f" = {med[(engine, eb)] / med[(torch_best, tb)]:.2f}x")
 PY

@@ -222,6 +222,23 @@ impl Agent {
         }
     }
 
+    /// How the fast engine's matmuls run (fp32, or bf16 operands on AMX or
+    /// emulated); the candle engine always runs fp32 and ignores it.
+    pub fn set_matmul(&mut self, m: crate::bf16::Matmul) {
+        match self {
+            Agent::SacV2(a) => {
+                a.policy.mlp.matmul = m;
+                a.critic.matmul = m;
+            }
+            Agent::VSac { inner, .. } => {
+                inner.policy.mlp.matmul = m;
+                inner.critic.matmul = m;
+                inner.value.matmul = m;
+            }
+            Agent::CandleSacV2(_) | Agent::CandleVSac { .. } | Agent::Reinforce(_) => {}
+        }
+    }
+
     /// The policy architecture and its parameters.
     pub fn policy(&self) -> Result<(&GaussianPolicy, Cow<'_, [f32]>), CandleError> {
         Ok(match self {

@@ -23,6 +23,8 @@ pub struct BenchConfig {
     pub updates: u64,
     pub warmup: u64,
     pub threads: Threads,
+    /// fp32 or bf16 matmuls (the fast engine).
+    pub matmul: crate::bf16::Matmul,
     pub seed: u64,
     /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
     pub engine: crate::candle::Engine,
@@ -35,6 +37,8 @@ pub struct BenchConfig {
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct BenchResult {
     pub algo: String,
+    /// The matmul implementation that ran: `F32`, `Amx` or `Bf16Emulated`.
+    pub matmul: String,
     pub updates: u64,
     pub seconds: f64,
     pub updates_per_s: f64,
@@ -57,6 +61,7 @@ pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
     }
     let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, o, a, cfg.seed)?;
     agent.set_threads(cfg.threads);
+    agent.set_matmul(cfg.matmul);
     let mut batch = Default::default();
     for _ in 0..cfg.warmup {
         replay.sample_into(cfg.batch_size, &mut rng, &mut batch);
@@ -76,6 +81,7 @@ pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
     let n = cfg.updates.max(1) as f64;
     Ok(BenchResult {
         algo: cfg.algo.name().to_string(),
+        matmul: format!("{:?}", cfg.matmul),
         updates: cfg.updates,
         seconds: secs,
         updates_per_s: cfg.updates as f64 / secs,

@@ -222,6 +222,7 @@ impl ServeArgs {
             threads: threads(self.threads),
             engine: self.engine.engine,
             device: self.engine.device,
+            matmul: self.engine.matmul()?,
             verbose: true,
             ingest: crate::ingest::IngestConfig {
                 max_abs_value: self.max_abs_value,
@@ -561,17 +562,38 @@ pub struct EngineArgs {
     /// learner's `cuda`/`metal` cargo features).
     #[arg(long, default_value = "cpu")]
     pub device: crate::candle::DeviceSpec,
+    /// The fast engine's matmuls: f32 (default); bf16 (bf16 operands, fp32 accumulation,
+    /// on Intel AMX where the CPU and kernel allow it, else f32 with a warning); amx
+    /// (AMX or an error); bf16-emulated (bf16 rounding in software on any CPU: slow,
+    /// the reference). Weights, Adam and Polyak stay fp32.
+    #[arg(long, value_enum, default_value_t = crate::bf16::MatmulMode::F32)]
+    pub matmul: crate::bf16::MatmulMode,
 }
 
 impl EngineArgs {
-    /// Refuses a device the chosen engine does not use (clap has parsed the name).
+    /// Refuses a device the chosen engine does not use (clap has parsed the name),
+    /// and bf16 matmuls outside the fast engine.
     fn check(&self) -> anyhow::Result<()> {
         anyhow::ensure!(
             self.engine == crate::candle::Engine::Candle || self.device == crate::candle::DeviceSpec::Cpu,
             "--device {} needs --engine candle (the fast engine runs on the CPU)",
             self.device
         );
+        anyhow::ensure!(
+            self.engine == crate::candle::Engine::Fast || self.matmul == crate::bf16::MatmulMode::F32,
+            "--matmul {:?} needs --engine fast (the candle engine runs fp32)",
+            self.matmul
+        );
         Ok(())
+    }
+
+    /// The matmul implementation on this machine (checked; `amx` without AMX is an error).
+    fn matmul(&self) -> anyhow::Result<crate::bf16::Matmul> {
+        let m = self.matmul.resolve()?;
+        if m != crate::bf16::Matmul::F32 {
+            tracing::info!(matmul = ?m, "bf16 matmul operands, fp32 accumulation and weights");
+        }
+        Ok(m)
     }
 }
 
@@ -666,6 +688,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             t.engine.check()?;
             cfg.engine = t.engine.engine;
             cfg.device = t.engine.device;
+            cfg.matmul = t.engine.matmul()?;
             let mut trainer = crate::train::Trainer::new(cfg)?;
             let evals = trainer.run(shutdown)?;
             if let Some(e) = evals.last() {
@@ -729,6 +752,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
                 updates: b.updates,
                 warmup: 50,
                 threads: threads(b.threads),
+                matmul: b.engine.matmul()?,
                 seed: 0,
                 engine: b.engine.engine,
                 device: b.engine.device,

@@ -28,6 +28,7 @@
 //! ```
 pub mod common;
 pub mod nn;
+pub mod bf16;
 pub mod policy;
 pub mod replay;
 pub mod entropy;

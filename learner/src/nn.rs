@@ -12,14 +12,27 @@
 //! the candle policy in `maxent_proto::policy` (tested to agree).
 use gemm::{gemm, Parallelism};
 
-/// Architecture of one MLP: layer widths `[in, h1, ..., out]`, ReLU between.
-#[derive(Debug, Clone, PartialEq, Eq)]
+use crate::bf16::Matmul;
+
+/// Architecture of one MLP: layer widths `[in, h1, ..., out]`, ReLU between,
+/// and how its matmuls run (not part of its identity: two MLPs of the same
+/// widths are equal whatever their [`Matmul`]).
+#[derive(Debug, Clone)]
 pub struct Mlp {
     sizes: Vec<usize>,
     /// Offset of each layer's weight in the flat parameter vector (bias follows it).
     offsets: Vec<usize>,
     n_params: usize,
+    /// fp32, or bf16 operands (AMX or emulated); see [`crate::bf16`].
+    pub matmul: Matmul,
 }
+
+impl PartialEq for Mlp {
+    fn eq(&self, other: &Mlp) -> bool {
+        self.sizes == other.sizes
+    }
+}
+impl Eq for Mlp {}
 
 /// Activations kept by [`Mlp::forward`] for [`Mlp::backward`].
 #[derive(Debug, Clone, Default)]
@@ -73,7 +86,7 @@ impl Threads {
     }
 }
 
-/// `C[m, n] (+)= A[m, k] . B[k, n]` with explicit strides (row-major unless transposed).
+/// `C[m, n] (+)= A[m, k] . B[k, n]` (row-major unless transposed), by `mm`.
 #[allow(clippy::too_many_arguments)]
 fn matmul(
     c: &mut [f32],
@@ -84,10 +97,37 @@ fn matmul(
     b_trans: bool,
     accumulate: bool,
     threads: Threads,
+    mm: Matmul,
 ) {
     debug_assert_eq!(c.len(), m * n);
     debug_assert_eq!(a.len(), m * k);
     debug_assert_eq!(b.len(), k * n);
+    // bf16 only where every dimension fills a tile's 16 rows: the narrow
+    // matmuls (an output layer of 1 or 2 x act_dim, an input layer of a few
+    // observation dims) are cheap in fp32 and would be mostly padding on AMX.
+    if mm == Matmul::F32 || m.min(k).min(n) < crate::bf16::MIN_DIM {
+        return matmul_f32(c, a, b, (m, k, n), a_trans, b_trans, accumulate, threads);
+    }
+    match mm {
+        Matmul::Amx => crate::bf16::matmul_amx(c, a, b, (m, k, n), a_trans, b_trans, accumulate),
+        _ => crate::bf16::matmul_emulated(c, a, b, (m, k, n), a_trans, b_trans, accumulate, |c, a, b, mkn, at, bt, acc| {
+            matmul_f32(c, a, b, mkn, at, bt, acc, threads)
+        }),
+    }
+}
+
+/// [`matmul`] in fp32 on `gemm`, with explicit strides.
+#[allow(clippy::too_many_arguments)]
+fn matmul_f32(
+    c: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    (m, k, n): (usize, usize, usize),
+    a_trans: bool,
+    b_trans: bool,
+    accumulate: bool,
+    threads: Threads,
+) {
     // Strides (column stride, row stride) of the logical matrices.
     let (a_cs, a_rs) = if a_trans { (m as isize, 1) } else { (1, k as isize) };
     let (b_cs, b_rs) = if b_trans { (k as isize, 1) } else { (1, n as isize) };
@@ -129,7 +169,7 @@ impl Mlp {
             offsets.push(n);
             n += w[0] * w[1] + w[1];
         }
-        Mlp { sizes: sizes.to_vec(), offsets, n_params: n }
+        Mlp { sizes: sizes.to_vec(), offsets, n_params: n, matmul: Matmul::F32 }
     }
 
     /// Layer widths.
@@ -193,7 +233,7 @@ impl Mlp {
             let y = &mut rest[0];
             y.resize(batch * o, 0.0);
             // y = x . W^T (W is [out, in]).
-            matmul(y, x, &params[wr], (batch, i, o), false, true, false, threads);
+            matmul(y, x, &params[wr], (batch, i, o), false, true, false, threads, self.matmul);
             let bias = &params[br];
             // Branch-free loops so that they vectorise.
             if l + 1 < nl {
@@ -238,7 +278,7 @@ impl Mlp {
             let dy = &upper[0];
             if let Some(g) = grads.as_deref_mut() {
                 // dW[out, in] += dy^T . x ; db[out] += sum over the batch of dy.
-                matmul(&mut g[wr.clone()], dy, &cache.acts[l], (o, batch, i), true, false, true, threads);
+                matmul(&mut g[wr.clone()], dy, &cache.acts[l], (o, batch, i), true, false, true, threads, self.matmul);
                 let db = &mut g[br];
                 for row in dy.chunks_exact(o) {
                     for (d, &v) in db.iter_mut().zip(row) {
@@ -252,7 +292,7 @@ impl Mlp {
             // dx[batch, in] = dy . W, then through the ReLU of the layer below (fused).
             let dx = &mut lower[l];
             dx.resize(batch * i, 0.0);
-            matmul(dx, dy, &params[wr], (batch, o, i), false, false, false, threads);
+            matmul(dx, dy, &params[wr], (batch, o, i), false, false, false, threads, self.matmul);
             if l > 0 {
                 // ReLU backward, branch-free: keep d where the activation is positive.
                 for (d, &a) in dx.iter_mut().zip(&cache.acts[l]) {
@@ -340,7 +380,7 @@ pub fn polyak(target: &mut [f32], online: &[f32], tau: f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
 
     /// Central finite differences in f64 of a scalar loss of the output.
     #[test]
@@ -377,6 +417,64 @@ mod tests {
             let fd = (loss(&params, &a) - loss(&params, &b)) / (2.0 * h as f64);
             assert!((fd - dx[k] as f64).abs() < 2e-3 * (1.0 + fd.abs()), "input {k}: fd {fd} vs {}", dx[k]);
         }
+    }
+
+    /// Sum over k of |a_ik| |b_kj|: the scale of the rounding error of C_ij.
+    fn abs_product(a: &[f32], b: &[f32], (m, k, n): (usize, usize, usize), i: usize, j: usize, at: bool, bt: bool) -> f32 {
+        (0..k).map(|q| (if at { a[q * m + i] } else { a[i * k + q] }).abs() * (if bt { b[j * k + q] } else { b[q * n + j] }).abs()).sum()
+    }
+
+    /// The bf16 paths against fp32 and each other, every transpose and odd
+    /// shapes (edges of the 16 x 32 tiles): AMX and the emulation differ only in
+    /// fp32 accumulation order (measured below 1e-6 of sum |a||b|; bound 1e-5);
+    /// bf16 against fp32 within two bf16 roundings (2^-8 each) of sum |a||b|.
+    #[test]
+    fn bf16_matmuls_match_their_reference_within_bounds() {
+        let amx = crate::bf16::amx_available();
+        if let Err(e) = &amx {
+            eprintln!("no AMX here ({e}): the emulated path only (the AMX path is checked where the CPU has it)");
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut worst = (0.0f32, 0.0f32);
+        for &(m, k, n) in &[(1, 1, 1), (5, 14, 3), (17, 33, 31), (256, 14, 256), (256, 256, 256), (256, 256, 1), (1, 256, 256), (6, 256, 256), (256, 256, 17)] {
+            for (at, bt, acc) in [(false, false, false), (false, true, false), (true, false, true), (true, true, true)] {
+                let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-2.0..2.0)).collect();
+                let c0: Vec<f32> = (0..m * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                // The kernels themselves, at every shape (nn::matmul keeps the
+                // narrow ones fp32; checked below).
+                let f = { let mut c = c0.clone(); matmul_f32(&mut c, &a, &b, (m, k, n), at, bt, acc, Threads::One); c };
+                let e = {
+                    let mut c = c0.clone();
+                    crate::bf16::matmul_emulated(&mut c, &a, &b, (m, k, n), at, bt, acc, |c, a, b, mkn, at, bt, acc| matmul_f32(c, a, b, mkn, at, bt, acc, Threads::One));
+                    c
+                };
+                let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::bf16::matmul_amx(&mut c, &a, &b, (m, k, n), at, bt, acc); c });
+                let routed = |mm: Matmul| { let mut c = c0.clone(); matmul(&mut c, &a, &b, (m, k, n), at, bt, acc, Threads::One, mm); c };
+                let narrow = m.min(k).min(n) < crate::bf16::MIN_DIM;
+                let r = routed(Matmul::Bf16Emulated);
+                assert!(r == if narrow { f.clone() } else { e.clone() }, "{m}x{k}x{n}: bf16 routing (narrow: {narrow})");
+                if amx.is_ok() {
+                    let ra = routed(Matmul::Amx);
+                    assert!(ra == if narrow { f.clone() } else { x.clone().unwrap() }, "{m}x{k}x{n}: AMX routing (narrow: {narrow})");
+                }
+                for i in 0..m {
+                    for j in 0..n {
+                        let scale = abs_product(&a, &b, (m, k, n), i, j, at, bt) + 1e-30;
+                        let idx = i * n + j;
+                        let d_bf = (e[idx] - f[idx]).abs() / scale;
+                        assert!(d_bf <= 2.0 / 256.0, "{m}x{k}x{n} at={at} bt={bt}: emulated {} vs fp32 {}", e[idx], f[idx]);
+                        worst.0 = worst.0.max(d_bf);
+                        if let Some(x) = &x {
+                            let d = (x[idx] - e[idx]).abs() / scale;
+                            assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AMX {} vs emulated {}", x[idx], e[idx]);
+                            worst.1 = worst.1.max(d);
+                        }
+                    }
+                }
+            }
+        }
+        eprintln!("worst |bf16 - fp32| / sum|a||b| = {:.2e}; worst |AMX - emulated| / sum|a||b| = {:.2e}", worst.0, worst.1);
     }
 
     #[test]

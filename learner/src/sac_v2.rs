@@ -69,6 +69,8 @@ pub struct SacV2 {
 struct Scratch {
     sa: Vec<f32>,
     next_sa: Vec<f32>,
+    /// `a' ~ pi(.|s')` for the target; `sample`: `f(eps; s)` for J_pi.
+    next_sample: Sample,
     sample: Sample,
     q1: CriticScratch,
     q2: CriticScratch,
@@ -119,18 +121,23 @@ impl SacV2 {
     /// `y = r + gamma (1 - terminated) [min_j Qbar_j(s', a') - alpha log pi(a'|s')]`, `a' ~ pi(.|s')`.
     /// A time-limit truncation is not `terminated`: it bootstraps.
     pub fn next_q_value(&mut self, b: &Batch, alpha: f32) -> Vec<f32> {
+        let eps = self.policy.noise(b.size, &mut self.rng);
+        self.policy.sample(&self.pi.params, &b.next_obs, b.size, &eps, &mut self.scratch.next_sample, self.threads);
+        self.next_q_value_of_sample(b, alpha)
+    }
+
+    /// [`SacV2::next_q_value`] for the `a' ~ pi(.|s')` already in the scratch.
+    fn next_q_value_of_sample(&mut self, b: &Batch, alpha: f32) -> Vec<f32> {
         let (od, ad, n, th) = (self.obs_dim, self.act_dim, b.size, self.threads);
         let s = &mut self.scratch;
-        let eps = self.policy.noise(n, &mut self.rng);
-        self.policy.sample(&self.pi.params, &b.next_obs, n, &eps, &mut s.sample, th);
-        concat_rows(&b.next_obs, od, &s.sample.a, ad, &mut s.next_sa);
+        concat_rows(&b.next_obs, od, &s.next_sample.a, ad, &mut s.next_sa);
         let critic = &self.critic;
         let (t1, t2) = (&self.qf1_target, &self.qf2_target);
         let (next_sa, c1, c2) = (&s.next_sa, &mut s.q1.cache, &mut s.q2.cache);
         th.join(|| critic.forward(t1, next_sa, n, c1, th), || critic.forward(t2, next_sa, n, c2, th));
         (0..n)
             .map(|k| {
-                let min_qf_next_target = s.q1.cache.output()[k].min(s.q2.cache.output()[k]) - alpha * s.sample.log_pi[k];
+                let min_qf_next_target = s.q1.cache.output()[k].min(s.q2.cache.output()[k]) - alpha * s.next_sample.log_pi[k];
                 b.rewards[k] + (1.0 - b.terminated[k]) * self.cfg.gamma * min_qf_next_target
             })
             .collect()
@@ -139,8 +146,9 @@ impl SacV2 {
     /// J_Q (seed 004; 1812.05905 eq. 5): for each critic
     /// `J_Q(phi_i) = E[1/2 (Q_i(s, a) - y)^2]`, `y` = [`SacV2::next_q_value`].
     /// Accumulates the critics' gradients; returns (qf1_loss, qf2_loss, mean Q1, mean Q2).
+    /// (`a' ~ pi(.|s')` is in the scratch.)
     fn critic_loss(&mut self, b: &Batch, alpha: f32) -> (f32, f32, f32, f32) {
-        let next_q_value = self.next_q_value(b, alpha);
+        let next_q_value = self.next_q_value_of_sample(b, alpha);
         let s = &mut self.scratch;
         let dims = (self.obs_dim, self.act_dim);
         twin_critic_regression(&self.critic, (&mut self.qf1, &mut self.qf2), b, dims, &next_q_value, &mut s.sa, (&mut s.q1, &mut s.q2), self.threads)
@@ -148,11 +156,10 @@ impl SacV2 {
 
     /// J_pi (1812.05905 eq. 7): `J_pi(phi) = E_s,eps[alpha log pi(f(eps; s)|s) - min_i Q_i(s, f(eps; s))]`,
     /// through the (just updated) critics' input gradients only. Returns (loss, mean log pi).
+    /// (`f(eps; s)` is in the scratch: the policy has not changed since it was drawn.)
     fn actor_loss(&mut self, b: &Batch, alpha: f32) -> (f32, f32) {
         let (od, ad, n, th) = (self.obs_dim, self.act_dim, b.size, self.threads);
         let s = &mut self.scratch;
-        let eps = self.policy.noise(n, &mut self.rng);
-        self.policy.sample(&self.pi.params, &b.obs, n, &eps, &mut s.sample, th);
         concat_rows(&b.obs, od, &s.sample.a, ad, &mut s.sa);
         let critic = &self.critic;
         let (p1, p2, sa) = (&self.qf1.params, &self.qf2.params, &s.sa);
@@ -198,16 +205,34 @@ impl SacV2 {
     }
 
     /// One gradient step on every loss, then the Polyak target update.
+    ///
+    /// Both policy samples (`a' ~ pi(.|s')` for the target, `f(eps; s)` for
+    /// J_pi) depend on the policy before its step only, so they are drawn
+    /// first (the noise in that order) and computed side by side under
+    /// [`Threads::TwinCritics`], as are the critics' Adam steps and, with the
+    /// policy's step, the Polyak averages: the same arithmetic as one thread.
     pub fn update(&mut self, b: &Batch) -> Metrics {
         let alpha = self.alpha();
+        let (n, th) = (b.size, self.threads);
+        let eps_next = self.policy.noise(n, &mut self.rng);
+        let eps = self.policy.noise(n, &mut self.rng);
+        let (policy, pi) = (&self.policy, &self.pi.params);
+        let (next_sample, sample) = (&mut self.scratch.next_sample, &mut self.scratch.sample);
+        th.join(|| policy.sample(pi, &b.next_obs, n, &eps_next, next_sample, th), || policy.sample(pi, &b.obs, n, &eps, sample, th));
         let (qf1_loss, qf2_loss, qf1_values, qf2_values) = self.critic_loss(b, alpha);
-        self.qf1.step();
-        self.qf2.step();
+        let (qf1, qf2) = (&mut self.qf1, &mut self.qf2);
+        th.join(|| qf1.step(), || qf2.step());
         let (actor_loss, log_pi) = self.actor_loss(b, alpha);
-        self.pi.step();
+        let tau = self.cfg.tau;
+        let (pi, targets, online) = (&mut self.pi, (&mut self.qf1_target, &mut self.qf2_target), (&self.qf1.params, &self.qf2.params));
+        th.join(
+            || pi.step(),
+            || {
+                crate::nn::polyak(targets.0, online.0, tau);
+                crate::nn::polyak(targets.1, online.1, tau);
+            },
+        );
         let alpha_loss = if self.cfg.autotune { self.alpha_loss(log_pi) } else { 0.0 };
-        crate::nn::polyak(&mut self.qf1_target, &self.qf1.params, self.cfg.tau);
-        crate::nn::polyak(&mut self.qf2_target, &self.qf2.params, self.cfg.tau);
         Metrics { qf1_loss, qf2_loss, qf1_values, qf2_values, actor_loss, alpha, alpha_loss, log_pi, ..Default::default() }
     }
 }

@@ -79,6 +79,8 @@ pub struct ServeConfig {
     pub engine: crate::candle::Engine,
     /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
     pub device: crate::candle::DeviceSpec,
+    /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
+    pub matmul: crate::bf16::Matmul,
     /// Print the progress line.
     pub verbose: bool,
     /// Limits of what may enter the replay buffer.
@@ -244,6 +246,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     crate::durable::remove_stale_temp_files(&cfg.out_dir);
     // Everything that can fail on bad input fails before the network starts.
     let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
+    agent.set_matmul(cfg.matmul);
     agent.set_threads(cfg.threads);
     if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
         p.check(cfg.batch_size)?;
@@ -948,6 +951,7 @@ mod tests {
             log_every: Duration::from_secs(3600),
             threads: Threads::One,
             engine: crate::candle::Engine::Fast,
+            matmul: crate::bf16::Matmul::F32,
             device: crate::candle::DeviceSpec::Cpu,
             verbose: false,
             ingest: IngestConfig::default(),

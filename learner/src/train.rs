@@ -60,6 +60,8 @@ pub struct TrainConfig {
     pub engine: crate::candle::Engine,
     /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
     pub device: crate::candle::DeviceSpec,
+    /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
+    pub matmul: crate::bf16::Matmul,
     /// Print the progress line to stdout.
     pub verbose: bool,
 }
@@ -86,6 +88,7 @@ impl TrainConfig {
             resume: None,
             threads: Threads::One,
             engine: crate::candle::Engine::Fast,
+            matmul: crate::bf16::Matmul::F32,
             device: crate::candle::DeviceSpec::Cpu,
             verbose: true,
         }
@@ -182,6 +185,7 @@ impl Trainer {
         let eval_env = Env::make_with(&opts)?;
         let spec = env.spec().clone();
         let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
+        agent.set_matmul(cfg.matmul);
         agent.set_threads(cfg.threads);
         if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
             p.check(cfg.batch_size)?;

@@ -229,3 +229,80 @@ fn return_prioritized_replay_resumes_from_a_checkpoint_exactly() {
     assert!(into.return_state().unwrap().0.iter().all(|x| x.is_nan()));
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+/// `||x - y||_2` over every tensor variable of two agents.
+fn distance(a: &Agent, b: &Agent) -> f64 {
+    let (va, vb) = (a.variables(), b.variables());
+    let mut d = 0.0f64;
+    for (k, x) in &va {
+        if let (Variable::Tensor(x), Some(Variable::Tensor(y))) = (x, vb.get(k)) {
+            d += x.iter().zip(y).map(|(p, q)| ((p - q) as f64).powi(2)).sum::<f64>();
+        }
+    }
+    d.sqrt()
+}
+
+/// The whole update's oracle for each fast matmul path, at Hopper sizes
+/// (obs 11, act 3, 256 x 256, batch 256), 20 updates from the same variables
+/// on the same minibatches, for SAC v2 and TAC:
+/// - fp32 with the twin critics on two threads is fp32 on one, bit for bit
+///   (the same arithmetic in the same order);
+/// - AMX against the software emulation of the same numerics (bf16 operands,
+///   fp32 accumulation): they differ in accumulation order only; the distance
+///   between them is bounded by 2% of the distance the updates moved the
+///   variables (measured: ~0.3-0.5% on a Sapphire Rapids Xeon);
+/// - bf16 against fp32: printed (the size of the bf16 effect), and bounded
+///   by 50% of the travel, so that a path that ignored the rounding, or
+///   broke the update, fails.
+#[test]
+fn every_fast_matmul_path_gives_the_reference_update() {
+    use maxent_learner::bf16::{amx_available, Matmul};
+    use maxent_learner::candle::{DeviceSpec, Engine};
+    use maxent_learner::nn::Threads;
+    const HOPPER_OBS: usize = 11;
+    const HOPPER_ACT: usize = 3;
+    let amx = amx_available();
+    if let Err(e) = &amx {
+        eprintln!("no AMX here ({e}): fp32 paths and the emulated bf16 path only");
+    }
+    let tac = TacConfig { q: 1.5, ..TacConfig::default() };
+    for algo in [Algo::Sac(SacV2Config::default()), Algo::Tac(tac)] {
+        let mut r = rng(7);
+        let mut replay = ReplayBuffer::new(4_000, HOPPER_OBS, HOPPER_ACT).unwrap();
+        for _ in 0..4_000 {
+            let o: Vec<f32> = (0..HOPPER_OBS).map(|_| r.random_range(-2.0..2.0)).collect();
+            let n: Vec<f32> = (0..HOPPER_OBS).map(|_| r.random_range(-2.0..2.0)).collect();
+            let a: Vec<f32> = (0..HOPPER_ACT).map(|_| r.random_range(-1.0..1.0)).collect();
+            replay.push(&o, &a, r.random_range(-1.0..1.0), &n, r.random_bool(0.05)).unwrap();
+        }
+        let start = Agent::with_engine(Engine::Fast, DeviceSpec::Cpu, &algo, HOPPER_OBS, HOPPER_ACT, 3).unwrap();
+        let mut run = |matmul: Matmul, threads: Threads| {
+            let mut agent = start.clone();
+            agent.set_matmul(matmul);
+            agent.set_threads(threads);
+            let mut batch_rng = rng(11);
+            let mut batch = Batch::default();
+            for _ in 0..20 {
+                replay.sample_into(256, &mut batch_rng, &mut batch);
+                agent.update(&batch).unwrap();
+            }
+            agent
+        };
+        let name = algo.name();
+        let f32_one = run(Matmul::F32, Threads::One);
+        assert_bitwise_equal(&f32_one, &run(Matmul::F32, Threads::TwinCritics), &format!("{name}: fp32 on 1 vs 2 threads"));
+        let emulated = run(Matmul::Bf16Emulated, Threads::One);
+        let travel = distance(&f32_one, &start);
+        assert!(travel > 0.0, "{name}: the updates moved nothing");
+        let bf16_effect = distance(&emulated, &f32_one) / travel;
+        eprintln!("{name}: |bf16 - fp32| = {:.4} of the travel", bf16_effect);
+        assert!(bf16_effect > 0.0 && bf16_effect < 0.5, "{name}: bf16 vs fp32 {bf16_effect}");
+        if amx.is_ok() {
+            let amx_run = run(Matmul::Amx, Threads::One);
+            let d = distance(&amx_run, &emulated) / distance(&emulated, &start);
+            eprintln!("{name}: |AMX - emulated| = {d:.5} of the travel");
+            assert!(d < 0.02, "{name}: AMX vs emulated bf16: {d} of the travel");
+            assert_bitwise_equal(&amx_run, &run(Matmul::Amx, Threads::TwinCritics), &format!("{name}: AMX on 1 vs 2 threads"));
+        }
+    }
+}

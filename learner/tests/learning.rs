@@ -1,15 +1,16 @@
 //! SAC learns: InvertedPendulum-v5 reaches a deterministic evaluation return
 //! of at least 950 (of 1000) within 30k env steps, for a fixed seed, on the
-//! fast engine and on the candle engine.
+//! fast engine (fp32 and bf16 matmuls) and on the candle engine.
 use maxent_actor::env::Env;
 use maxent_learner::agent::Algo;
+use maxent_learner::bf16::Matmul;
 use maxent_learner::candle::Engine;
 use maxent_learner::sac_v2::SacV2Config;
 use maxent_learner::train::{evaluate, TrainConfig, Trainer};
 
 /// Trains until the deterministic evaluation (5 episodes, every 2.5k steps)
 /// reaches 950 or 30k env steps pass; panics with the curve if it does not.
-fn learns_inverted_pendulum(name: &str, engine: Engine, hidden: Vec<usize>) {
+fn learns_inverted_pendulum(name: &str, engine: Engine, matmul: Matmul, hidden: Vec<usize>) {
     let out = std::env::temp_dir().join(format!("maxent-learn-ip-{name}-{}", std::process::id()));
     let mut cfg = TrainConfig::new("InvertedPendulum-v5", Algo::Sac(SacV2Config { hidden, ..SacV2Config::default() }));
     cfg.total_steps = 30_000;
@@ -18,6 +19,7 @@ fn learns_inverted_pendulum(name: &str, engine: Engine, hidden: Vec<usize>) {
     cfg.out_dir = out.clone();
     cfg.verbose = false;
     cfg.engine = engine;
+    cfg.matmul = matmul;
     let mut t = Trainer::new(cfg).unwrap();
     assert_eq!(t.agent.engine(), engine);
     let mut eval_env = Env::make("InvertedPendulum-v5").unwrap();
@@ -43,7 +45,21 @@ fn learns_inverted_pendulum(name: &str, engine: Engine, hidden: Vec<usize>) {
 
 #[test]
 fn sac_learns_inverted_pendulum_within_30k_steps() {
-    learns_inverted_pendulum("fast", Engine::Fast, vec![256, 256]);
+    learns_inverted_pendulum("fast", Engine::Fast, Matmul::F32, vec![256, 256]);
+}
+
+/// bf16 matmul operands with fp32 accumulation and fp32 weights (`--matmul
+/// bf16`): on AMX where this CPU has it, else the same numerics emulated.
+#[test]
+fn sac_learns_inverted_pendulum_with_bf16_matmuls() {
+    let matmul = match maxent_learner::bf16::amx_available() {
+        Ok(()) => Matmul::Amx,
+        Err(e) => {
+            eprintln!("no AMX here ({e}): bf16 emulated in software");
+            Matmul::Bf16Emulated
+        }
+    };
+    learns_inverted_pendulum(&format!("fast-{matmul:?}"), Engine::Fast, matmul, vec![256, 256]);
 }
 
 /// The candle engine with 64x64 networks: at 256x256 it updates ~40-55
@@ -51,7 +67,7 @@ fn sac_learns_inverted_pendulum_within_30k_steps() {
 /// 64x64 ~250 (the fast engine ~860), so the test stays CI-sized.
 #[test]
 fn candle_sac_learns_inverted_pendulum_within_30k_steps() {
-    learns_inverted_pendulum("candle", Engine::Candle, vec![64, 64]);
+    learns_inverted_pendulum("candle", Engine::Candle, Matmul::F32, vec![64, 64]);
 }
 
 /// REINFORCE (learned baseline) improves InvertedPendulum-v5 well above a

@@ -5,7 +5,7 @@ one JSON line.
   torch_sac_update.py [--updates N] [--threads T] [--json]
                       [--adam fused|foreach|single] [--polyak lerp|mul-add|loop]
                       [--critic-opt joint|per-net] [--actor-grads inputs|all]
-                      [--profile]
+                      [--autocast-bf16] [--profile]
 
 Sizes and update (learner/src/bench.rs, sac_v2.rs, policy.rs): obs 11, act 3,
 batch 256, hidden 256 x 256 ReLU, twin critics Linear(14)->256->256->1 with
@@ -30,12 +30,15 @@ into the actor's parameters only (backward(inputs=...)), so no critic weight
 gradients are computed there, as in the Rust learner (plain CleanRL computes
 and discards them: --actor-grads all); the log-density uses the closed form
 (no torch.distributions). The flags switch to the alternatives so they can be
-compared.
+compared. --autocast-bf16 runs the forward passes under
+torch.autocast("cpu", dtype=torch.bfloat16) (bf16 matmuls through oneDNN,
+AMX where the CPU has it; fp32 weights and optimiser), PyTorch's own
+counterpart of `learner bench --matmul bf16`.
 
 Output keys: impl ("torch"), threads, updates, seconds (wall clock of the
 timed updates, after 50 untimed warmup updates), updates_per_s, torch
 (version), adam, polyak, critic_opt, actor_grads, omp_wait_policy (the
-environment's OMP_WAIT_POLICY, null if unset). --profile also prints, on
+environment's OMP_WAIT_POLICY, null if unset), autocast ("bf16" or null). --profile also prints, on
 stderr, a torch.profiler table of where the time of 200 updates goes.
 """
 import argparse
@@ -73,8 +76,9 @@ def sample_action(actor, obs):
 
 
 class Sac:
-    def __init__(self, adam, polyak, critic_opt, actor_grads):
+    def __init__(self, adam, polyak, critic_opt, actor_grads, autocast=False):
         torch.manual_seed(0)
+        self.ac = lambda: torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast)
         self.actor = mlp(OBS, 2 * ACT)
         self.qf1, self.qf2 = mlp(OBS + ACT, 1), mlp(OBS + ACT, 1)
         self.qf1_t, self.qf2_t = mlp(OBS + ACT, 1), mlp(OBS + ACT, 1)
@@ -109,13 +113,14 @@ class Sac:
 
     def update(self, obs, act, rew, next_obs, done):
         alpha = self.alpha
-        with torch.no_grad():
+        with torch.no_grad(), self.ac():
             next_a, next_log_pi = sample_action(self.actor, next_obs)
-            next_sa = torch.cat([next_obs, next_a], 1)
-            min_q_next = torch.min(self.qf1_t(next_sa), self.qf2_t(next_sa)) - alpha * next_log_pi
+            next_sa = torch.cat([next_obs, next_a.float()], 1)
+            min_q_next = torch.min(self.qf1_t(next_sa), self.qf2_t(next_sa)).float() - alpha * next_log_pi.float()
             y = rew + (1.0 - done) * GAMMA * min_q_next
         sa = torch.cat([obs, act], 1)
-        q1, q2 = self.qf1(sa), self.qf2(sa)
+        with self.ac():
+            q1, q2 = self.qf1(sa).float(), self.qf2(sa).float()
         qf_loss = 0.5 * nn.functional.mse_loss(q1, y) + 0.5 * nn.functional.mse_loss(q2, y)
         for o in self.q_opts:
             o.zero_grad()
@@ -123,9 +128,11 @@ class Sac:
         for o in self.q_opts:
             o.step()
 
-        a, log_pi = sample_action(self.actor, obs)
-        sa_pi = torch.cat([obs, a], 1)
-        min_q_pi = torch.min(self.qf1(sa_pi), self.qf2(sa_pi))
+        with self.ac():
+            a, log_pi = sample_action(self.actor, obs)
+            log_pi = log_pi.float()
+            sa_pi = torch.cat([obs, a.float()], 1)
+            min_q_pi = torch.min(self.qf1(sa_pi), self.qf2(sa_pi)).float()
         actor_loss = (alpha * log_pi - min_q_pi).mean()
         self.actor_opt.zero_grad()
         actor_loss.backward(inputs=self.actor_inputs)
@@ -150,6 +157,7 @@ def main():
     ap.add_argument("--polyak", choices=["lerp", "mul-add", "loop"], default="lerp")
     ap.add_argument("--critic-opt", choices=["joint", "per-net"], default="joint")
     ap.add_argument("--actor-grads", choices=["inputs", "all"], default="inputs")
+    ap.add_argument("--autocast-bf16", action="store_true", help="forward passes under CPU bf16 autocast")
     ap.add_argument("--profile", action="store_true")
     args = ap.parse_args()
     if args.updates <= 0 or args.threads <= 0:
@@ -165,7 +173,7 @@ def main():
         i = torch.randint(0, BUFFER, (BATCH,))
         return buf_obs[i], buf_act[i], buf_rew[i], buf_next[i], buf_done[i]
 
-    sac = Sac(args.adam, args.polyak, args.critic_opt, args.actor_grads)
+    sac = Sac(args.adam, args.polyak, args.critic_opt, args.actor_grads, args.autocast_bf16)
     for _ in range(WARMUP):
         sac.update(*batch())
     t0 = time.perf_counter()
@@ -188,6 +196,7 @@ def main():
         "updates_per_s": args.updates / secs, "torch": torch.__version__, "adam": args.adam,
         "polyak": args.polyak, "critic_opt": args.critic_opt, "actor_grads": args.actor_grads,
         "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
+        "autocast": "bf16" if args.autocast_bf16 else None,
     }
     if args.json:
         print(json.dumps(out))

@@ -1,0 +1,529 @@
+//! bf16 matmuls for the fast engine (`--matmul`): bf16 operands, fp32
+//! accumulation, fp32 results. Weights, gradients, Adam and Polyak stay fp32
+//! ("master weights"); only the operands of each matmul are rounded to bf16
+//! (round to nearest even), as PyTorch's CPU autocast does for `nn.Linear`.
+//!
+//! Two implementations of the same numerics:
+//! - [`Matmul::Amx`]: Intel AMX tiles (`tdpbf16ps`, Sapphire Rapids and
+//!   later). Each tile product multiplies 16x32 by 32x16 bf16 into 16x16
+//!   fp32. The operands are packed once per matmul (A row-major, B in the
+//!   pair-interleaved "VNNI" layout the instruction reads), zero-padded to
+//!   whole tiles. Linux hands AMX's tile state to a process only on request
+//!   (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`), so availability
+//!   is the CPU's CPUID bits, the OS's XCR0 bits, and that request.
+//! - [`Matmul::Bf16Emulated`]: the operands rounded to bf16 and multiplied
+//!   with the fp32 kernels; runs on any CPU. It is the reference the AMX path
+//!   is tested against (they differ only in accumulation order), and lets the
+//!   bf16 learning test run where there is no AMX.
+//!
+//! Matmuls with a dimension under [`MIN_DIM`] (output layers, a small input
+//! layer) stay fp32 in both, so observations reach the first layer unrounded.
+//!
+//! [`MatmulMode`] is what the user asks for; [`MatmulMode::resolve`] turns it
+//! into a [`Matmul`] on this CPU: `bf16` falls back to fp32 with a log line,
+//! `amx` without AMX is an error (never an illegal instruction).
+use std::sync::OnceLock;
+
+/// What `--matmul` asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MatmulMode {
+    /// fp32 operands and accumulation (the default; what is learned is unchanged).
+    #[default]
+    F32,
+    /// bf16 operands with fp32 accumulation on AMX where the CPU and kernel allow it;
+    /// otherwise fp32, with a log line.
+    Bf16,
+    /// AMX bf16, or an error where this CPU or kernel cannot run it.
+    Amx,
+    /// bf16 operands rounded in software, fp32 kernels (any CPU; slow; the reference).
+    Bf16Emulated,
+}
+
+/// How the fast engine's matmuls run (a resolved [`MatmulMode`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Matmul {
+    #[default]
+    F32,
+    /// AMX tiles; only constructed by [`MatmulMode::resolve`] after [`amx_available`].
+    Amx,
+    Bf16Emulated,
+}
+
+/// Why AMX cannot run here.
+#[derive(Debug, Clone, thiserror::Error, PartialEq, Eq)]
+pub enum AmxError {
+    #[error("this CPU has no AMX-BF16 (CPUID.7.0:EDX bits 22 and 24, with AVX512-BF16); use --matmul f32 or bf16")]
+    NoCpuSupport,
+    #[error("the operating system does not enable AMX tile state (XCR0 bits 17-18); use --matmul f32 or bf16")]
+    NoOsSupport,
+    #[error("the kernel refused AMX tile data to this process (arch_prctl ARCH_REQ_XCOMP_PERM: {0}); use --matmul f32 or bf16")]
+    PermissionRefused(String),
+    #[error("AMX is for x86-64 Linux; use --matmul f32 or bf16")]
+    NotX86Linux,
+}
+
+impl MatmulMode {
+    /// The implementation this mode runs on this machine.
+    pub fn resolve(self) -> Result<Matmul, AmxError> {
+        Ok(match self {
+            MatmulMode::F32 => Matmul::F32,
+            MatmulMode::Bf16Emulated => Matmul::Bf16Emulated,
+            MatmulMode::Amx => {
+                amx_available()?;
+                Matmul::Amx
+            }
+            MatmulMode::Bf16 => match amx_available() {
+                Ok(()) => Matmul::Amx,
+                Err(e) => {
+                    tracing::warn!("--matmul bf16: {e}; running fp32 matmuls");
+                    Matmul::F32
+                }
+            },
+        })
+    }
+}
+
+/// Whether AMX bf16 tiles may run in this process (checked once; asks the
+/// kernel for the tile state on first call).
+pub fn amx_available() -> Result<(), AmxError> {
+    static AVAILABLE: OnceLock<Result<(), AmxError>> = OnceLock::new();
+    AVAILABLE.get_or_init(detect).clone()
+}
+
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+fn detect() -> Result<(), AmxError> {
+    use std::arch::x86_64::{__cpuid, __cpuid_count, _xgetbv};
+    // CPUID exists on every x86-64 CPU; leaf 7 is read only when the maximum leaf says it exists.
+    let (max_leaf, leaf1) = (__cpuid(0).eax, __cpuid(1));
+    if max_leaf < 7 {
+        return Err(AmxError::NoCpuSupport);
+    }
+    let leaf7 = __cpuid_count(7, 0);
+    let (amx_bf16, amx_tile) = ((leaf7.edx >> 22) & 1 == 1, (leaf7.edx >> 24) & 1 == 1);
+    if !(amx_bf16 && amx_tile && std::arch::is_x86_feature_detected!("avx512bf16") && std::arch::is_x86_feature_detected!("avx512bw")) {
+        return Err(AmxError::NoCpuSupport);
+    }
+    // XGETBV needs OSXSAVE (CPUID.1:ECX bit 27).
+    if (leaf1.ecx >> 27) & 1 == 0 {
+        return Err(AmxError::NoOsSupport);
+    }
+    // SAFETY: OSXSAVE is set, so XGETBV(0) is defined.
+    let xcr0 = unsafe { _xgetbv(0) };
+    if xcr0 & (0b11 << 17) != 0b11 << 17 {
+        return Err(AmxError::NoOsSupport);
+    }
+    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+    const XFEATURE_XTILEDATA: libc::c_long = 18;
+    // SAFETY: arch_prctl with this request only changes which XSAVE features
+    // the process may use; it reads and writes no memory of ours.
+    let r = unsafe { libc::syscall(libc::SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA) };
+    if r != 0 {
+        return Err(AmxError::PermissionRefused(std::io::Error::last_os_error().to_string()));
+    }
+    Ok(())
+}
+
+#[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+fn detect() -> Result<(), AmxError> {
+    Err(AmxError::NotX86Linux)
+}
+
+/// fp32 -> bf16, round to nearest even (NaN stays a quiet NaN).
+#[inline(always)]
+pub fn to_bf16(x: f32) -> u16 {
+    let b = x.to_bits();
+    let rounded = (b.wrapping_add(0x7FFF + ((b >> 16) & 1)) >> 16) as u16;
+    if x.is_nan() { 0x7FC0 | ((b >> 16) as u16 & 0x8000) } else { rounded }
+}
+
+/// bf16 -> fp32 (exact).
+#[inline(always)]
+pub fn from_bf16(h: u16) -> f32 {
+    f32::from_bits((h as u32) << 16)
+}
+
+/// `x` rounded to the nearest bf16, as an fp32.
+#[inline(always)]
+pub fn round_bf16(x: f32) -> f32 {
+    from_bf16(to_bf16(x))
+}
+
+/// Packed operands, reused across calls (one per thread).
+#[derive(Default)]
+struct Packs {
+    a: Vec<u16>,
+    b: Vec<u16>,
+}
+
+thread_local! {
+    static PACKS: std::cell::RefCell<Packs> = std::cell::RefCell::new(Packs::default());
+}
+
+/// The fast engine's matmuls with a dimension below this stay fp32 in the
+/// bf16 modes (see `nn::matmul`): AMX would pad them to 16-32 and spend its
+/// time loading zeros, where fp32 costs almost nothing.
+pub const MIN_DIM: usize = 16;
+
+/// Tiles: 16 rows; A tiles and B tiles hold 32 bf16 (64 bytes) per row.
+const TM: usize = 16;
+const TK: usize = 32;
+/// bf16 elements per tile (1 KiB).
+const TILE: usize = TM * TK;
+/// Each step of the inner loop computes a 32 x 32 block of C with 4 tiles.
+const BM: usize = 2 * TM;
+const BN: usize = 2 * TM;
+
+fn round_up(x: usize, to: usize) -> usize {
+    x.div_ceil(to) * to
+}
+
+/// `C[m, n] (+)= A[m, k] . B[k, n]` on AMX tiles, bf16 operands rounded to
+/// nearest even, fp32 accumulation. `a` is row-major `[m][k]` (or `[k][m]`
+/// when `a_trans`), `b` row-major `[k][n]` (or `[n][k]` when `b_trans`), `c`
+/// row-major `[m][n]`.
+///
+/// The packs are tile-contiguous (each 16 x 32 bf16 tile is 1 KiB in a row):
+/// A tile (mb, kb) holds rows `16 mb..` and columns `32 kb..`; B tile (nb, kb)
+/// holds k rows `32 kb..` as 16 pairs, columns `16 nb..`, in the VNNI order
+/// `tdpbf16ps` reads (pair j, column x, half h at `j * 32 + x * 2 + h`). Both
+/// are zero-padded to whole 32 x 32 blocks.
+///
+/// # Panics
+/// If AMX is not available (callers hold a [`Matmul::Amx`], which
+/// [`MatmulMode::resolve`] only returns after [`amx_available`]).
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_amx(c: &mut [f32], a: &[f32], b: &[f32], (m, k, n): (usize, usize, usize), a_trans: bool, b_trans: bool, accumulate: bool) {
+    assert_eq!(c.len(), m * n, "C is not m x n");
+    assert_eq!(a.len(), m * k, "A is not m x k");
+    assert_eq!(b.len(), k * n, "B is not k x n");
+    assert!(amx_available().is_ok(), "matmul_amx without AMX");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c.fill(0.0);
+        }
+        return;
+    }
+    let (mp, kp, np) = (round_up(m, BM), round_up(k, TK), round_up(n, BN));
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    PACKS.with_borrow_mut(|p| {
+        // Every element (padding included) is written by the packing.
+        p.a.resize(mp * kp, 0);
+        p.b.resize(kp * np, 0);
+        // SAFETY: AMX is available (asserted), and every CPU with AMX-BF16 has
+        // AVX-512 F/BW/BF16 (Sapphire Rapids and later). The slices' lengths are
+        // asserted above; the packs hold whole padded tiles, which is all the
+        // packing writes and the tile loads read; stores go to a local block.
+        unsafe {
+            if a_trans { pack_a_trans(a, m, k, (mp, kp), &mut p.a) } else { pack_a(a, m, k, (mp, kp), &mut p.a) }
+            if b_trans { pack_b_trans(b, k, n, (kp, np), &mut p.b) } else { pack_b(b, k, n, (kp, np), &mut p.b) }
+            tiles(c, &p.a, &p.b, (m, n), (mp, kp, np), accumulate)
+        }
+    });
+}
+
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+use std::arch::x86_64::*;
+
+/// The first `valid` (<= 16) lanes.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[inline(always)]
+fn lanes(valid: usize) -> u16 {
+    if valid >= 16 { u16::MAX } else { (1u16 << valid) - 1 }
+}
+
+/// 32 floats from `p` (the first `valid`, zeros after) as 32 bf16.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn cvt32(p: *const f32, valid: usize) -> __m512i {
+    unsafe {
+        let lo = _mm512_maskz_loadu_ps(lanes(valid), p);
+        let hi = _mm512_maskz_loadu_ps(lanes(valid.saturating_sub(16)), p.wrapping_add(16));
+        std::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(hi, lo))
+    }
+}
+
+/// A row-major `[m][k]`: each row's 32-column chunks straight into the tiles.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_a(a: &[f32], m: usize, k: usize, (mp, kp): (usize, usize), out: &mut [u16]) {
+    let kbs = kp / TK;
+    for r in 0..mp {
+        for kb in 0..kbs {
+            let c0 = kb * TK;
+            unsafe {
+                let v = if r < m { cvt32(a.as_ptr().add(r * k + c0), k - c0) } else { _mm512_setzero_si512() };
+                let dst = out.as_mut_ptr().add(((r / TM) * kbs + kb) * TILE + (r % TM) * TK);
+                _mm512_storeu_si512(dst as *mut __m512i, v);
+            }
+        }
+    }
+}
+
+/// A stored `[k][m]` (A = S^T): 32 rows of S (16 columns each) converted into
+/// a 32 x 16 block, then transposed into one tile.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_a_trans(a: &[f32], m: usize, k: usize, (mp, kp): (usize, usize), out: &mut [u16]) {
+    let kbs = kp / TK;
+    let mut block = [0u16; TK * TM];
+    for mb in 0..mp / TM {
+        let r0 = mb * TM;
+        for kb in 0..kbs {
+            let c0 = kb * TK;
+            let rows = if r0 < m { (k - c0.min(k)).min(TK) } else { 0 };
+            for cc in 0..rows {
+                unsafe {
+                    let p = a.as_ptr().add((c0 + cc) * m + r0);
+                    let v = _mm512_maskz_loadu_ps(lanes(m - r0), p);
+                    // (r0 < m here: rows is 0 otherwise)
+                    let h = std::mem::transmute::<__m256bh, __m256i>(_mm512_cvtneps_pbh(v));
+                    _mm256_storeu_si256(block.as_mut_ptr().add(cc * TM) as *mut __m256i, h);
+                }
+            }
+            block[rows * TM..].fill(0);
+            let tile = &mut out[(mb * kbs + kb) * TILE..(mb * kbs + kb + 1) * TILE];
+            for rr in 0..TM {
+                for cc in 0..TK {
+                    tile[rr * TK + cc] = block[cc * TM + rr];
+                }
+            }
+        }
+    }
+}
+
+/// Interleaves two rows of 16 bf16 (in one register: row q in the low half,
+/// row q + 1 in the high) into VNNI pairs.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f,avx512bw")]
+unsafe fn pairs(v: __m512i) -> __m512i {
+    // Lane 2x takes element x (row q), lane 2x + 1 element 16 + x (row q + 1).
+    const IDX: [u16; 32] = [0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23, 8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31];
+    unsafe { _mm512_permutexvar_epi16(_mm512_loadu_si512(IDX.as_ptr() as *const __m512i), v) }
+}
+
+/// B row-major `[k][n]`: rows q and q + 1, 16 columns at a time, interleaved.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_b(b: &[f32], k: usize, n: usize, (kp, np): (usize, usize), out: &mut [u16]) {
+    let kbs = kp / TK;
+    for q in (0..kp).step_by(2) {
+        let (kb, j) = (q / TK, (q % TK) / 2);
+        for nb in 0..np / TM {
+            let x0 = nb * TM;
+            let valid = lanes(n.saturating_sub(x0));
+            unsafe {
+                let lo = if q < k { _mm512_maskz_loadu_ps(valid, b.as_ptr().wrapping_add(q * n + x0)) } else { _mm512_setzero_ps() };
+                let hi = if q + 1 < k { _mm512_maskz_loadu_ps(valid, b.as_ptr().wrapping_add((q + 1) * n + x0)) } else { _mm512_setzero_ps() };
+                let v = pairs(std::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(hi, lo)));
+                let dst = out.as_mut_ptr().add((nb * kbs + kb) * TILE + j * TK);
+                _mm512_storeu_si512(dst as *mut __m512i, v);
+            }
+        }
+    }
+}
+
+/// B stored `[n][k]` (B = W^T, W row-major): each (q, q + 1) pair of a
+/// column is adjacent in W's row, so a tile is a 16 x 16 transpose of pairs.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn pack_b_trans(b: &[f32], k: usize, n: usize, (kp, np): (usize, usize), out: &mut [u16]) {
+    let kbs = kp / TK;
+    let mut block = [0u32; TM * TM];
+    for nb in 0..np / TM {
+        let x0 = nb * TM;
+        let cols = n.saturating_sub(x0).min(TM);
+        for kb in 0..kbs {
+            let c0 = kb * TK;
+            for xx in 0..cols {
+                unsafe {
+                    let v = cvt32(b.as_ptr().add((x0 + xx) * k + c0), k - c0);
+                    _mm512_storeu_si512(block.as_mut_ptr().add(xx * TM) as *mut __m512i, v);
+                }
+            }
+            block[cols * TM..].fill(0);
+            // The tile as 16 x 16 pairs (u32): pair j of column xx.
+            let base = (nb * kbs + kb) * TILE;
+            let tile = &mut out[base..base + TILE];
+            // SAFETY: u16 -> u32 reinterpretation of a 1 KiB tile; `align_to_mut`
+            // returns the aligned middle only (checked to be the whole tile).
+            let (pre, tile32, post) = unsafe { tile.align_to_mut::<u32>() };
+            if pre.is_empty() && post.is_empty() {
+                for j in 0..TM {
+                    for xx in 0..TM {
+                        tile32[j * TM + xx] = block[xx * TM + j];
+                    }
+                }
+            } else {
+                for j in 0..TM {
+                    for xx in 0..TM {
+                        let pair = block[xx * TM + j];
+                        tile[j * TK + xx * 2] = pair as u16;
+                        tile[j * TK + xx * 2 + 1] = (pair >> 16) as u16;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The tile configuration: palette 1, tiles 0-7 of 16 rows x 64 bytes.
+#[repr(C, align(64))]
+struct TileConfig([u8; 64]);
+
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f")]
+unsafe fn tiles(c: &mut [f32], ap: &[u16], bp: &[u16], (m, n): (usize, usize), (mp, kp, np): (usize, usize, usize), accumulate: bool) {
+    use std::arch::asm;
+    debug_assert_eq!(ap.len(), mp * kp);
+    debug_assert_eq!(bp.len(), kp * np);
+    let mut cfg = TileConfig([0; 64]);
+    cfg.0[0] = 1;
+    for t in 0..8 {
+        cfg.0[16 + 2 * t] = 64; // bytes per row (u16 little-endian)
+        cfg.0[48 + t] = 16; // rows
+    }
+    let mut block = [0f32; BM * BN];
+    let kbs = kp / TK;
+    let row = TK * 2; // bytes per tile row
+    let c_stride = BN * 4;
+    unsafe {
+        asm!("ldtilecfg [{}]", in(reg) cfg.0.as_ptr(), options(nostack));
+        for m0 in (0..mp).step_by(BM) {
+            let (a0, a1) = (ap.as_ptr().add((m0 / TM) * kbs * TILE), ap.as_ptr().add((m0 / TM + 1) * kbs * TILE));
+            for n0 in (0..np).step_by(BN) {
+                let (b0, b1) = (bp.as_ptr().add((n0 / TM) * kbs * TILE), bp.as_ptr().add((n0 / TM + 1) * kbs * TILE));
+                // A block inside C is loaded into (accumulate) and stored from the
+                // accumulators directly; an edge block goes through `block`.
+                let inside = m0 + BM <= m && n0 + BN <= n;
+                let cb = c.as_mut_ptr().wrapping_add(m0 * n + n0);
+                let cs = n * 4;
+                if inside && accumulate {
+                    asm!(
+                        "tileloadd tmm0, [{c0} + {s}*1]",
+                        "tileloadd tmm1, [{c1} + {s}*1]",
+                        "tileloadd tmm2, [{c2} + {s}*1]",
+                        "tileloadd tmm3, [{c3} + {s}*1]",
+                        c0 = in(reg) cb, c1 = in(reg) cb.add(TM), c2 = in(reg) cb.add(TM * n), c3 = in(reg) cb.add(TM * n + TM),
+                        s = in(reg) cs,
+                        options(nostack, readonly),
+                    );
+                } else {
+                    asm!("tilezero tmm0", "tilezero tmm1", "tilezero tmm2", "tilezero tmm3", options(nostack, nomem));
+                }
+                for kb in 0..kbs {
+                    let o = kb * TILE;
+                    asm!(
+                        "tileloadd tmm4, [{a0} + {s}*1]",
+                        "tileloadd tmm6, [{b0} + {s}*1]",
+                        "tdpbf16ps tmm0, tmm4, tmm6",
+                        "tileloadd tmm7, [{b1} + {s}*1]",
+                        "tdpbf16ps tmm1, tmm4, tmm7",
+                        "tileloadd tmm5, [{a1} + {s}*1]",
+                        "tdpbf16ps tmm2, tmm5, tmm6",
+                        "tdpbf16ps tmm3, tmm5, tmm7",
+                        a0 = in(reg) a0.add(o), a1 = in(reg) a1.add(o), b0 = in(reg) b0.add(o), b1 = in(reg) b1.add(o),
+                        s = in(reg) row,
+                        options(nostack, readonly),
+                    );
+                }
+                if inside {
+                    asm!(
+                        "tilestored [{c0} + {s}*1], tmm0",
+                        "tilestored [{c1} + {s}*1], tmm1",
+                        "tilestored [{c2} + {s}*1], tmm2",
+                        "tilestored [{c3} + {s}*1], tmm3",
+                        c0 = in(reg) cb, c1 = in(reg) cb.add(TM), c2 = in(reg) cb.add(TM * n), c3 = in(reg) cb.add(TM * n + TM),
+                        s = in(reg) cs,
+                        options(nostack),
+                    );
+                    continue;
+                }
+                let out = block.as_mut_ptr();
+                asm!(
+                    "tilestored [{c0} + {s}*1], tmm0",
+                    "tilestored [{c1} + {s}*1], tmm1",
+                    "tilestored [{c2} + {s}*1], tmm2",
+                    "tilestored [{c3} + {s}*1], tmm3",
+                    c0 = in(reg) out, c1 = in(reg) out.add(TM), c2 = in(reg) out.add(TM * BN), c3 = in(reg) out.add(TM * BN + TM),
+                    s = in(reg) c_stride,
+                    options(nostack),
+                );
+                let rows = (m - m0.min(m)).min(BM);
+                let cols = (n - n0.min(n)).min(BN);
+                for r in 0..rows {
+                    let dst = &mut c[(m0 + r) * n + n0..(m0 + r) * n + n0 + cols];
+                    let src = &block[r * BN..r * BN + cols];
+                    if accumulate {
+                        for (d, &s) in dst.iter_mut().zip(src) {
+                            *d += s;
+                        }
+                    } else {
+                        dst.copy_from_slice(src);
+                    }
+                }
+            }
+        }
+        asm!("tilerelease", options(nostack, nomem));
+    }
+}
+
+/// `C (+)= round_bf16(A) . round_bf16(B)` with fp32 kernels: the AMX path's
+/// numerics on any CPU (the same operands, another accumulation order).
+/// `fp32` is a row-major fp32 matmul `(c, a, b, (m, k, n), a_trans, b_trans, accumulate)`.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul_emulated(
+    c: &mut [f32],
+    a: &[f32],
+    b: &[f32],
+    mkn: (usize, usize, usize),
+    a_trans: bool,
+    b_trans: bool,
+    accumulate: bool,
+    fp32: impl FnOnce(&mut [f32], &[f32], &[f32], (usize, usize, usize), bool, bool, bool),
+) {
+    let ar: Vec<f32> = a.iter().map(|&x| round_bf16(x)).collect();
+    let br: Vec<f32> = b.iter().map(|&x| round_bf16(x)).collect();
+    fp32(c, &ar, &br, mkn, a_trans, b_trans, accumulate);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bf16_rounding_is_to_nearest_even() {
+        assert_eq!(to_bf16(1.0), 0x3F80);
+        // 1 + 2^-8 is halfway between 1 and 1 + 2^-7: ties go to the even (1.0).
+        assert_eq!(to_bf16(1.0 + 1.0 / 256.0), 0x3F80);
+        // Just above halfway rounds up.
+        assert_eq!(to_bf16(f32::from_bits(0x3F80_8001)), 0x3F81);
+        // 1 + 3 * 2^-8 is halfway between odd 0x3F81 and even 0x3F82: up.
+        assert_eq!(to_bf16(f32::from_bits(0x3F81_8000)), 0x3F82);
+        assert!(from_bf16(to_bf16(f32::NAN)).is_nan());
+        assert_eq!(from_bf16(to_bf16(f32::INFINITY)), f32::INFINITY);
+        assert_eq!(round_bf16(-2.5), -2.5);
+        let x = 0.1f32;
+        assert!((round_bf16(x) - x).abs() <= x * (1.0 / 256.0));
+    }
+
+    #[test]
+    fn forcing_amx_is_an_error_exactly_where_it_is_unavailable() {
+        match (MatmulMode::Amx.resolve(), amx_available()) {
+            (Ok(Matmul::Amx), Ok(())) => eprintln!("AMX available: --matmul amx resolves to AMX"),
+            (Err(e), Err(d)) => {
+                assert_eq!(e, d);
+                assert!(e.to_string().contains("--matmul f32"), "{e}");
+                // bf16 falls back to fp32 instead of failing.
+                assert_eq!(MatmulMode::Bf16.resolve(), Ok(Matmul::F32));
+                eprintln!("no AMX here ({e}): checked the error and the fallback");
+            }
+            other => panic!("resolve and detection disagree: {other:?}"),
+        }
+        assert_eq!(MatmulMode::F32.resolve(), Ok(Matmul::F32));
+        assert_eq!(MatmulMode::Bf16Emulated.resolve(), Ok(Matmul::Bf16Emulated));
+    }
+}
