@@ -250,8 +250,9 @@ fn distance(a: &Agent, b: &Agent) -> f64 {
 /// - AMX against the software emulation of the same numerics (bf16 operands,
 ///   fp32 accumulation): they differ in accumulation order only; the distance
 ///   between them is bounded by 2% of the distance the updates moved the
-///   variables (measured: ~0.3-0.5% on a Sapphire Rapids Xeon);
-/// - bf16 against fp32: printed (the size of the bf16 effect), and bounded
+///   variables (measured on an AMX Xeon: 0.005% for SAC v2, 0.3% for TAC);
+/// - bf16 against fp32: printed (the size of the bf16 effect: measured 0.9%
+///   for SAC v2, 6% for TAC), and bounded
 ///   by 50% of the travel, so that a path that ignored the rounding, or
 ///   broke the update, fails.
 #[test]
