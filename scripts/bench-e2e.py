@@ -60,6 +60,7 @@ def one(name, flags, updates):
     port = H.free_port()
     env = dict(os.environ, RUST_LOG="warn")
     procs = []
+    ok = False
     try:
         lp = subprocess.Popen(
             [os.path.join(BIN, "learner"), "--listen", f"tcp/127.0.0.1:{port}", "--run", "e2e", "--env", "Hopper-v5",
@@ -96,6 +97,7 @@ def one(name, flags, updates):
         dt = max(end - t0, 1e-9)
         ups = (s["updates"] - u0) / dt
         warm = t0 - t_start
+        ok = True
         return {
             "config": name, "flags": " ".join(flags), "updates": s["updates"],
             "warmup_s": round(warm, 1), "seconds": round(dt, 1),
@@ -111,7 +113,10 @@ def one(name, flags, updates):
                 pass
         for p in procs:
             p.wait()
-        subprocess.run(["rm", "-rf", d])
+        if ok:
+            subprocess.run(["rm", "-rf", d])
+        else:
+            print(f"{name}: logs kept in {d}", file=sys.stderr)
 
 
 def main():

@@ -475,15 +475,18 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let stop2 = stop.clone();
     let train_done = tokio::task::spawn_blocking(move || train.join());
     tokio::pin!(train_done);
-    tokio::select! {
+    // The training thread's result, whether it ends first (--max-updates) or
+    // after the shutdown signal (a finished JoinHandle must not be polled again).
+    let joined = tokio::select! {
         _ = shutdown => {
             tracing::info!("shutting down");
             stop2.store(true, Ordering::Relaxed);
+            (&mut train_done).await
         }
-        _ = &mut train_done => {}
-    }
+        r = &mut train_done => r,
+    };
     stop2.store(true, Ordering::Relaxed);
-    let status = match (&mut train_done).await {
+    let status = match joined {
         Ok(Ok(r)) => r?,
         Ok(Err(_)) => anyhow::bail!("the training thread panicked"),
         Err(e) => anyhow::bail!("training task: {e}"),

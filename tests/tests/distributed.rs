@@ -40,6 +40,33 @@ fn learner_and_two_actors_learn_inverted_pendulum() {
     assert!(s.updates > 0 && s.policy_version > 1);
 }
 
+/// `--max-updates N`: the learner stops by itself after N updates, exits 0
+/// and leaves its final status and checkpoint (it panicked here once: the
+/// finished training task was polled twice). Run with `--matmul bf16`, which
+/// is AMX where the CPU has it and fp32 with a warning elsewhere.
+#[test]
+fn the_learner_stops_by_itself_at_max_updates() {
+    let _g = serial();
+    let dir = temp_dir("e2e-max");
+    let port = free_port();
+    let mut args = IP.to_vec();
+    args.extend(["--start-steps", "300", "--checkpoint-every", "0", "--weight-sync-period", "20", "--max-updates", "400", "--matmul", "bf16"]);
+    let mut l = learner(port, "max", &dir, &args);
+    let _a1 = actor(port, "max", "a1", &dir, &[]);
+    let deadline = std::time::Instant::now() + Duration::from_secs(180);
+    let code = loop {
+        if let Some(st) = l.child.try_wait().expect("learner wait") {
+            break st;
+        }
+        assert!(std::time::Instant::now() < deadline, "the learner did not stop at --max-updates 400 within 180 s: {:?}", learner_status(&dir));
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(code.success(), "the learner exited with {code:?}; log in {}", dir.display());
+    let s = learner_status(&dir).expect("final status");
+    assert_eq!(s.updates, 400, "{s:?}");
+    assert!(dir.join("policy.safetensors").exists() && dir.join("learner.safetensors").exists(), "final checkpoint and policy in {}", dir.display());
+}
+
 #[test]
 fn a_killed_actor_rejoins_and_gets_the_latest_weights() {
     let _g = serial();
