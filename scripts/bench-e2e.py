@@ -103,7 +103,7 @@ def one(name, flags, updates):
             "warmup_s": round(warm, 1), "seconds": round(dt, 1),
             "updates_per_s": ups, "env_steps_per_s": (s["inserted"] - i0) / dt,
             "projected_1m_h": (warm + 1_000_000 / ups) / 3600.0,
-            "eval_return": s.get("eval_return"),
+            "eval_return": s.get("last_eval_return"),
         }
     finally:
         for p in procs:
@@ -156,7 +156,7 @@ def main():
             rows.append(row)
             ev = row["eval_return"]
             print(f"{name:<10} {row['updates_per_s']:>9.1f} {row['updates_per_s'] / benches[name]:>8.0%} {row['env_steps_per_s']:>11.1f} "
-                  f"{row['warmup_s']:>7.0f}s {row['projected_1m_h']:>8.2f}h {ev if ev is None else round(ev):>7}", flush=True)
+                  f"{row['warmup_s']:>7.0f}s {row['projected_1m_h']:>8.2f}h {'-' if ev is None else str(round(ev)):>7}", flush=True)
     print(f"1M steps = warm-up + 1M updates at the measured rate; {a.updates} updates per run, Hopper-v5, 2 actors + evaluator")
     if a.json:
         with open(a.json, "w") as f:
