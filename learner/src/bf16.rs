@@ -485,9 +485,26 @@ pub fn matmul_emulated(
     accumulate: bool,
     fp32: impl FnOnce(&mut [f32], &[f32], &[f32], (usize, usize, usize), bool, bool, bool),
 ) {
-    let ar: Vec<f32> = a.iter().map(|&x| round_bf16(x)).collect();
-    let br: Vec<f32> = b.iter().map(|&x| round_bf16(x)).collect();
-    fp32(c, &ar, &br, mkn, a_trans, b_trans, accumulate);
+    thread_local! {
+        static ROUNDED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+    }
+    ROUNDED.with_borrow_mut(|(ar, br)| {
+        round_into(a, ar);
+        round_into(b, br);
+        fp32(c, ar, br, mkn, a_trans, b_trans, accumulate);
+    });
+}
+
+/// `dst = round_bf16(src)`, branch-free so that it vectorises.
+fn round_into(src: &[f32], dst: &mut Vec<f32>) {
+    dst.clear();
+    dst.extend(src.iter().map(|&x| {
+        let b = x.to_bits();
+        let rounded = b.wrapping_add(0x7FFF + ((b >> 16) & 1)) & 0xFFFF_0000;
+        // NaN stays a (quiet) NaN instead of rounding into infinity.
+        let quiet_nan = (b | 0x0040_0000) & 0xFFFF_0000;
+        f32::from_bits(if (b & 0x7FFF_FFFF) > 0x7F80_0000 { quiet_nan } else { rounded })
+    }));
 }
 
 #[cfg(test)]
@@ -508,6 +525,18 @@ mod tests {
         assert_eq!(round_bf16(-2.5), -2.5);
         let x = 0.1f32;
         assert!((round_bf16(x) - x).abs() <= x * (1.0 / 256.0));
+    }
+
+    #[test]
+    fn the_vectorised_rounding_is_the_scalar_one() {
+        let mut xs: Vec<f32> = (0..100_000u32).map(|i| f32::from_bits(i.wrapping_mul(2_654_435_761))).collect();
+        xs.extend([0.0, -0.0, 1.0, f32::MAX, f32::MIN_POSITIVE, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1.0 + 1.0 / 256.0]);
+        let mut out = Vec::new();
+        round_into(&xs, &mut out);
+        for (x, y) in xs.iter().zip(&out) {
+            let want = round_bf16(*x);
+            assert!(want.to_bits() == y.to_bits() || (want.is_nan() && y.is_nan()), "{x:e}: {y:e} vs {want:e}");
+        }
     }
 
     #[test]
