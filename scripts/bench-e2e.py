@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import shlex
-import signal
 import subprocess
 import sys
 import tempfile
@@ -36,7 +35,7 @@ BIN = os.path.join(ROOT, "target", "release")
 
 
 def _helpers():
-    """free_port / read_json / rss_mib from bench-scaling.py (one definition)."""
+    """free_port / read_json / kill_all from bench-scaling.py (one definition)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("bench_scaling", os.path.join(ROOT, "scripts", "bench-scaling.py"))
@@ -106,13 +105,7 @@ def one(name, flags, updates):
             "eval_return": s.get("last_eval_return"),
         }
     finally:
-        for p in procs:
-            try:
-                p.send_signal(signal.SIGKILL)
-            except OSError:
-                pass
-        for p in procs:
-            p.wait()
+        H.kill_all(procs)
         if ok:
             subprocess.run(["rm", "-rf", d])
         else:

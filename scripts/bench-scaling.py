@@ -60,6 +60,17 @@ def rss_mib(pid):
     return float("nan")
 
 
+def kill_all(procs):
+    """SIGKILL, then reap, every process."""
+    for p in procs:
+        try:
+            p.send_signal(signal.SIGKILL)
+        except OSError:
+            pass
+    for p in procs:
+        p.wait()
+
+
 def bench_updates():
     out = subprocess.run([os.path.join(BIN, "learner"), "bench", "--updates", "1000", "--json"], check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])["updates_per_s"]
@@ -140,13 +151,7 @@ def one(n, seconds, mode, bench):
         }
         return row
     finally:
-        for p in procs:
-            try:
-                p.send_signal(signal.SIGKILL)
-            except OSError:
-                pass
-        for p in procs:
-            p.wait()
+        kill_all(procs)
         subprocess.run(["rm", "-rf", d])
 
 

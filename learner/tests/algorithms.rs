@@ -18,13 +18,19 @@ fn small() -> Vec<usize> {
 
 /// A replay buffer of synthetic transitions (some terminal).
 fn buffer(seed: u64) -> ReplayBuffer {
+    synthetic_buffer(seed, OBS, ACT, 2_000, 1.0)
+}
+
+/// `n` transitions with observations in [-scale, scale], actions and rewards
+/// in [-1, 1], 5% terminal.
+fn synthetic_buffer(seed: u64, obs: usize, act: usize, n: usize, scale: f32) -> ReplayBuffer {
     let mut r = rng(seed);
-    let mut b = ReplayBuffer::new(2_000, OBS, ACT).unwrap();
-    for _ in 0..2_000 {
-        let o: Vec<f32> = (0..OBS).map(|_| r.random_range(-1.0..1.0)).collect();
-        let n: Vec<f32> = (0..OBS).map(|_| r.random_range(-1.0..1.0)).collect();
-        let a: Vec<f32> = (0..ACT).map(|_| r.random_range(-1.0..1.0)).collect();
-        b.push(&o, &a, r.random_range(-1.0..1.0), &n, r.random_bool(0.05)).unwrap();
+    let mut b = ReplayBuffer::new(n, obs, act).unwrap();
+    for _ in 0..n {
+        let o: Vec<f32> = (0..obs).map(|_| r.random_range(-scale..scale)).collect();
+        let next: Vec<f32> = (0..obs).map(|_| r.random_range(-scale..scale)).collect();
+        let a: Vec<f32> = (0..act).map(|_| r.random_range(-1.0..1.0)).collect();
+        b.push(&o, &a, r.random_range(-1.0..1.0), &next, r.random_bool(0.05)).unwrap();
     }
     b
 }
@@ -268,14 +274,7 @@ fn every_fast_matmul_path_gives_the_reference_update() {
     }
     let tac = TacConfig { q: 1.5, ..TacConfig::default() };
     for algo in [Algo::Sac(SacV2Config::default()), Algo::Tac(tac)] {
-        let mut r = rng(7);
-        let mut replay = ReplayBuffer::new(4_000, HOPPER_OBS, HOPPER_ACT).unwrap();
-        for _ in 0..4_000 {
-            let o: Vec<f32> = (0..HOPPER_OBS).map(|_| r.random_range(-2.0..2.0)).collect();
-            let n: Vec<f32> = (0..HOPPER_OBS).map(|_| r.random_range(-2.0..2.0)).collect();
-            let a: Vec<f32> = (0..HOPPER_ACT).map(|_| r.random_range(-1.0..1.0)).collect();
-            replay.push(&o, &a, r.random_range(-1.0..1.0), &n, r.random_bool(0.05)).unwrap();
-        }
+        let mut replay = synthetic_buffer(7, HOPPER_OBS, HOPPER_ACT, 4_000, 2.0);
         let start = Agent::with_engine(Engine::Fast, DeviceSpec::Cpu, &algo, HOPPER_OBS, HOPPER_ACT, 3).unwrap();
         let mut run = |matmul: Matmul, threads: Threads| {
             let mut agent = start.clone();
