@@ -4,8 +4,9 @@
 //! Two engines run the same three algorithms behind one seam ([`agent::Agent`],
 //! `--engine fast|candle`), with the same variables, checkpoints and policy file:
 //! - the fast engine: [`nn`] (MLPs with hand-written backward passes on
-//!   `gemm`), [`common`], [`policy`] (the tanh-Gaussian policy), and the
-//!   algorithms [`sac_v2`], [`sac_v1`], [`tac`];
+//!   `gemm`; bf16 matmuls on AMX tiles in [`bf16`], `--matmul`), [`common`],
+//!   [`policy`] (the tanh-Gaussian policy), and the algorithms [`sac_v2`],
+//!   [`sac_v1`], [`tac`];
 //! - the candle engine: [`candle`] (`candle_nn::Linear`, autograd; its
 //!   `sac_v2` and `v_sac` = SAC v1 and TAC), also the fast engine's oracle.
 //!
