@@ -16,7 +16,8 @@ actors alive), SECONDS of:
 - resident memory: the learner's, and the actors' mean and max (VmRSS).
 
 Run by scripts/bench-scaling.sh (which builds first):
-  scripts/bench-scaling.sh [--seconds 60] [--actors "1 2 4 8 16 32 64"] [--actor-mode client|peer] [--json FILE]
+  scripts/bench-scaling.sh [--seconds 60] [--actors "1 2 4 8 16 32 64"] [--actor-mode client|peer]
+                           [--matmul f32|bf16|amx] [--json FILE]
 """
 import argparse
 import json
@@ -71,8 +72,9 @@ def kill_all(procs):
         p.wait()
 
 
-def bench_updates():
-    out = subprocess.run([os.path.join(BIN, "learner"), "bench", "--updates", "1000", "--json"], check=True, capture_output=True, text=True).stdout
+def bench_updates(matmul="f32"):
+    out = subprocess.run([os.path.join(BIN, "learner"), "bench", "--updates", "1000", "--json", "--matmul", matmul],
+                         check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])["updates_per_s"]
 
 
@@ -84,14 +86,14 @@ def pct(xs, q):
     return xs[k]
 
 
-def one(n, seconds, mode, bench):
+def one(n, seconds, mode, bench, matmul="f32"):
     d = tempfile.mkdtemp(prefix=f"maxent-scale-{n}-")
     port = free_port()
     env = dict(os.environ, RUST_LOG="warn")
     procs = []
     lp = subprocess.Popen(
         [os.path.join(BIN, "learner"), "--listen", f"tcp/127.0.0.1:{port}", "--run", "scale", "--env", "Hopper-v5",
-         "--start-steps", "5000", "--checkpoint-every", "0", "--out", d, "--log-every", "1"],
+         "--start-steps", "5000", "--checkpoint-every", "0", "--out", d, "--log-every", "1", "--matmul", matmul],
         stdout=open(os.path.join(d, "learner.log"), "w"), stderr=subprocess.STDOUT, env=env)
     procs.append(lp)
     actors = []
@@ -160,23 +162,24 @@ def main():
     ap.add_argument("--seconds", type=float, default=60)
     ap.add_argument("--actors", default="1 2 4 8 16 32 64")
     ap.add_argument("--actor-mode", default="client", choices=["client", "peer"])
+    ap.add_argument("--matmul", default="f32", choices=["f32", "bf16", "amx"], help="the learner's (and the bench's) --matmul")
     ap.add_argument("--json", help="also write the rows to this file")
     a = ap.parse_args()
     counts = [int(x) for x in a.actors.split()]
-    b0 = bench_updates()
+    b0 = bench_updates(a.matmul)
     print(f"learner bench before: {b0:.1f} updates/s", flush=True)
     rows = []
     hdr = f"{'actors':>6} {'env steps/s':>11} {'updates/s':>9} {'of bench':>8} {'bcast p50':>9} {'bcast p99':>9} {'lag':>5} {'learner MiB':>11} {'actor MiB':>13}"
     for n in counts:
-        r = one(n, a.seconds, a.actor_mode, b0)
+        r = one(n, a.seconds, a.actor_mode, b0, a.matmul)
         rows.append(r)
         if len(rows) == 1:
             print(hdr)
         print(f"{r['actors']:>6} {r['env_steps_per_s']:>11.0f} {r['updates_per_s']:>9.1f} {r['of_bench']:>8.0%} {r['broadcast_p50_ms']:>7.1f}ms {r['broadcast_p99_ms']:>7.1f}ms "
               f"{r['policy_lag']:>5.2f} {r['learner_rss_mib']:>11.0f} {r['actor_rss_mean_mib']:>6.0f}/{r['actor_rss_max_mib']:<6.0f}", flush=True)
-    b1 = bench_updates()
+    b1 = bench_updates(a.matmul)
     print(f"learner bench after: {b1:.1f} updates/s (shares above are of the bench before; mean of both: {(b0 + b1) / 2:.1f})")
-    print(f"actor mode: {a.actor_mode}; broadcast = publication -> applied in the actor; actor MiB = mean/max resident")
+    print(f"actor mode: {a.actor_mode}; learner --matmul {a.matmul}; broadcast = publication -> applied in the actor; actor MiB = mean/max resident")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"bench_before": b0, "bench_after": b1, "rows": rows}, f, indent=1)
