@@ -153,7 +153,7 @@ fn direct_actors_across_a_lossy_wan_survive_a_30s_link_cut_and_the_run_learns() 
     assert!(s_during.updates > s_cut.updates, "training stopped while C was away: {} -> {}", s_cut.updates, s_during.updates);
     lab.set_link(&w, "wc", true);
     let up = Instant::now();
-    let back = wait_for("c1 is back: the learner lists it and it hears the learner", Duration::from_secs(60), &dir, || {
+    let _back = wait_for("c1 is back: the learner lists it and it hears the learner", Duration::from_secs(60), &dir, || {
         let s = learner_status(&dir)?;
         let x = actor_status(&dir, "c1")?;
         (s.actors_alive.iter().any(|i| i == "c1") && x.learner_alive).then_some(x)
