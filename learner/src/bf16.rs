@@ -132,9 +132,17 @@ fn detect() -> Result<(), AmxError> {
 /// fp32 -> bf16, round to nearest even (NaN stays a quiet NaN).
 #[inline(always)]
 pub fn to_bf16(x: f32) -> u16 {
-    let b = x.to_bits();
-    let rounded = (b.wrapping_add(0x7FFF + ((b >> 16) & 1)) >> 16) as u16;
-    if x.is_nan() { 0x7FC0 | ((b >> 16) as u16 & 0x8000) } else { rounded }
+    (round_bits(x.to_bits()) >> 16) as u16
+}
+
+/// The fp32 bits of `bits` rounded to the nearest bf16 (low 16 bits zero),
+/// branch-free so that loops over it vectorise; a NaN stays a (quiet) NaN
+/// instead of rounding into infinity.
+#[inline(always)]
+fn round_bits(b: u32) -> u32 {
+    let rounded = b.wrapping_add(0x7FFF + ((b >> 16) & 1)) & 0xFFFF_0000;
+    let quiet_nan = (b | 0x0040_0000) & 0xFFFF_0000;
+    if (b & 0x7FFF_FFFF) > 0x7F80_0000 { quiet_nan } else { rounded }
 }
 
 /// bf16 -> fp32 (exact).
@@ -146,7 +154,7 @@ pub fn from_bf16(h: u16) -> f32 {
 /// `x` rounded to the nearest bf16, as an fp32.
 #[inline(always)]
 pub fn round_bf16(x: f32) -> f32 {
-    from_bf16(to_bf16(x))
+    f32::from_bits(round_bits(x.to_bits()))
 }
 
 /// Packed operands, reused across calls (one per thread).
@@ -471,9 +479,9 @@ unsafe fn tiles(c: &mut [f32], ap: &[u16], bp: &[u16], (m, n): (usize, usize), (
     }
 }
 
-/// `C (+)= round_bf16(A) . round_bf16(B)` with fp32 kernels: the AMX path's
-/// numerics on any CPU (the same operands, another accumulation order).
-/// `fp32` is a row-major fp32 matmul `(c, a, b, (m, k, n), a_trans, b_trans, accumulate)`.
+/// `C (+)= round_bf16(A) . round_bf16(B)` with the fp32 kernels
+/// ([`crate::nn`]'s): the AMX path's numerics on any CPU (the same operands,
+/// another accumulation order).
 #[allow(clippy::too_many_arguments)]
 pub fn matmul_emulated(
     c: &mut [f32],
@@ -483,7 +491,7 @@ pub fn matmul_emulated(
     a_trans: bool,
     b_trans: bool,
     accumulate: bool,
-    fp32: impl FnOnce(&mut [f32], &[f32], &[f32], (usize, usize, usize), bool, bool, bool),
+    threads: crate::nn::Threads,
 ) {
     thread_local! {
         static ROUNDED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
@@ -491,20 +499,14 @@ pub fn matmul_emulated(
     ROUNDED.with_borrow_mut(|(ar, br)| {
         round_into(a, ar);
         round_into(b, br);
-        fp32(c, ar, br, mkn, a_trans, b_trans, accumulate);
+        crate::nn::matmul_f32(c, ar, br, mkn, a_trans, b_trans, accumulate, threads);
     });
 }
 
-/// `dst = round_bf16(src)`, branch-free so that it vectorises.
+/// `dst = round_bf16(src)`.
 fn round_into(src: &[f32], dst: &mut Vec<f32>) {
     dst.clear();
-    dst.extend(src.iter().map(|&x| {
-        let b = x.to_bits();
-        let rounded = b.wrapping_add(0x7FFF + ((b >> 16) & 1)) & 0xFFFF_0000;
-        // NaN stays a (quiet) NaN instead of rounding into infinity.
-        let quiet_nan = (b | 0x0040_0000) & 0xFFFF_0000;
-        f32::from_bits(if (b & 0x7FFF_FFFF) > 0x7F80_0000 { quiet_nan } else { rounded })
-    }));
+    dst.extend(src.iter().map(|&x| round_bf16(x)));
 }
 
 #[cfg(test)]
@@ -528,7 +530,7 @@ mod tests {
     }
 
     #[test]
-    fn the_vectorised_rounding_is_the_scalar_one() {
+    fn the_slice_rounding_is_the_scalar_one() {
         let mut xs: Vec<f32> = (0..100_000u32).map(|i| f32::from_bits(i.wrapping_mul(2_654_435_761))).collect();
         xs.extend([0.0, -0.0, 1.0, f32::MAX, f32::MIN_POSITIVE, f32::INFINITY, f32::NEG_INFINITY, f32::NAN, 1.0 + 1.0 / 256.0]);
         let mut out = Vec::new();

@@ -110,15 +110,14 @@ fn matmul(
     }
     match mm {
         Matmul::Amx => crate::bf16::matmul_amx(c, a, b, (m, k, n), a_trans, b_trans, accumulate),
-        _ => crate::bf16::matmul_emulated(c, a, b, (m, k, n), a_trans, b_trans, accumulate, |c, a, b, mkn, at, bt, acc| {
-            matmul_f32(c, a, b, mkn, at, bt, acc, threads)
-        }),
+        _ => crate::bf16::matmul_emulated(c, a, b, (m, k, n), a_trans, b_trans, accumulate, threads),
     }
 }
 
-/// [`matmul`] in fp32 on `gemm`, with explicit strides.
+/// [`matmul`] in fp32 on `gemm`, with explicit strides (also the kernel of
+/// the emulated bf16 path).
 #[allow(clippy::too_many_arguments)]
-fn matmul_f32(
+pub(crate) fn matmul_f32(
     c: &mut [f32],
     a: &[f32],
     b: &[f32],
@@ -446,7 +445,7 @@ mod tests {
                 let f = { let mut c = c0.clone(); matmul_f32(&mut c, &a, &b, (m, k, n), at, bt, acc, Threads::One); c };
                 let e = {
                     let mut c = c0.clone();
-                    crate::bf16::matmul_emulated(&mut c, &a, &b, (m, k, n), at, bt, acc, |c, a, b, mkn, at, bt, acc| matmul_f32(c, a, b, mkn, at, bt, acc, Threads::One));
+                    crate::bf16::matmul_emulated(&mut c, &a, &b, (m, k, n), at, bt, acc, Threads::One);
                     c
                 };
                 let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::bf16::matmul_amx(&mut c, &a, &b, (m, k, n), at, bt, acc); c });

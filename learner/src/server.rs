@@ -472,7 +472,6 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         });
         std::thread::Builder::new().name("train".into()).spawn(move || trainer.run())?
     };
-    let stop2 = stop.clone();
     let train_done = tokio::task::spawn_blocking(move || train.join());
     tokio::pin!(train_done);
     // The training thread's result, whether it ends first (--max-updates) or
@@ -480,12 +479,11 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let joined = tokio::select! {
         _ = shutdown => {
             tracing::info!("shutting down");
-            stop2.store(true, Ordering::Relaxed);
+            stop.store(true, Ordering::Relaxed);
             (&mut train_done).await
         }
         r = &mut train_done => r,
     };
-    stop2.store(true, Ordering::Relaxed);
     let status = match joined {
         Ok(Ok(r)) => r?,
         Ok(Err(_)) => anyhow::bail!("the training thread panicked"),
