@@ -11,11 +11,15 @@ actors alive, and the rate limiter no longer pausing them), SECONDS of:
   (the single-process update rate, measured before and after the sweep in
   the same run);
 - the weight broadcast, publication -> applied in each actor (every
-  actor's latencies of the weights applied in the window), p50 and p99;
+  actor's latencies of the weights applied in the window), p50 and p99,
+  and publication -> received (decoded by the actor's subscriber, before
+  its env loop applies it): the transport's share;
 - policy lag (versions, the learner's mean over inserted batches);
 - resident memory: the learner's, and the actors' mean and max (VmRSS);
 - CPU over the window, in cores: the learner's `train` thread, its other
-  threads (zenoh, ingest, broadcast), and all actors together.
+  threads (zenoh, ingest, broadcast), and all actors together;
+- wake-ups per actor process per second (its threads' voluntary context
+  switches): what idle actors cost the host's scheduler.
 
 Run by scripts/bench-scaling.sh (which builds first):
   scripts/bench-scaling.sh [--seconds 60] [--actors "1 2 4 8 16 32 64"] [--actor-mode client|peer]
@@ -33,7 +37,8 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BIN = os.path.join(ROOT, "target", "release")
+# The binaries: target/release, or MAXENT_BIN_DIR (e.g. another build to compare with).
+BIN = os.environ.get("MAXENT_BIN_DIR") or os.path.join(ROOT, "target", "release")
 
 
 def free_port():
@@ -89,6 +94,25 @@ def cpu_s(pid, thread=lambda name: True):
             continue
         if thread(name):
             total += stat(f"/proc/{pid}/task/{t}/stat")
+    return total
+
+
+def wakeups(pid):
+    """Voluntary context switches of all of a process's threads so far (each
+    is a thread going to sleep, so one wake-up to come)."""
+    total = 0
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return 0
+    for t in tids:
+        try:
+            with open(f"/proc/{pid}/task/{t}/status") as f:
+                for line in f:
+                    if line.startswith("voluntary_ctxt_switches:"):
+                        total += int(line.split()[1])
+        except (OSError, ValueError):
+            pass
     return total
 
 
@@ -158,20 +182,27 @@ def one(n, seconds, mode, bench, matmul="f32"):
             time.sleep(0.5)
         warm = time.time() - t0
         s0 = read_json(os.path.join(d, "status.json"))
-        a0 = {i: (read_json(os.path.join(d, f"a{i}.json")) or {}).get("weights_applied", 0) for i in range(1, n + 1)}
+        def counts(i):
+            a = read_json(os.path.join(d, f"a{i}.json")) or {}
+            return a.get("weights_applied", 0), a.get("weights_received", 0)
+        a0 = {i: counts(i) for i in range(1, n + 1)}
         c0 = cpu_sample(lp, actors)
+        w0 = sum(wakeups(p.pid) for p in actors)
         time.sleep(seconds)
         s1 = read_json(os.path.join(d, "status.json"))
         c1 = cpu_sample(lp, actors)
-        lat = []
+        w1 = sum(wakeups(p.pid) for p in actors)
+        lat, recv = [], []
         applied = 0
         for i in range(1, n + 1):
             a = read_json(os.path.join(d, f"a{i}.json")) or {}
-            k = a.get("weights_applied", 0) - a0[i]
+            k = a.get("weights_applied", 0) - a0[i][0]
             applied += k
-            recent = a.get("recent_apply_latency_us", [])
             if k > 0:
-                lat.extend(recent[-k:])
+                lat.extend(a.get("recent_apply_latency_us", [])[-k:])
+            k = a.get("weights_received", 0) - a0[i][1]
+            if k > 0:
+                recv.extend(a.get("recent_receive_latency_us", [])[-k:])
         learner_rss = rss_mib(lp.pid)
         actor_rss = [rss_mib(p.pid) for p in actors]
         dt = seconds
@@ -186,6 +217,9 @@ def one(n, seconds, mode, bench, matmul="f32"):
             "broadcast_p50_ms": pct(lat, 50) / 1000.0,
             "broadcast_p99_ms": pct(lat, 99) / 1000.0,
             "broadcasts_applied": applied,
+            # Publication -> received (decoded by the actor's subscriber): the transport's share.
+            "receive_p50_ms": pct(recv, 50) / 1000.0,
+            "receive_p99_ms": pct(recv, 99) / 1000.0,
             "policy_lag": s1["mean_policy_lag"],
             "learner_rss_mib": learner_rss,
             "actor_rss_mean_mib": statistics.mean(actor_rss),
@@ -194,6 +228,8 @@ def one(n, seconds, mode, bench, matmul="f32"):
             "cpu_learner_train": (c1[0] - c0[0]) / dt,
             "cpu_learner_other": (c1[1] - c0[1]) / dt,
             "cpu_actors": (c1[2] - c0[2]) / dt,
+            # Wake-ups of each actor process (all its threads), per second.
+            "actor_wakeups_per_s": (w1 - w0) / dt / n,
             "lost_batches": s1["lost_batches"],
             "rejected": s1["rejected"],
         }
@@ -215,15 +251,15 @@ def main():
     b0 = bench_updates(a.matmul)
     print(f"learner bench before: {b0:.1f} updates/s", flush=True)
     rows = []
-    hdr = f"{'actors':>6} {'env steps/s':>11} {'updates/s':>9} {'of bench':>8} {'bcast p50':>9} {'bcast p99':>9} {'lag':>5} {'learner MiB':>11} {'actor MiB':>13} {'cpu train/other/actors':>22}"
+    hdr = f"{'actors':>6} {'env steps/s':>11} {'updates/s':>9} {'of bench':>8} {'bcast p50':>9} {'bcast p99':>9} {'recv p50/p99':>14} {'lag':>5} {'learner MiB':>11} {'actor MiB':>13} {'cpu train/other/actors':>22} {'actor wakeups/s':>15}"
     for n in counts:
         r = one(n, a.seconds, a.actor_mode, b0, a.matmul)
         rows.append(r)
         if len(rows) == 1:
             print(hdr)
-        print(f"{r['actors']:>6} {r['env_steps_per_s']:>11.0f} {r['updates_per_s']:>9.1f} {r['of_bench']:>8.0%} {r['broadcast_p50_ms']:>7.1f}ms {r['broadcast_p99_ms']:>7.1f}ms "
+        print(f"{r['actors']:>6} {r['env_steps_per_s']:>11.0f} {r['updates_per_s']:>9.1f} {r['of_bench']:>8.0%} {r['broadcast_p50_ms']:>7.1f}ms {r['broadcast_p99_ms']:>7.1f}ms {r['receive_p50_ms']:>6.1f}/{r['receive_p99_ms']:<5.1f}ms "
               f"{r['policy_lag']:>5.2f} {r['learner_rss_mib']:>11.0f} {r['actor_rss_mean_mib']:>6.0f}/{r['actor_rss_max_mib']:<6.0f} "
-              f"{r['cpu_learner_train']:>8.2f}/{r['cpu_learner_other']:.2f}/{r['cpu_actors']:.2f}", flush=True)
+              f"{r['cpu_learner_train']:>8.2f}/{r['cpu_learner_other']:.2f}/{r['cpu_actors']:.2f} {r['actor_wakeups_per_s']:>15.0f}", flush=True)
     b1 = bench_updates(a.matmul)
     print(f"learner bench after: {b1:.1f} updates/s (shares above are of the bench before; mean of both: {(b0 + b1) / 2:.1f})")
     print(f"actor mode: {a.actor_mode}; learner --matmul {a.matmul}; broadcast = publication -> applied in the actor; actor MiB = mean/max resident; cpu in cores")

@@ -105,6 +105,15 @@ pub struct ActorStatus {
     /// Times the flow-control window slid after 2 s without an acknowledgement from a learner that was there.
     #[serde(default)]
     pub ack_timeouts: u64,
+    /// Weights received and accepted into the slot (decoded, of the learner's
+    /// epoch, newer); a newer arrival can replace one before it is applied.
+    #[serde(default)]
+    pub weights_received: u64,
+    /// Publication-to-receipt latencies of the last (up to 128) weights
+    /// received, microseconds, oldest first: the transport's share of the
+    /// apply latency (the rest is waiting for the env loop, and the load).
+    #[serde(default)]
+    pub recent_receive_latency_us: Vec<u64>,
 }
 
 /// Counters of one actor (shared with the network tasks).
@@ -133,6 +142,19 @@ pub struct ActorStats {
     pub flow_waits: AtomicU64,
     /// Times the window slid without an acknowledgement ([`ACK_TIMEOUT`]).
     pub ack_timeouts: AtomicU64,
+    /// Weights accepted into the slot.
+    pub weights_received: AtomicU64,
+    /// Publication-to-receipt latencies of the last [`RECENT_LATENCIES`] weights received, microseconds, oldest first.
+    pub recent_receive_latency_us: Mutex<VecDeque<u64>>,
+}
+
+/// Keeps the last [`RECENT_LATENCIES`] values, oldest first.
+fn remember(recent: &Mutex<VecDeque<u64>>, v: u64) {
+    let mut recent = recent.lock().unwrap_or_else(|e| e.into_inner());
+    if recent.len() == RECENT_LATENCIES {
+        recent.pop_front();
+    }
+    recent.push_back(v);
 }
 
 /// Batches waiting in the outbox beyond which an actor whose learner is
@@ -144,21 +166,35 @@ pub const OUTBOX_HIGH_WATER: usize = 4;
 /// control window slides.
 pub const ACK_TIMEOUT: Duration = Duration::from_secs(2);
 
+/// The longest the outbox's sender sleeps with nothing pushed (it wakes at
+/// once on a push): how soon a learner that came back gets what was queued.
+pub const SENDER_IDLE: Duration = Duration::from_millis(50);
+
 /// How many apply latencies the status keeps (`ActorStatus::recent_apply_latency_us`).
 pub const RECENT_LATENCIES: usize = 128;
 
 /// A bounded outbox of encoded batches, bounded in count and in bytes: the
-/// oldest are dropped (and counted) to make room.
+/// oldest are dropped (and counted) to make room. Its sender sleeps until a
+/// batch is pushed ([`Outbox::wait_push`]) rather than polling: a sender
+/// polling every 2 ms woke each actor ~350 times a second, 0.36 of a core
+/// for 64 mostly paused actors on the learner's 2-core host.
 #[derive(Debug)]
 pub struct Outbox {
     queue: Mutex<(VecDeque<Vec<u8>>, usize)>,
     capacity: usize,
     max_bytes: usize,
+    pushed: tokio::sync::Notify,
 }
 
 impl Outbox {
     pub fn new(capacity: usize, max_bytes: usize) -> Outbox {
-        Outbox { queue: Mutex::new((VecDeque::new(), 0)), capacity: capacity.max(1), max_bytes }
+        Outbox { queue: Mutex::new((VecDeque::new(), 0)), capacity: capacity.max(1), max_bytes, pushed: tokio::sync::Notify::new() }
+    }
+    /// Waits until a payload is pushed, or `timeout`. A push since the last
+    /// wait returns at once (it left a permit), so none is missed between a
+    /// `pop` that found nothing and this wait.
+    pub async fn wait_push(&self, timeout: Duration) {
+        let _ = tokio::time::timeout(timeout, self.pushed.notified()).await;
     }
     /// Queues a payload; returns how many old ones were dropped to make room.
     pub fn push(&self, b: Vec<u8>) -> usize {
@@ -173,6 +209,8 @@ impl Outbox {
         }
         *bytes += b.len();
         q.push_back(b);
+        drop(g);
+        self.pushed.notify_one();
         dropped
     }
     pub fn pop(&self) -> Option<Vec<u8>> {
@@ -285,11 +323,7 @@ impl Actor {
                 self.stats.weights_applied.fetch_add(1, Ordering::Relaxed);
                 let latency = now_us().saturating_sub(w.published_us);
                 self.stats.last_apply_latency_us.store(latency, Ordering::Relaxed);
-                let mut recent = self.stats.recent_apply_latency_us.lock().unwrap_or_else(|e| e.into_inner());
-                if recent.len() == RECENT_LATENCIES {
-                    recent.pop_front();
-                }
-                recent.push_back(latency);
+                remember(&self.stats.recent_apply_latency_us, latency);
             }
             Err((code, detail)) => self.stats.refused.count(code, "policy", &detail),
         }
@@ -474,6 +508,8 @@ impl Shared {
             Ok(w) => {
                 let mut s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
                 if s.as_ref().is_none_or(|old| old.epoch != w.epoch || w.version > old.version) {
+                    self.stats.weights_received.fetch_add(1, Ordering::Relaxed);
+                    remember(&self.stats.recent_receive_latency_us, now_us().saturating_sub(w.published_us));
                     *s = Some(w);
                     drop(s);
                     self.wake.notify();
@@ -735,7 +771,9 @@ impl Link {
                         continue;
                     }
                 }
-                tokio::time::sleep(Duration::from_millis(2)).await;
+                // Until the env loop queues a batch, or 50 ms (a learner that came
+                // back is served from the outbox within that).
+                sh4.outbox.wait_push(SENDER_IDLE).await;
             }
         }));
         let episodes = sh.episodes.clone();
@@ -965,6 +1003,8 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                         recent_apply_latency_us: stats.recent_apply_latency_us.lock().unwrap_or_else(|e| e.into_inner()).iter().copied().collect(),
                         flow_waits: stats.flow_waits.load(Ordering::Relaxed),
                         ack_timeouts: stats.ack_timeouts.load(Ordering::Relaxed),
+                        weights_received: stats.weights_received.load(Ordering::Relaxed),
+                        recent_receive_latency_us: stats.recent_receive_latency_us.lock().unwrap_or_else(|e| e.into_inner()).iter().copied().collect(),
                     };
                     let tmp = p.with_extension("tmp");
                     if std::fs::write(&tmp, serde_json::to_vec(&st).unwrap_or_default()).is_ok() {
@@ -1035,5 +1075,39 @@ mod tests {
             }
         }
         assert!(ended >= 3, "random InvertedPendulum episodes end within a few dozen steps ({ended} ended)");
+    }
+
+    /// The outbox's sender sleeps until a push: a waiter is woken by a push
+    /// long before its timeout, a push that came first is not missed (it
+    /// left a permit), and with no push the wait lasts its timeout.
+    #[test]
+    fn the_sender_wakes_on_a_push_and_only_then() {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build().unwrap();
+        rt.block_on(async {
+            let outbox = Arc::new(Outbox::new(4, 1 << 20));
+            // Woken by a push: the waiter, on its own task, returns long before its 30 s.
+            let waiter = {
+                let o = outbox.clone();
+                tokio::spawn(async move {
+                    let t = Instant::now();
+                    o.wait_push(Duration::from_secs(30)).await;
+                    t.elapsed()
+                })
+            };
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            outbox.push(vec![1, 2, 3]);
+            let woke = tokio::time::timeout(Duration::from_secs(10), waiter).await.expect("the push woke the sender").unwrap();
+            assert!(woke < Duration::from_secs(10), "woken after {woke:?}");
+            assert_eq!(outbox.pop(), Some(vec![1, 2, 3]));
+            // A push before the wait: the wait returns at once.
+            outbox.push(vec![4]);
+            let t = Instant::now();
+            outbox.wait_push(Duration::from_secs(30)).await;
+            assert!(t.elapsed() < Duration::from_secs(10));
+            // Nothing pushed (that permit is spent): the wait lasts its timeout.
+            let t = Instant::now();
+            outbox.wait_push(Duration::from_millis(150)).await;
+            assert!(t.elapsed() >= Duration::from_millis(150), "returned after {:?} with nothing pushed", t.elapsed());
+        });
     }
 }

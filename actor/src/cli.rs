@@ -187,7 +187,7 @@ pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) ->
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
         let stop = async move {
             while !shutdown.load(std::sync::atomic::Ordering::Relaxed) {
-                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+                tokio::time::sleep(std::time::Duration::from_millis(200)).await;
             }
         };
         rt.block_on(crate::actor::run(cfg, stop))?;
