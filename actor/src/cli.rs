@@ -20,6 +20,30 @@ pub struct Cli {
     pub actor: ActorArgs,
 }
 
+impl Cli {
+    /// Process-wide settings; call before any thread starts. candle's CPU
+    /// matmuls ask how many threads to split over on *every* call: without
+    /// `RAYON_NUM_THREADS` candle 0.11 counts the physical cores by reading
+    /// and parsing `/proc/cpuinfo` each time, three times per env step of a
+    /// policy (measured: `strace -e openat` on an actor). An actor's matmuls
+    /// are a few rows (`--envs`) by 256, too small to split, and several
+    /// actors share a host: unless the variable is set, it is set to 1.
+    pub fn configure_process(&self) {
+        if let Some(v) = rayon_threads(std::env::var_os("RAYON_NUM_THREADS")) {
+            std::env::set_var("RAYON_NUM_THREADS", v);
+        }
+    }
+}
+
+/// What `RAYON_NUM_THREADS` is set to, given what it is: 1 when unset or
+/// empty, nothing (left as it is) when set.
+pub fn rayon_threads(current: Option<std::ffi::OsString>) -> Option<&'static str> {
+    match current {
+        Some(v) if !v.is_empty() => None,
+        _ => Some("1"),
+    }
+}
+
 /// The distributed actor's options.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ActorArgs {
@@ -263,4 +287,18 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
     let (w, h) = s.split_once(['x', 'X']).ok_or_else(|| format!("{s:?} is not WIDTHxHEIGHT (e.g. 480x480)"))?;
     let n = |v: &str| v.trim().parse::<u32>().map_err(|e| format!("{s:?} is not WIDTHxHEIGHT: {e}"));
     Ok((n(w)?, n(h)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An actor's candle matmuls run on one thread unless the user chose
+    /// otherwise; a chosen value is kept.
+    #[test]
+    fn rayon_threads_default_to_one_and_a_users_choice_stays() {
+        assert_eq!(rayon_threads(None), Some("1"));
+        assert_eq!(rayon_threads(Some("".into())), Some("1"));
+        assert_eq!(rayon_threads(Some("4".into())), None);
+    }
 }

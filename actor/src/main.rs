@@ -9,6 +9,7 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = maxent_actor::cli::Cli::parse();
+    cli.configure_process();
     let shutdown = Arc::new(AtomicBool::new(false));
     maxent_actor::signals::on_terminate({
         let s = shutdown.clone();
