@@ -166,6 +166,22 @@ pub const OUTBOX_HIGH_WATER: usize = 4;
 /// control window slides.
 pub const ACK_TIMEOUT: Duration = Duration::from_secs(2);
 
+/// Transitions per batch: `--batch-size`, or the learner's advised window
+/// (its error buffer shared among the actors alive, in transitions; 0: no
+/// advice) where that is smaller. With 64 actors and a 1000-update error
+/// buffer the window is 15 transitions: batches of 64, one in flight per
+/// actor, overshot the rate limiter by ~8000 transitions each time it let
+/// the actors go, and it then held them for ~40 s (measured: a 4 s burst,
+/// then a pause, policy lag 13.6 versions).
+pub fn batch_len(batch_size: usize, window: u64) -> usize {
+    let b = batch_size.max(1);
+    if window == 0 {
+        b
+    } else {
+        b.min(usize::try_from(window).unwrap_or(usize::MAX))
+    }
+}
+
 /// The longest the outbox's sender sleeps with nothing pushed (it wakes at
 /// once on a push): how soon a learner that came back gets what was queued.
 pub const SENDER_IDLE: Duration = Duration::from_millis(50);
@@ -883,7 +899,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                         (last_ack, blocked_since) = (acked, None);
                     }
                     // The learner's advice: its error buffer shared among the actors alive.
-                    let window = if c.window > 0 { (c.window / cfg.batch_size.max(1) as u64).max(1).min(cfg.max_unacked as u64) } else { cfg.max_unacked as u64 };
+                    let window = if c.window > 0 { (c.window / batch_len(cfg.batch_size, c.window) as u64).max(1).min(cfg.max_unacked as u64) } else { cfg.max_unacked as u64 };
                     let full = made.saturating_sub(acked.max(ack_floor.1)) >= window;
                     if !full {
                         blocked_since = None;
@@ -921,7 +937,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                 }
                 if cfg.eval {
                     actor.observe_first(&step.obs);
-                } else if let Some(b) = actor.observe(&unit, &step, cfg.batch_size) {
+                } else if let Some(b) = actor.observe(&unit, &step, batch_len(cfg.batch_size, c.window)) {
                     let dropped = outbox.push(b);
                     stats.batches_dropped.fetch_add(dropped as u64, Ordering::Relaxed);
                 }
@@ -1109,5 +1125,17 @@ mod tests {
             outbox.wait_push(Duration::from_millis(150)).await;
             assert!(t.elapsed() >= Duration::from_millis(150), "returned after {:?} with nothing pushed", t.elapsed());
         });
+    }
+
+    /// Batches shrink to the learner's window when it is the smaller, and
+    /// never to nothing; no advice (0, the warm-up) keeps `--batch-size`.
+    #[test]
+    fn batches_are_no_larger_than_the_learners_window() {
+        assert_eq!(batch_len(64, 0), 64, "no advice");
+        assert_eq!(batch_len(64, 15), 15, "64 actors sharing a 1000-update error buffer");
+        assert_eq!(batch_len(64, 1000), 64);
+        assert_eq!(batch_len(64, 1), 1);
+        assert_eq!(batch_len(0, 0), 1, "a batch holds at least one transition");
+        assert_eq!(batch_len(64, u64::MAX), 64);
     }
 }
