@@ -8,8 +8,8 @@ actors alive, and the rate limiter no longer pausing them), SECONDS of:
 
 - env steps/s (inserted transitions/s: the rate limiter holds it at the
   update rate) and learner updates/s, also as a share of `learner bench`
-  (the single-process update rate, measured before and after the sweep in
-  the same run);
+  (the single-process update rate, measured just before and just after
+  each row: the share is of their mean);
 - the weight broadcast, publication -> applied in each actor (every
   actor's latencies of the weights applied in the window), p50 and p99,
   and publication -> received (decoded by the actor's subscriber, before
@@ -248,24 +248,31 @@ def main():
     ap.add_argument("--json", help="also write the rows to this file")
     a = ap.parse_args()
     counts = [int(x) for x in a.actors.split()]
+    # `learner bench` before and after every row: each row's share is of the
+    # mean of the two benches around it (this kind of host drifts by tens of
+    # percent within a sweep).
     b0 = bench_updates(a.matmul)
     print(f"learner bench before: {b0:.1f} updates/s", flush=True)
+    benches = [b0]
     rows = []
     hdr = f"{'actors':>6} {'env steps/s':>11} {'updates/s':>9} {'of bench':>8} {'bcast p50':>9} {'bcast p99':>9} {'recv p50/p99':>14} {'lag':>5} {'learner MiB':>11} {'actor MiB':>13} {'cpu train/other/actors':>22} {'actor wakeups/s':>15}"
     for n in counts:
-        r = one(n, a.seconds, a.actor_mode, b0, a.matmul)
+        r = one(n, a.seconds, a.actor_mode, benches[-1], a.matmul)
+        benches.append(bench_updates(a.matmul))
+        r["bench_around"] = [benches[-2], benches[-1]]
+        r["of_bench"] = r["updates_per_s"] / statistics.mean(r["bench_around"])
         rows.append(r)
         if len(rows) == 1:
             print(hdr)
         print(f"{r['actors']:>6} {r['env_steps_per_s']:>11.0f} {r['updates_per_s']:>9.1f} {r['of_bench']:>8.0%} {r['broadcast_p50_ms']:>7.1f}ms {r['broadcast_p99_ms']:>7.1f}ms {r['receive_p50_ms']:>6.1f}/{r['receive_p99_ms']:<5.1f}ms "
               f"{r['policy_lag']:>5.2f} {r['learner_rss_mib']:>11.0f} {r['actor_rss_mean_mib']:>6.0f}/{r['actor_rss_max_mib']:<6.0f} "
               f"{r['cpu_learner_train']:>8.2f}/{r['cpu_learner_other']:.2f}/{r['cpu_actors']:.2f} {r['actor_wakeups_per_s']:>15.0f}", flush=True)
-    b1 = bench_updates(a.matmul)
-    print(f"learner bench after: {b1:.1f} updates/s (shares above are of the bench before; mean of both: {(b0 + b1) / 2:.1f})")
+    b1 = benches[-1]
+    print(f"learner bench after: {b1:.1f} updates/s; each row's share is of the mean of the benches just before and after it: {' '.join(f'{b:.1f}' for b in benches)}")
     print(f"actor mode: {a.actor_mode}; learner --matmul {a.matmul}; broadcast = publication -> applied in the actor; actor MiB = mean/max resident; cpu in cores")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"bench_before": b0, "bench_after": b1, "rows": rows}, f, indent=1)
+            json.dump({"bench_before": b0, "bench_after": b1, "benches": benches, "rows": rows}, f, indent=1)
 
 
 if __name__ == "__main__":
