@@ -71,29 +71,35 @@ def rss_mib(pid):
 CLK = os.sysconf("SC_CLK_TCK")
 
 
-def cpu_s(pid, thread=lambda name: True):
-    """CPU seconds (user + system) of the threads of a process whose name
-    `thread` accepts (all of them by default)."""
-    def stat(path):
-        try:
-            with open(path) as f:
-                rest = f.read().rsplit(")", 1)[1].split()
-            return (int(rest[11]) + int(rest[12])) / CLK
-        except (OSError, IndexError, ValueError):
-            return 0.0
+def tasks(pid):
+    """(name, /proc path) of each thread of a process (none once it is gone)."""
     try:
         tids = os.listdir(f"/proc/{pid}/task")
     except OSError:
-        return 0.0
-    total = 0.0
+        return
     for t in tids:
+        path = f"/proc/{pid}/task/{t}"
         try:
-            with open(f"/proc/{pid}/task/{t}/comm") as f:
+            with open(f"{path}/comm") as f:
                 name = f.read().strip()
         except OSError:
             continue
-        if thread(name):
-            total += stat(f"/proc/{pid}/task/{t}/stat")
+        yield name, path
+
+
+def cpu_s(pid, thread=lambda name: True):
+    """CPU seconds (user + system) of the threads of a process whose name
+    `thread` accepts (all of them by default)."""
+    total = 0.0
+    for name, path in tasks(pid):
+        if not thread(name):
+            continue
+        try:
+            with open(f"{path}/stat") as f:
+                rest = f.read().rsplit(")", 1)[1].split()
+            total += (int(rest[11]) + int(rest[12])) / CLK
+        except (OSError, IndexError, ValueError):
+            pass
     return total
 
 
@@ -101,13 +107,9 @@ def wakeups(pid):
     """Voluntary context switches of all of a process's threads so far (each
     is a thread going to sleep, so one wake-up to come)."""
     total = 0
-    try:
-        tids = os.listdir(f"/proc/{pid}/task")
-    except OSError:
-        return 0
-    for t in tids:
+    for _, path in tasks(pid):
         try:
-            with open(f"/proc/{pid}/task/{t}/status") as f:
+            with open(f"{path}/status") as f:
                 for line in f:
                     if line.startswith("voluntary_ctxt_switches:"):
                         total += int(line.split()[1])
@@ -146,7 +148,7 @@ def pct(xs, q):
     return xs[k]
 
 
-def one(n, seconds, mode, bench, matmul="f32"):
+def one(n, seconds, mode, matmul="f32"):
     d = tempfile.mkdtemp(prefix=f"maxent-scale-{n}-")
     port = free_port()
     env = dict(os.environ, RUST_LOG="warn")
@@ -213,7 +215,6 @@ def one(n, seconds, mode, bench, matmul="f32"):
             "warmup_s": round(warm, 1),
             "env_steps_per_s": (s1["inserted"] - s0["inserted"]) / dt,
             "updates_per_s": ups,
-            "of_bench": ups / bench,
             "broadcast_p50_ms": pct(lat, 50) / 1000.0,
             "broadcast_p99_ms": pct(lat, 99) / 1000.0,
             "broadcasts_applied": applied,
@@ -257,7 +258,7 @@ def main():
     rows = []
     hdr = f"{'actors':>6} {'env steps/s':>11} {'updates/s':>9} {'of bench':>8} {'bcast p50':>9} {'bcast p99':>9} {'recv p50/p99':>14} {'lag':>5} {'learner MiB':>11} {'actor MiB':>13} {'cpu train/other/actors':>22} {'actor wakeups/s':>15}"
     for n in counts:
-        r = one(n, a.seconds, a.actor_mode, benches[-1], a.matmul)
+        r = one(n, a.seconds, a.actor_mode, a.matmul)
         benches.append(bench_updates(a.matmul))
         r["bench_around"] = [benches[-2], benches[-1]]
         r["of_bench"] = r["updates_per_s"] / statistics.mean(r["bench_around"])
