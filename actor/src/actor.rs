@@ -25,7 +25,6 @@ use maxent_proto::{codec, EnvSpec, Keys, Message};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use zenoh::handlers::RingChannel;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
@@ -613,6 +612,8 @@ impl WaitNotes {
 struct Link {
     session: zenoh::Session,
     tasks: Vec<tokio::task::JoinHandle<()>>,
+    /// Callback subscribers (policy, control): undeclared when dropped.
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
 }
 
 impl Link {
@@ -702,13 +703,15 @@ impl Link {
         // only) and the queryable for joining. The env loop's PolicyGate checks
         // the file before anything is applied. Policy files are bounded by the
         // codec's limit; a subscriber holds one at a time.
-        let policy_sub = session.declare_subscriber(keys.policy()).with(RingChannel::new(1)).await.map_err(zerr)?;
+        // The callback runs on zenoh's receiving thread: no task is woken
+        // per broadcast (with 64 actors on a host, each wake-up is one more
+        // process switch before the last actor has the weights).
         let sh2 = sh.clone();
-        tasks.push(tokio::spawn(async move {
-            while let Ok(sample) = policy_sub.recv_async().await {
-                sh2.offer(&sample.payload().to_bytes());
-            }
-        }));
+        let policy_sub = session
+            .declare_subscriber(keys.policy())
+            .callback(move |sample| sh2.offer(&sample.payload().to_bytes()))
+            .await
+            .map_err(zerr)?;
         fetch_latest(&session, &keys, &sh).await;
         // When the learner comes back: learn its epoch again, then ask for its latest weights.
         {
@@ -729,12 +732,13 @@ impl Link {
         }
 
         // Control: warm-up and pause, of the learner's epoch only.
-        let control_sub = session.declare_subscriber(keys.control()).with(RingChannel::new(1)).await.map_err(zerr)?;
         let sh3 = sh.clone();
         let ack_id = id.clone();
-        tasks.push(tokio::spawn(async move {
-            let mut other_epoch = 0u32;
-            while let Ok(sample) = control_sub.recv_async().await {
+        let mut other_epoch = 0u32;
+        // On zenoh's receiving thread too (decoding a control is microseconds).
+        let control_sub = session
+            .declare_subscriber(keys.control())
+            .callback_mut(move |sample| {
                 match accept_control(&sample.payload().to_bytes(), sh3.stats.learner_epoch.load(Ordering::Relaxed)) {
                     Ok(mut c) => {
                         other_epoch = 0;
@@ -766,8 +770,9 @@ impl Link {
                         }
                     }
                 }
-            }
-        }));
+            })
+            .await
+            .map_err(zerr)?;
 
         // Outbox -> learner, only while the learner is alive.
         let tx_pub = session
@@ -799,7 +804,7 @@ impl Link {
                 let _ = episodes_pub.put(codec::encode(&Message::Episode(e))).await;
             }
         }));
-        Ok((Link { session, tasks }, info))
+        Ok((Link { session, tasks, _subscribers: vec![policy_sub, control_sub] }, info))
     }
 
     /// Stops the tasks (undeclaring the actor's token) and closes the session.
