@@ -148,14 +148,14 @@ def pct(xs, q):
     return xs[k]
 
 
-def one(n, seconds, mode, matmul="f32"):
+def one(n, seconds, mode, matmul="f32", learner_args=()):
     d = tempfile.mkdtemp(prefix=f"maxent-scale-{n}-")
     port = free_port()
     env = dict(os.environ, RUST_LOG="warn")
     procs = []
     lp = subprocess.Popen(
         [os.path.join(BIN, "learner"), "--listen", f"tcp/127.0.0.1:{port}", "--run", "scale", "--env", "Hopper-v5",
-         "--start-steps", "5000", "--checkpoint-every", "0", "--out", d, "--log-every", "1", "--matmul", matmul],
+         "--start-steps", "5000", "--checkpoint-every", "0", "--out", d, "--log-every", "1", "--matmul", matmul, *learner_args],
         stdout=open(os.path.join(d, "learner.log"), "w"), stderr=subprocess.STDOUT, env=env)
     procs.append(lp)
     actors = []
@@ -247,6 +247,7 @@ def main():
     ap.add_argument("--actor-mode", default="client", choices=["client", "peer"])
     ap.add_argument("--matmul", default="f32", choices=["f32", "bf16", "amx"], help="the learner's (and the bench's) --matmul")
     ap.add_argument("--json", help="also write the rows to this file")
+    ap.add_argument("--learner-args", default="", help='more flags for the learner run (not the bench), e.g. "--broadcast-dtype f16"')
     a = ap.parse_args()
     counts = [int(x) for x in a.actors.split()]
     # `learner bench` before and after every row: each row's share is of the
@@ -258,7 +259,7 @@ def main():
     rows = []
     hdr = f"{'actors':>6} {'env steps/s':>11} {'updates/s':>9} {'of bench':>8} {'bcast p50':>9} {'bcast p99':>9} {'recv p50/p99':>14} {'lag':>5} {'learner MiB':>11} {'actor MiB':>13} {'cpu train/other/actors':>22} {'actor wakeups/s':>15}"
     for n in counts:
-        r = one(n, a.seconds, a.actor_mode, a.matmul)
+        r = one(n, a.seconds, a.actor_mode, a.matmul, a.learner_args.split())
         benches.append(bench_updates(a.matmul))
         r["bench_around"] = [benches[-2], benches[-1]]
         r["of_bench"] = r["updates_per_s"] / statistics.mean(r["bench_around"])
@@ -270,7 +271,7 @@ def main():
               f"{r['cpu_learner_train']:>8.2f}/{r['cpu_learner_other']:.2f}/{r['cpu_actors']:.2f} {r['actor_wakeups_per_s']:>15.0f}", flush=True)
     b1 = benches[-1]
     print(f"learner bench after: {b1:.1f} updates/s; each row's share is of the mean of the benches just before and after it: {' '.join(f'{b:.1f}' for b in benches)}")
-    print(f"actor mode: {a.actor_mode}; learner --matmul {a.matmul}; broadcast = publication -> applied in the actor; actor MiB = mean/max resident; cpu in cores")
+    print(f"actor mode: {a.actor_mode}; learner --matmul {a.matmul} {a.learner_args}; broadcast = publication -> applied in the actor; actor MiB = mean/max resident; cpu in cores")
     if a.json:
         with open(a.json, "w") as f:
             json.dump({"bench_before": b0, "bench_after": b1, "benches": benches, "rows": rows}, f, indent=1)

@@ -5,7 +5,7 @@
 # `learner bench` in the same run), weight broadcast publication -> applied
 # p50/p99, policy lag, learner and actor memory. See scripts/bench-scaling.py.
 #
-#   scripts/bench-scaling.sh [--seconds 60] [--actors "1 2 4 8 16 32 64"] [--actor-mode client|peer] [--matmul f32|bf16|amx] [--json FILE]
+#   scripts/bench-scaling.sh [--seconds 60] [--actors "1 2 4 8 16 32 64"] [--actor-mode client|peer] [--matmul f32|bf16|amx] [--learner-args "--broadcast-dtype f16"] [--json FILE]
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"

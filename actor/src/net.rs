@@ -50,6 +50,13 @@ pub struct ZenohArgs {
     pub tls: Option<PathBuf>,
 }
 
+/// zenoh's transmit queue of data messages, in batches.
+const DATA_QUEUE: &str = "transport/link/tx/queue/size/data";
+/// zenoh 1.10's default size of it (as `get_json` writes it).
+const DEFAULT_DATA_QUEUE: &str = "2";
+/// maxent's size of it: zenoh's largest.
+pub const DATA_QUEUE_BATCHES: usize = 16;
+
 /// An invalid zenoh option.
 #[derive(Debug, thiserror::Error)]
 #[error("zenoh configuration: {0}")]
@@ -87,6 +94,14 @@ impl TryFrom<&ZenohArgs> for zenoh::Config {
         // No message larger than the codec accepts is reassembled (zenoh's default is 1 GiB).
         let max = maxent_proto::codec::MAX_MESSAGE_BYTES + 1024;
         c.insert_json5("transport/link/rx/max_message_size", &max.to_string()).map_err(err)?;
+        // A policy broadcast (Hopper's: 275 KB, five 64 KB batches) fits each
+        // transport's data queue whole, so the publisher fills all of them
+        // at once instead of waiting, per actor in turn, for the transmit
+        // thread to drain two batches (zenoh's default). Batches are
+        // allocated lazily. A --config file's own size is kept.
+        if c.get_json(DATA_QUEUE).ok().is_none_or(|v| v == DEFAULT_DATA_QUEUE) {
+            c.insert_json5(DATA_QUEUE, &DATA_QUEUE_BATCHES.to_string()).map_err(err)?;
+        }
         Ok(c)
     }
 }
@@ -282,6 +297,19 @@ mod tests {
         let acl = c.get_json("access_control").unwrap();
         assert!(acl.contains("actor-a1") && acl.contains("maxent/run-1/transitions/b.2"), "{acl}");
         assert!(!acl.contains("\"maxent/run-1/policy\"],\"messages\":[\"put\"],\"flows\":[\"ingress\"]"));
+    }
+
+    #[test]
+    fn a_policy_fits_the_data_queue_unless_a_config_file_says_otherwise() {
+        // The default this build replaces is zenoh's (else the check above never fires).
+        assert_eq!(zenoh::Config::default().get_json(DATA_QUEUE).unwrap(), DEFAULT_DATA_QUEUE);
+        let c = zenoh::Config::try_from(&ZenohArgs::default()).unwrap();
+        assert_eq!(c.get_json(DATA_QUEUE).unwrap(), DATA_QUEUE_BATCHES.to_string());
+        let f = std::env::temp_dir().join(format!("maxent-queue-{}.json5", std::process::id()));
+        std::fs::write(&f, "{ transport: { link: { tx: { queue: { size: { data: 4 } } } } } }").unwrap();
+        let c = zenoh::Config::try_from(&ZenohArgs { config: Some(f.clone()), ..ZenohArgs::default() }).unwrap();
+        std::fs::remove_file(&f).unwrap();
+        assert_eq!(c.get_json(DATA_QUEUE).unwrap(), "4", "the user's own size stays");
     }
 
     #[test]

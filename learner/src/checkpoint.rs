@@ -318,6 +318,24 @@ pub fn export_policy(path: &Path, agent: &Agent, env_id: &str, act_low: &[f32], 
 
 /// The policy export's bytes (also what crosses the wire to actors).
 pub fn policy_to_bytes(agent: &Agent, env_id: &str, act_low: &[f32], act_high: &[f32]) -> Result<Vec<u8>, CheckpointError> {
+    policy_to_bytes_as(agent, env_id, act_low, act_high, WireDtype::F32)
+}
+
+/// How a policy's tensors are stored in a policy file or broadcast.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum WireDtype {
+    /// The learner's f32 weights, exactly.
+    #[default]
+    F32,
+    /// IEEE half precision: half the bytes; each weight rounded to the
+    /// nearest f16 (relative error at most 2^-11 for |w| >= 6.1e-5, absolute
+    /// at most 3e-8 below). Actors widen it back to f32 and act in f32.
+    F16,
+}
+
+/// [`policy_to_bytes`] with the tensors in `dtype`. A weight that f16
+/// cannot hold (|w| > 65504) is refused, never stored as an infinity.
+pub fn policy_to_bytes_as(agent: &Agent, env_id: &str, act_low: &[f32], act_high: &[f32], dtype: WireDtype) -> Result<Vec<u8>, CheckpointError> {
     let (policy, params) = agent.policy().map_err(|e| CheckpointError::NotFinite(format!("pi ({e})")))?;
     if !params.iter().all(|x| x.is_finite()) {
         return Err(CheckpointError::NotFinite("pi".into()));
@@ -347,6 +365,27 @@ pub fn policy_to_bytes(agent: &Agent, env_id: &str, act_low: &[f32], act_high: &
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
-    tensors_to_bytes(&tensors, meta)
+    match dtype {
+        WireDtype::F32 => tensors_to_bytes(&tensors, meta),
+        WireDtype::F16 => {
+            let mut raw = Vec::with_capacity(tensors.len());
+            for (n, s, v) in &tensors {
+                let mut b = Vec::with_capacity(2 * v.len());
+                for &x in v.iter() {
+                    let h = half::f16::from_f32(x);
+                    if !h.is_finite() {
+                        return Err(CheckpointError::NotFinite(format!("pi in f16 ({n} holds {x:e}, beyond f16's 65504)")));
+                    }
+                    b.extend_from_slice(&h.to_le_bytes());
+                }
+                raw.push((n.clone(), s.clone(), b));
+            }
+            let views: Vec<(String, TensorView)> = raw
+                .iter()
+                .map(|(n, s, b)| Ok((n.clone(), TensorView::new(Dtype::F16, s.clone(), b)?)))
+                .collect::<Result<_, safetensors::SafeTensorError>>()?;
+            Ok(safetensors::serialize(views, Some(meta))?)
+        }
+    }
 }
 

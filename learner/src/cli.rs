@@ -130,6 +130,12 @@ pub struct ServeArgs {
     /// Broadcast policy weights every this many updates.
     #[arg(long, default_value_t = 100)]
     pub weight_sync_period: u64,
+    /// How the broadcast weights are stored: f32 (exact) or f16 (half the
+    /// bytes: 138 KB instead of 275 KB for Hopper; each weight rounded to
+    /// 11 significant bits, the actors act in f32 on the rounded weights).
+    /// Checkpoints and policy.safetensors stay f32.
+    #[arg(long, value_enum, default_value_t = crate::checkpoint::WireDtype::F32)]
+    pub broadcast_dtype: crate::checkpoint::WireDtype,
     /// Stop after this many updates (default: run until Ctrl-C / SIGTERM).
     #[arg(long)]
     pub max_updates: Option<u64>,
@@ -213,6 +219,7 @@ impl ServeArgs {
             updates_per_insert: self.updates_per_insert,
             error_buffer: self.error_buffer,
             weight_sync_period: self.weight_sync_period,
+            broadcast_dtype: self.broadcast_dtype,
             max_updates: self.max_updates,
             out_dir: self.out.clone(),
             checkpoint_every: self.checkpoint_every,

@@ -61,6 +61,9 @@ pub struct ServeConfig {
     pub error_buffer: f64,
     /// Broadcast the policy every this many updates (Acme's variable update period).
     pub weight_sync_period: u64,
+    /// How the broadcast weights are stored (f16: half the bytes, rounded;
+    /// checkpoints and `policy.safetensors` are always f32).
+    pub broadcast_dtype: checkpoint::WireDtype,
     /// Stop after this many updates (None: run until shutdown).
     pub max_updates: Option<u64>,
     /// Output directory: metrics.csv, status.json, checkpoint, policy.
@@ -751,7 +754,16 @@ impl Trainer {
             self.roll_back("a parameter");
         }
         let spec = &self.p.spec;
-        match checkpoint::policy_to_bytes(&self.p.agent, &spec.id, &spec.act_low, &spec.act_high) {
+        let dtype = self.p.cfg.broadcast_dtype;
+        let bytes = checkpoint::policy_to_bytes_as(&self.p.agent, &spec.id, &spec.act_low, &spec.act_high, dtype).or_else(|e| {
+            if dtype == checkpoint::WireDtype::F32 {
+                return Err(e);
+            }
+            // A weight beyond f16's range: this broadcast goes out exact.
+            tracing::warn!(error = %e, "policy broadcast in f32 instead");
+            checkpoint::policy_to_bytes(&self.p.agent, &spec.id, &spec.act_low, &spec.act_high)
+        });
+        match bytes {
             Ok(bytes) => {
                 let msg = Message::Policy(PolicyWeights { epoch: self.p.epoch, version: self.p.version, updates: self.updates, published_us: now_us(), safetensors: bytes });
                 let _ = self.p.out.weights.send(Some(Arc::new(codec::encode(&msg))));
@@ -948,6 +960,7 @@ mod tests {
             updates_per_insert: 1.0,
             error_buffer: 10.0,
             weight_sync_period: 1,
+            broadcast_dtype: checkpoint::WireDtype::F32,
             max_updates,
             out_dir: dir.to_path_buf(),
             checkpoint_every: 0,
@@ -1031,6 +1044,48 @@ mod tests {
             }
             let _ = std::fs::remove_dir_all(&dir);
         }
+    }
+
+    /// `--broadcast-dtype f16`: the broadcast holds f16 tensors (half the
+    /// bytes of f32's), the actor's policy acts as the agent's does to f16's
+    /// rounding, and a weight beyond f16's range sends that broadcast in f32.
+    #[test]
+    fn an_f16_broadcast_is_half_the_bytes_and_acts_as_the_agent() {
+        let dir = std::env::temp_dir().join(format!("maxent-f16-{}", std::process::id()));
+        let (mut t, w) = trainer_with(&dir, Algo::Sac(SacV2Config { hidden: vec![64, 64], ..SacV2Config::default() }), None);
+        let published = |t: &mut Trainer| {
+            t.publish();
+            let bytes = w.borrow().clone().expect("published weights");
+            let Ok(Message::Policy(p)) = codec::decode(&bytes) else { panic!("a policy message") };
+            p.safetensors
+        };
+        let exact = published(&mut t);
+        t.p.cfg.broadcast_dtype = checkpoint::WireDtype::F16;
+        let compact = published(&mut t);
+        let (_, params) = t.p.agent.policy().unwrap();
+        let n = params.len();
+        assert!(exact.len() - compact.len() >= 2 * n, "{n} weights: {} f32 bytes, {} f16 bytes", exact.len(), compact.len());
+        let st = safetensors::SafeTensors::deserialize(&compact).unwrap();
+        assert!(st.tensors().iter().all(|(_, v)| v.dtype() == safetensors::Dtype::F16));
+        let net = maxent_proto::policy::PolicyNet::from_safetensors(&compact).unwrap();
+        let obs = [0.1f32, -0.2, 0.3, 0.05];
+        let mut cache = crate::nn::Cache::default();
+        let want = t.p.agent.policy_arch().mean_action(&params, &obs, 1, &mut cache);
+        let (got, _) = net.act(&obs, 1, None).unwrap();
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 5e-3, "f16 weights act as the agent's: {got:?} vs {want:?}");
+        }
+        // A weight f16 cannot hold: that broadcast is f32.
+        let mut vars = t.p.agent.variables();
+        if let Some(Variable::Tensor(v)) = vars.get_mut("pi") {
+            v[0] = 1e5;
+        }
+        t.p.agent.load_variables(&vars).unwrap();
+        let fallback = published(&mut t);
+        let st = safetensors::SafeTensors::deserialize(&fallback).unwrap();
+        assert!(st.tensors().iter().all(|(_, v)| v.dtype() == safetensors::Dtype::F32), "f32 when f16 overflows");
+        assert_eq!(fallback.len(), exact.len());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     /// The acknowledgements the control carries: the next sequence number of

@@ -193,20 +193,31 @@ fn check_config(c: &PolicyConfig) -> Result<(), PolicyError> {
     Ok(())
 }
 
-/// The file's tensors, each checked to be f32 and finite (the network's
+/// The file's tensors, each checked to be f32 (or f16, widened to f32) and finite (the network's
 /// [`VarBuilder`] then checks names and shapes).
 fn checked_tensors(bytes: &[u8]) -> Result<std::collections::HashMap<String, Tensor>, PolicyError> {
     let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
     let mut out = std::collections::HashMap::new();
     for (name, view) in st.tensors() {
-        if view.dtype() != safetensors::Dtype::F32 {
-            return Err(PolicyError::Format(format!("tensor {} is not f32", crate::codec::short(&name, 32))));
-        }
-        let finite = view.data().chunks_exact(4).all(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite());
-        if !finite {
-            return Err(PolicyError::Format(format!("tensor {} holds a NaN or an infinity", crate::codec::short(&name, 32))));
-        }
-        let t = Tensor::from_raw_buffer(view.data(), DType::F32, view.shape(), &Device::Cpu)?;
+        let not_finite = || PolicyError::Format(format!("tensor {} holds a NaN or an infinity", crate::codec::short(&name, 32)));
+        let t = match view.dtype() {
+            safetensors::Dtype::F32 => {
+                if !view.data().chunks_exact(4).all(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]).is_finite()) {
+                    return Err(not_finite());
+                }
+                Tensor::from_raw_buffer(view.data(), DType::F32, view.shape(), &Device::Cpu)?
+            }
+            // A compact broadcast (`learner --broadcast-dtype f16`): widened
+            // to f32 here, once, so acting is f32 as with any policy.
+            safetensors::Dtype::F16 => {
+                let v: Vec<f32> = view.data().chunks_exact(2).map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32()).collect();
+                if !v.iter().all(|x| x.is_finite()) {
+                    return Err(not_finite());
+                }
+                Tensor::from_vec(v, view.shape(), &Device::Cpu)?
+            }
+            _ => return Err(PolicyError::Format(format!("tensor {} is neither f32 nor f16", crate::codec::short(&name, 32)))),
+        };
         out.insert(name, t);
     }
     Ok(out)
@@ -240,16 +251,27 @@ mod tests {
 
     /// A policy file for InvertedPendulum-v5 (obs 4, act 1, hidden [3]), weights `w`, metadata overridden.
     fn file(w: f32, overrides: &[(&str, &str)]) -> Vec<u8> {
+        file_as(safetensors::Dtype::F32, w, overrides)
+    }
+
+    /// [`file`] with the tensors in `dtype` (F32 or F16).
+    fn file_as(dtype: safetensors::Dtype, w: f32, overrides: &[(&str, &str)]) -> Vec<u8> {
         let sizes = [4usize, 3, 2];
         let mut bufs = Vec::new();
         for (i, s) in sizes.windows(2).enumerate() {
             bufs.push((format!("l{i}.weight"), vec![s[1], s[0]], vec![w; s[0] * s[1]]));
             bufs.push((format!("l{i}.bias"), vec![s[1]], vec![w; s[1]]));
         }
-        let raw: Vec<(String, Vec<usize>, Vec<u8>)> =
-            bufs.into_iter().map(|(n, s, v)| (n, s, v.iter().flat_map(|x: &f32| x.to_le_bytes()).collect())).collect();
+        let bytes = |v: Vec<f32>| -> Vec<u8> {
+            match dtype {
+                safetensors::Dtype::F16 => v.iter().flat_map(|&x| half::f16::from_f32(x).to_le_bytes()).collect(),
+                safetensors::Dtype::BF16 => v.iter().flat_map(|&x| half::bf16::from_f32(x).to_le_bytes()).collect(),
+                _ => v.iter().flat_map(|x| x.to_le_bytes()).collect(),
+            }
+        };
+        let raw: Vec<(String, Vec<usize>, Vec<u8>)> = bufs.into_iter().map(|(n, s, v)| (n, s, bytes(v))).collect();
         let views: Vec<(String, safetensors::tensor::TensorView)> =
-            raw.iter().map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).unwrap())).collect();
+            raw.iter().map(|(n, s, b)| (n.clone(), safetensors::tensor::TensorView::new(dtype, s.clone(), b).unwrap())).collect();
         let mut m: HashMap<String, String> = [
             ("format", "maxent-policy-v1"),
             ("env_id", "InvertedPendulum-v5"),
@@ -293,5 +315,21 @@ mod tests {
         // Finite but huge weights give non-finite outputs: an error, never a NaN action.
         let huge = PolicyNet::for_env(&file(3e38, &[]), &spec).unwrap();
         assert!(matches!(huge.act(&[1.0, 1.0, 1.0, 1.0], 1, Some(&[0.5])), Err(PolicyError::NotFinite)));
+    }
+
+    #[test]
+    fn f16_weights_are_widened_and_checked_like_f32_ones() {
+        let spec = crate::EnvSpec::lookup("InvertedPendulum-v5").unwrap();
+        let obs = [0.1, 0.2, 0.3, 0.4];
+        let (exact, _) = PolicyNet::for_env(&file(0.1, &[]), &spec).unwrap().act(&obs, 1, Some(&[0.5])).unwrap();
+        let compact = file_as(safetensors::Dtype::F16, 0.1, &[]);
+        assert!(compact.len() < file(0.1, &[]).len(), "f16 is smaller");
+        let (rounded, _) = PolicyNet::for_env(&compact, &spec).unwrap().act(&obs, 1, Some(&[0.5])).unwrap();
+        // 0.1 in f16 is 0.0999755859375: the means differ by f16's rounding only.
+        assert!((exact[0] - rounded[0]).abs() < 1e-3 && exact[0] != rounded[0], "{exact:?} vs {rounded:?}");
+        assert!(PolicyNet::for_env(&file_as(safetensors::Dtype::F16, f32::NAN, &[]), &spec).is_err(), "a NaN in f16");
+        assert!(PolicyNet::for_env(&file_as(safetensors::Dtype::F16, 1e6, &[]), &spec).is_err(), "an f16 infinity");
+        let e = PolicyNet::for_env(&file_as(safetensors::Dtype::BF16, 0.1, &[]), &spec).err().map(|e| e.to_string());
+        assert!(e.as_deref().is_some_and(|e| e.contains("neither f32 nor f16")), "{e:?}");
     }
 }
