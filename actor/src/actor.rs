@@ -699,10 +699,10 @@ impl Link {
             .await
             .map_err(zerr)?;
 
-        // Newest weights of the learner's epoch: broadcast subscriber (latest
-        // only) and the queryable for joining. The env loop's PolicyGate checks
-        // the file before anything is applied. Policy files are bounded by the
-        // codec's limit; a subscriber holds one at a time.
+        // Newest weights of the learner's epoch: broadcast subscriber and the
+        // queryable for joining; the slot keeps only the newest version. The
+        // env loop's PolicyGate checks the file before anything is applied.
+        // Policy files are bounded by the codec's limit; the slot holds one.
         // The callback runs on zenoh's receiving thread: no task is woken
         // per broadcast (with 64 actors on a host, each wake-up is one more
         // process switch before the last actor has the weights).
