@@ -181,9 +181,11 @@ pub fn batch_len(batch_size: usize, window: u64) -> usize {
     }
 }
 
-/// The longest the outbox's sender sleeps with nothing pushed (it wakes at
-/// once on a push): how soon a learner that came back gets what was queued.
-pub const SENDER_IDLE: Duration = Duration::from_millis(50);
+/// The longest the outbox's sender sleeps with nothing pushed. It wakes at
+/// once on a push and when the learner is heard again
+/// ([`Outbox::wake_sender`]); this is only a safety net. (At 50 ms it woke
+/// each idle actor 20 times a second.)
+pub const SENDER_IDLE: Duration = Duration::from_secs(1);
 
 /// How many apply latencies the status keeps (`ActorStatus::recent_apply_latency_us`).
 pub const RECENT_LATENCIES: usize = 128;
@@ -210,6 +212,11 @@ impl Outbox {
     /// `pop` that found nothing and this wait.
     pub async fn wait_push(&self, timeout: Duration) {
         let _ = tokio::time::timeout(timeout, self.pushed.notified()).await;
+    }
+    /// Wakes the sender without a push (the learner is back: what is queued
+    /// can go). Like a push, it leaves a permit if the sender is not waiting.
+    pub fn wake_sender(&self) {
+        self.pushed.notify_one();
     }
     /// Queues a payload; returns how many old ones were dropped to make room.
     pub fn push(&self, b: Vec<u8>) -> usize {
@@ -535,6 +542,13 @@ impl Shared {
     }
 }
 
+/// Whether a new control changes what the env loop does: the epoch (its
+/// acknowledgement floor), warm-up, pause, or the window. Counters and other
+/// actors' acknowledgements do not.
+fn control_moves_env_loop(old: &Control, new: &Control) -> bool {
+    (old.epoch, old.warmup, old.paused, old.window) != (new.epoch, new.warmup, new.paused, new.window)
+}
+
 /// `zenoh::open` on a thread of its own (a client's open blocks its thread
 /// until it connects or its connect timeout passes). If the returned future
 /// is dropped, the thread finishes its try and closes what it opened.
@@ -671,6 +685,7 @@ impl Link {
                 sh1.learner_alive.store(up, Ordering::Relaxed);
                 tracing::info!(learner_alive = up, "learner liveliness");
                 if up {
+                    sh1.outbox.wake_sender();
                     sh1.hear();
                     let _ = back_tx.send(());
                 }
@@ -744,17 +759,28 @@ impl Link {
                         other_epoch = 0;
                         sh3.hear();
                         // Only this actor's acknowledgement is kept (the env loop reads the control every step).
-                        if let Some(a) = c.acks.iter().find(|a| a.actor_id == ack_id) {
-                            sh3.stats.acked_incarnation.store(a.incarnation, Ordering::Relaxed);
-                            sh3.stats.acked_next_seq.store(a.next_seq, Ordering::Relaxed);
-                        }
+                        let acked = c.acks.iter().find(|a| a.actor_id == ack_id).is_some_and(|a| {
+                            let i = sh3.stats.acked_incarnation.swap(a.incarnation, Ordering::Relaxed);
+                            let n = sh3.stats.acked_next_seq.swap(a.next_seq, Ordering::Relaxed);
+                            (i, n) != (a.incarnation, a.next_seq)
+                        });
                         c.acks = Vec::new();
-                        *sh3.control.lock().unwrap_or_else(|e| e.into_inner()) = c;
-                        sh3.wake.notify();
+                        // The env loop is woken only for what it acts on (the learner sends
+                        // the control every 50 ms while anyone's acknowledgement moves).
+                        let changed = {
+                            let mut slot = sh3.control.lock().unwrap_or_else(|e| e.into_inner());
+                            let changed = control_moves_env_loop(&slot, &c);
+                            *slot = c;
+                            changed
+                        };
+                        if changed || acked {
+                            sh3.wake.notify();
+                        }
                         // The learner's control (every 200 ms) is proof of life too: after a
                         // partition a zenoh client may get its subscriptions back without the
                         // learner's liveliness token being replayed to it.
                         if !sh3.learner_alive.swap(true, Ordering::Relaxed) {
+                            sh3.outbox.wake_sender();
                             tracing::info!("learner heard again (its control): sending resumes");
                             let _ = back_tx2.send(());
                         }
@@ -1129,7 +1155,28 @@ mod tests {
             let t = Instant::now();
             outbox.wait_push(Duration::from_millis(150)).await;
             assert!(t.elapsed() >= Duration::from_millis(150), "returned after {:?} with nothing pushed", t.elapsed());
+            // The learner heard again: the sender looks at once, nothing pushed.
+            outbox.wake_sender();
+            let t = Instant::now();
+            outbox.wait_push(Duration::from_secs(30)).await;
+            assert!(t.elapsed() < Duration::from_secs(10), "wake_sender left a permit");
         });
+    }
+
+    /// A control wakes the env loop only when what it acts on changes.
+    #[test]
+    fn only_a_control_the_env_loop_acts_on_wakes_it() {
+        let c = Control { epoch: 3, warmup: false, paused: false, policy_version: 7, inserted: 10, updates: 9, acks: vec![], window: 15 };
+        let counters = Control { policy_version: 8, inserted: 11, updates: 12, ..c.clone() };
+        assert!(!control_moves_env_loop(&c, &counters), "counters alone");
+        for moved in [
+            Control { paused: true, ..c.clone() },
+            Control { warmup: true, ..c.clone() },
+            Control { window: 16, ..c.clone() },
+            Control { epoch: 4, ..c.clone() },
+        ] {
+            assert!(control_moves_env_loop(&c, &moved), "{moved:?}");
+        }
     }
 
     /// Batches shrink to the learner's window when it is the smaller, and
