@@ -32,7 +32,7 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
         port,
         run,
         &dir,
-        &["--env", "InvertedPendulum-v5", "--seed", "3", "--start-steps", "5000", "--weight-sync-period", "50", "--checkpoint-every", "500", "--error-buffer", "200", "--pause-quota", "256"],
+        &["--env", "InvertedPendulum-v5", "--seed", "3", "--start-steps", "5000", "--weight-sync-period", "50", "--checkpoint-every", "500", "--error-buffer", "200", "--pause-quota", "256", "--pause-grace", "0.5"],
     );
     let mut a1 = actor(port, run, "a1", &dir, &["--envs", "1"]);
     let mut a2 = actor(port, run, "a2", &dir, &["--envs", "1"]);
@@ -103,12 +103,15 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
         }
         // An actor that ignores the pause: a flood of valid batches (which
         // pauses the real actors), then, once the pause is older than the
-        // grace period, a second flood: beyond its quota it is refused.
-        for seq in 0..100 {
+        // grace period, a second flood: beyond its quota it is refused. The
+        // first flood is 1400 updates beyond the error buffer, so the pause
+        // outlasts the 1 s wait on a fast host too (7 s at 200 updates/s; 3 s
+        // grace against 600 updates failed there).
+        for seq in 0..200 {
             z.put(keys.transitions("greedy").as_str(), transitions_msg(batch(&spec, "greedy", 7, seq, 8))).await.unwrap();
         }
-        tokio::time::sleep(Duration::from_millis(3000)).await;
-        for seq in 100..200 {
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        for seq in 200..300 {
             z.put(keys.transitions("greedy").as_str(), transitions_msg(batch(&spec, "greedy", 7, seq, 8))).await.unwrap();
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
