@@ -150,9 +150,14 @@ fn f32_bytes(v: &[f32]) -> Vec<u8> {
 /// Serialises named f32 tensors (with shapes) and string metadata.
 pub fn tensors_to_bytes(tensors: &[(String, Vec<usize>, &[f32])], meta: HashMap<String, String>) -> Result<Vec<u8>, CheckpointError> {
     let raw: Vec<(String, Vec<usize>, Vec<u8>)> = tensors.iter().map(|(n, s, v)| (n.clone(), s.clone(), f32_bytes(v))).collect();
+    raw_tensors_to_bytes(Dtype::F32, &raw, meta)
+}
+
+/// Serialises named tensors already encoded as little-endian `dtype` bytes.
+fn raw_tensors_to_bytes(dtype: Dtype, raw: &[(String, Vec<usize>, Vec<u8>)], meta: HashMap<String, String>) -> Result<Vec<u8>, CheckpointError> {
     let views: Vec<(String, TensorView)> = raw
         .iter()
-        .map(|(n, s, b)| Ok((n.clone(), TensorView::new(Dtype::F32, s.clone(), b)?)))
+        .map(|(n, s, b)| Ok((n.clone(), TensorView::new(dtype, s.clone(), b)?)))
         .collect::<Result<_, safetensors::SafeTensorError>>()?;
     Ok(safetensors::serialize(views, Some(meta))?)
 }
@@ -380,11 +385,7 @@ pub fn policy_to_bytes_as(agent: &Agent, env_id: &str, act_low: &[f32], act_high
                 }
                 raw.push((n.clone(), s.clone(), b));
             }
-            let views: Vec<(String, TensorView)> = raw
-                .iter()
-                .map(|(n, s, b)| Ok((n.clone(), TensorView::new(Dtype::F16, s.clone(), b)?)))
-                .collect::<Result<_, safetensors::SafeTensorError>>()?;
-            Ok(safetensors::serialize(views, Some(meta))?)
+            raw_tensors_to_bytes(Dtype::F16, &raw, meta)
         }
     }
 }

@@ -1030,10 +1030,7 @@ mod tests {
             assert!((qs[0] - 1.0).abs() < 1e-6, "{engine:?}: q starts at 1: {}", qs[0]);
             assert!(qs[99] > 1.9, "{engine:?}: and ramps to --q by the end: {}", qs[99]);
             assert_eq!(t.p.agent.engine(), engine);
-            t.publish();
-            let bytes = w.borrow().clone().expect("published weights");
-            let Ok(Message::Policy(p)) = codec::decode(&bytes) else { panic!("a policy message") };
-            let net = maxent_proto::policy::PolicyNet::from_safetensors(&p.safetensors).unwrap();
+            let net = maxent_proto::policy::PolicyNet::from_safetensors(&published_policy(&mut t, &w)).unwrap();
             let (_, params) = t.p.agent.policy().unwrap();
             let obs = [0.1f32, -0.2, 0.3, 0.0];
             let mut cache = crate::nn::Cache::default();
@@ -1046,6 +1043,14 @@ mod tests {
         }
     }
 
+    /// Publishes the trainer's policy and returns the broadcast's policy file.
+    fn published_policy(t: &mut Trainer, w: &watch::Receiver<Option<Arc<Vec<u8>>>>) -> Vec<u8> {
+        t.publish();
+        let bytes = w.borrow().clone().expect("published weights");
+        let Ok(Message::Policy(p)) = codec::decode(&bytes) else { panic!("a policy message") };
+        p.safetensors
+    }
+
     /// `--broadcast-dtype f16`: the broadcast holds f16 tensors (half the
     /// bytes of f32's), the actor's policy acts as the agent's does to f16's
     /// rounding, and a weight beyond f16's range sends that broadcast in f32.
@@ -1053,15 +1058,9 @@ mod tests {
     fn an_f16_broadcast_is_half_the_bytes_and_acts_as_the_agent() {
         let dir = std::env::temp_dir().join(format!("maxent-f16-{}", std::process::id()));
         let (mut t, w) = trainer_with(&dir, Algo::Sac(SacV2Config { hidden: vec![64, 64], ..SacV2Config::default() }), None);
-        let published = |t: &mut Trainer| {
-            t.publish();
-            let bytes = w.borrow().clone().expect("published weights");
-            let Ok(Message::Policy(p)) = codec::decode(&bytes) else { panic!("a policy message") };
-            p.safetensors
-        };
-        let exact = published(&mut t);
+        let exact = published_policy(&mut t, &w);
         t.p.cfg.broadcast_dtype = checkpoint::WireDtype::F16;
-        let compact = published(&mut t);
+        let compact = published_policy(&mut t, &w);
         let (_, params) = t.p.agent.policy().unwrap();
         let n = params.len();
         assert!(exact.len() - compact.len() >= 2 * n, "{n} weights: {} f32 bytes, {} f16 bytes", exact.len(), compact.len());
@@ -1081,7 +1080,7 @@ mod tests {
             v[0] = 1e5;
         }
         t.p.agent.load_variables(&vars).unwrap();
-        let fallback = published(&mut t);
+        let fallback = published_policy(&mut t, &w);
         let st = safetensors::SafeTensors::deserialize(&fallback).unwrap();
         assert!(st.tensors().iter().all(|(_, v)| v.dtype() == safetensors::Dtype::F32), "f32 when f16 overflows");
         assert_eq!(fallback.len(), exact.len());
@@ -1238,10 +1237,8 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("maxent-guard-pub-{}", std::process::id()));
         let (mut t, w) = trainer(&dir);
         poison(&mut t.p.agent);
-        t.publish();
-        let bytes = w.borrow().clone().expect("published the last finite weights");
-        let Ok(Message::Policy(p)) = codec::decode(&bytes) else { panic!("a policy message") };
-        assert!(maxent_proto::policy::PolicyNet::from_safetensors(&p.safetensors).is_ok(), "finite weights");
+        // The last finite weights are published.
+        assert!(maxent_proto::policy::PolicyNet::from_safetensors(&published_policy(&mut t, &w)).is_ok(), "finite weights");
         poison(&mut t.p.agent);
         t.save();
         assert!(t.checkpoints == 1 && !t.checkpoint_pending);
