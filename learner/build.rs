@@ -7,4 +7,45 @@ fn main() {
     let font = std::env::var("MAXENT_FONT").expect("MAXENT_FONT is not set: build from the repository root (.cargo/config.toml)");
     assert!(std::path::Path::new(&font).exists(), "the plot font is missing at {font}: run `scripts/setup.sh`");
     println!("cargo::rerun-if-changed={font}");
+    git_provenance();
+}
+
+/// The commit this binary is built from, and whether the sources that go into
+/// it (learner, proto, actor, the workspace manifest and lock) differ from it:
+/// `MAXENT_GIT_COMMIT` ("unknown" outside a git checkout) and `MAXENT_GIT_DIRTY`
+/// ("true"/"false"/"unknown"), which every run's meta.json records.
+fn git_provenance() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .current_dir(&root)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let sources = ["learner", "proto", "actor", "Cargo.toml", "Cargo.lock"];
+    let commit = git(&["rev-parse", "HEAD"]);
+    let dirty = match &commit {
+        Some(_) => {
+            let mut args = vec!["status", "--porcelain", "--untracked-files=no", "--"];
+            args.extend(sources);
+            git(&args).map(|s| (!s.is_empty()).to_string()).unwrap_or_else(|| "unknown".into())
+        }
+        None => "unknown".into(),
+    };
+    println!("cargo::rustc-env=MAXENT_GIT_COMMIT={}", commit.unwrap_or_else(|| "unknown".into()));
+    println!("cargo::rustc-env=MAXENT_GIT_DIRTY={dirty}");
+    // A new commit, a staged change, or an edit to the sources reruns this.
+    if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
+        let dir = std::path::Path::new(&dir);
+        for f in ["HEAD", "index", "packed-refs", "refs/heads"] {
+            println!("cargo::rerun-if-changed={}", dir.join(f).display());
+        }
+    }
+    for s in sources {
+        let path = if s.contains('.') { root.join(s) } else { root.join(s).join("src") };
+        println!("cargo::rerun-if-changed={}", path.display());
+    }
 }

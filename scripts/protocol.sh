@@ -1,0 +1,128 @@
+#!/usr/bin/env bash
+# The long experiment protocol (issue 24): its grids, one after another, in
+# the background at the lowest CPU and I/O priority, resumable across kills
+# and sessions.
+#
+#   scripts/protocol.sh start     build (release), copy the binaries aside, resume every grid in the background
+#   scripts/protocol.sh status    where each cell is (env steps, wall-clock, last evaluation)
+#   scripts/protocol.sh sync      copy each cell's metrics.csv, meta.json and provenance into docs/results/protocol/
+#   scripts/protocol.sh stop      SIGTERM: running cells checkpoint and stop; `start` resumes them
+#
+# Where things live:
+# - $MAXENT_PROTOCOL_HOME (default ~/.local/share/maxent/protocol), outside
+#   the work tree: the runs with their checkpoints (the replay buffer is in
+#   them: 0.1-1 GB a cell), the binaries each start runs (bin/<commit>/,
+#   with libmujoco beside them), the driver's log.
+# - docs/results/protocol/ (committed): each cell's metrics.csv, meta.json,
+#   provenance.jsonl and done marker, copied by `sync` (the driver syncs
+#   every 10 minutes); resumes.jsonl, one line per `start` (time, commit,
+#   dirty tree or not, CPU).
+#
+# A start runs its own copy of the binaries, so rebuilding the work tree
+# never changes a running cell; every resume records its commit. If the
+# checkpoints are gone (a new machine), the cells start again from step 0
+# and their committed curves are overwritten by the new ones as they grow:
+# git history keeps the old ones.
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+cd "$root"
+home=${MAXENT_PROTOCOL_HOME:-$HOME/.local/share/maxent/protocol}
+results=$root/docs/results/protocol
+# The protocol, in issue 24's order: (a) SAC v2 at 1M, (b) seed 001's SAC v1
+# and REINFORCE at 1M, (c) the Hopper ablations at 300k.
+GRIDS=(
+  experiments/benchmark-sac-v2.toml
+  experiments/seed001-sac-v1.toml
+  experiments/seed001-reinforce.toml
+  experiments/protocol-hopper-300k.toml
+)
+# Cells at once: one per core (each cell trains on one thread).
+PARALLEL=${MAXENT_PROTOCOL_PARALLEL:-$(nproc)}
+
+# seed 001's grids share cells (SAC v1 alpha 0.2 on Hopper): one output directory.
+out_name() { case "$1" in seed001-*) echo seed001 ;; *) echo "$1" ;; esac; }
+grid_name() { sed -n 's/^name *= *"\(.*\)".*/\1/p' "$1" | head -1; }
+
+sync_results() {
+  [ -d "$home/runs" ] || return 0
+  local d g c
+  for d in "$home"/runs/*/*/; do
+    [ -f "$d/metrics.csv" ] || continue
+    g=$(basename "$(dirname "$d")"); c=$(basename "$d")
+    mkdir -p "$results/$g/$c"
+    for f in metrics.csv meta.json provenance.jsonl done; do
+      [ -f "$d/$f" ] && cp -p "$d/$f" "$results/$g/$c/$f.tmp" && mv "$results/$g/$c/$f.tmp" "$results/$g/$c/$f"
+    done
+  done
+  return 0
+}
+
+running_pid() {
+  local pid
+  pid=$(cat "$home/driver.pid" 2>/dev/null) || return 1
+  kill -0 "$pid" 2>/dev/null && echo "$pid"
+}
+
+cpu_json() {
+  local model feats=""
+  model=$(sed -n 's/^model name[[:space:]]*: //p' /proc/cpuinfo | head -1)
+  for f in amx_bf16 avx512f avx2; do grep -qw "$f" /proc/cpuinfo && feats="$feats\"$f\","; done
+  printf '{"model":"%s","cores":%s,"threads_per_core":%s,"features":[%s]}' \
+    "$model" "$(nproc)" "$(lscpu 2>/dev/null | sed -n 's/^Thread(s) per core: *//p' | head -1 || echo 1)" "${feats%,}"
+}
+
+case "${1:-}" in
+  start)
+    if pid=$(running_pid); then echo "protocol: already running (driver pid $pid); scripts/protocol.sh status" >&2; exit 0; fi
+    scripts/setup.sh
+    cargo build --release --locked -p maxent-learner
+    commit=$(git rev-parse HEAD)
+    dirty=false; git diff --quiet HEAD -- learner proto actor Cargo.toml Cargo.lock || dirty=true
+    bin="$home/bin/$commit"; $dirty && bin="$home/bin/$commit-dirty-$(date -u +%Y%m%dT%H%M%SZ)"
+    mkdir -p "$bin" "$home/runs" "$results"
+    cp target/release/learner "$bin/learner.tmp" && mv "$bin/learner.tmp" "$bin/learner"
+    cp -L .deps/mujoco/libmujoco.so* "$bin/" 2>/dev/null || true
+    printf '{"time":"%s","commit":"%s","dirty":%s,"cpu":%s,"parallel":%s}\n' \
+      "$(date -u +%FT%TZ)" "$commit" "$dirty" "$(cpu_json)" "$PARALLEL" >> "$results/resumes.jsonl"
+    # The driver: setsid (its own process group, so `stop` reaches every
+    # cell), nice 19 and idle I/O class (builds and tests come first).
+    setsid nohup nice -n 19 ionice -c 3 "$0" _drive "$bin" >> "$home/driver.log" 2>&1 < /dev/null &
+    echo $! > "$home/driver.pid"
+    echo "protocol: started (driver pid $!, binaries $bin); log $home/driver.log"
+    ;;
+  _drive)
+    bin=$2
+    export LD_LIBRARY_PATH="$bin${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+    stop=0
+    trap 'stop=1; kill -TERM "${exp:-}" 2>/dev/null || true' TERM INT
+    ( while sleep 600; do sync_results; done ) &
+    syncer=$!
+    for g in "${GRIDS[@]}"; do
+      [ "$stop" = 1 ] && break
+      name=$(grid_name "$g")
+      echo "$(date -u +%FT%TZ) grid $name ($g) with $bin"
+      "$bin/learner" experiment "$g" --out "$home/runs/$(out_name "$name")" --parallel "$PARALLEL" &
+      exp=$!
+      wait "$exp" || true
+      wait "$exp" 2>/dev/null || true
+    done
+    kill "$syncer" 2>/dev/null || true
+    sync_results
+    echo "$(date -u +%FT%TZ) driver ends (stopped: $stop)"
+    ;;
+  status)
+    if pid=$(running_pid); then echo "driver: running (pid $pid)"; else echo "driver: not running"; fi
+    [ -d "$home/runs" ] || { echo "no runs yet in $home"; exit 0; }
+    for d in "$home"/runs/*/*/; do
+      [ -f "$d/metrics.csv" ] || continue
+      step=$(tail -1 "$d/metrics.csv" | cut -d, -f1)
+      ev=$(awk -F, 'NR==1{for(i=1;i<=NF;i++) if($i=="charts/eval_return") c=i; next} c && $c!="" {e=$c; s=$1} END{if(e!="") printf "%s @ %s", e, s}' "$d/metrics.csv")
+      printf '%-62s %8s steps  %s%s\n' "$(basename "$(dirname "$d")")/$(basename "$d")" "$step" "${ev:+eval $ev}" "$([ -f "$d/done" ] && echo '  (done)')"
+    done
+    ;;
+  sync) sync_results; echo "protocol: synced into ${results#"$root"/}" ;;
+  stop)
+    if pid=$(running_pid); then kill -TERM "$pid"; echo "protocol: stopping (cells checkpoint first)"; else echo "protocol: not running"; fi
+    ;;
+  *) sed -n '2,9p' "$0"; exit 2 ;;
+esac
