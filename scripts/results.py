@@ -53,7 +53,12 @@ def load(run):
     for r in rows:
         if r.get("charts/eval_return"):
             evals[int(r["global_step"])] = float(r["charts/eval_return"])
-    last = rows[-1]
+    # Timing sits in metrics.csv in runs before provenance (issue 24), in timing.csv after.
+    timing = rows
+    if os.path.exists(os.path.join(run, "timing.csv")):
+        with open(os.path.join(run, "timing.csv")) as f:
+            timing = list(csv.DictReader(f))
+    last = timing[-1]
     steps = int(last["global_step"])
     sps = float(last["charts/SPS"])
     ups = float(last["charts/updates_per_s"])

@@ -30,7 +30,7 @@ impl Cli {
             None => Some((&self.serve.engine, self.serve.threads)),
             Some(Command::Train(t)) => Some((&t.engine, t.threads)),
             Some(Command::Bench(b)) => Some((&b.engine, b.threads)),
-            Some(Command::Certs(_)) | Some(Command::Plot(_)) | Some(Command::Experiment(_)) | Some(Command::Router(_)) => None,
+            Some(Command::Rerun(_)) | Some(Command::Certs(_)) | Some(Command::Plot(_)) | Some(Command::Experiment(_)) | Some(Command::Router(_)) => None,
         }
     }
 
@@ -48,7 +48,8 @@ impl Cli {
 }
 
 /// Seed, warm-up and replay options shared by `train` and the distributed learner.
-#[derive(Debug, Clone, Args)]
+#[derive(Debug, Clone, Args, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DataArgs {
     /// Seed of every random source (distributed actors derive theirs from it).
     #[arg(long, default_value_t = 1, env = "MAXENT_SEED")]
@@ -77,7 +78,8 @@ pub struct DataArgs {
 }
 
 /// `--replay`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum ReplayKind {
     /// Uniform with replacement (SAC's).
     Uniform,
@@ -248,6 +250,8 @@ impl ServeArgs {
 pub enum Command {
     /// Train in one process (in-process actor, no network).
     Train(TrainArgs),
+    /// Repeat a `learner train` run from its meta.json alone (every flag as it resolved them), into a new directory.
+    Rerun(RerunArgs),
     /// Measure updates/s on synthetic data.
     Bench(BenchArgs),
     /// Make a run's credentials for `--tls DIR`: a CA, the learner's and the actors' certificates.
@@ -298,6 +302,19 @@ impl RouterArgs {
         }
         Ok(crate::router::RouterConfig { zenoh, log_every: std::time::Duration::from_secs_f64(self.log_every), status: self.status.clone() })
     }
+}
+
+/// `learner rerun`.
+#[derive(Debug, Clone, Args)]
+pub struct RerunArgs {
+    /// The run's directory (its meta.json records the flags).
+    pub run: PathBuf,
+    /// Where the rerun writes (must not be the run's own directory).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Env steps (default: the run's): a shorter rerun of the same run.
+    #[arg(long)]
+    pub steps: Option<u64>,
 }
 
 /// `learner experiment`.
@@ -372,7 +389,8 @@ pub struct CertsArgs {
 }
 
 /// `--algo`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum AlgoName {
     /// SAC v2: twin Q, learned temperature.
     Sac,
@@ -385,14 +403,16 @@ pub enum AlgoName {
 }
 
 /// `--q-form`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum QForm {
     Factorised,
     Joint,
 }
 
 /// Algorithm options shared by `train`, `bench` and the distributed learner.
-#[derive(Debug, Clone, Args)]
+#[derive(Debug, Clone, Args, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct AlgoArgs {
     /// Algorithm.
     #[arg(long, value_enum, default_value_t = AlgoName::Sac)]
@@ -424,9 +444,23 @@ pub struct AlgoArgs {
     /// Polyak coefficient of the targets, per update.
     #[arg(long, default_value_t = 0.005)]
     pub tau: f32,
-    /// Adam learning rate of every network (and of log alpha).
+    /// Adam learning rate of every network (and of log alpha), unless
+    /// --q-lr, --policy-lr or --alpha-lr set their own.
     #[arg(long, default_value_t = 3e-4)]
     pub lr: f32,
+    /// Adam learning rate of the critics (Q networks; SAC v1/TAC: also the
+    /// V network). Default: --lr. CleanRL's and Tianshou's SAC use 1e-3.
+    #[arg(long)]
+    #[serde(default)]
+    pub q_lr: Option<f32>,
+    /// Adam learning rate of the policy. Default: --lr.
+    #[arg(long)]
+    #[serde(default)]
+    pub policy_lr: Option<f32>,
+    /// SAC v2: Adam learning rate of log alpha (the learned temperature). Default: --lr.
+    #[arg(long)]
+    #[serde(default)]
+    pub alpha_lr: Option<f32>,
     /// Hidden layer widths, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "256,256")]
     pub hidden: Vec<usize>,
@@ -451,15 +485,26 @@ impl AlgoArgs {
         anyhow::ensure!((0.0..1.0).contains(&self.gamma), "--gamma must be in [0, 1)");
         anyhow::ensure!(self.tau > 0.0 && self.tau <= 1.0, "--tau must be in (0, 1]");
         anyhow::ensure!(self.lr > 0.0 && self.lr.is_finite(), "--lr must be positive");
+        let lr = |flag: &str, v: Option<f32>| -> anyhow::Result<f32> {
+            let v = v.unwrap_or(self.lr);
+            anyhow::ensure!(v > 0.0 && v.is_finite(), "--{flag} must be a positive number (got {v})");
+            Ok(v)
+        };
+        let (q_lr, policy_lr, alpha_lr) = (lr("q-lr", self.q_lr)?, lr("policy-lr", self.policy_lr)?, lr("alpha-lr", self.alpha_lr)?);
+        anyhow::ensure!(
+            self.alpha_lr.is_none() || (self.algo == AlgoName::Sac && !self.no_autotune),
+            "--alpha-lr is the learned temperature's: it needs --algo sac without --no-autotune"
+        );
+        anyhow::ensure!(self.q_lr.is_none() || self.algo != AlgoName::Reinforce, "--q-lr: REINFORCE has no critic (its baseline's rate is --vf-lr)");
         if let Some(a) = self.alpha {
             anyhow::ensure!(a > 0.0 && a.is_finite(), "--alpha must be positive");
         }
         let v1 = VSacConfig {
             gamma: self.gamma,
             tau: self.tau,
-            policy_lr: self.lr,
-            q_lr: self.lr,
-            v_lr: self.lr,
+            policy_lr,
+            q_lr,
+            v_lr: q_lr,
             alpha: self.alpha.unwrap_or(0.2),
             reward_scale: self.reward_scale,
             hidden: self.hidden.clone(),
@@ -469,9 +514,9 @@ impl AlgoArgs {
             AlgoName::Sac => Algo::Sac(SacV2Config {
                 gamma: self.gamma,
                 tau: self.tau,
-                policy_lr: self.lr,
-                q_lr: self.lr,
-                alpha_lr: self.lr,
+                policy_lr,
+                q_lr,
+                alpha_lr,
                 // CleanRL's fixed alpha is 0.2; a learned one starts at 1.
                 alpha_init: self.alpha.unwrap_or(if self.no_autotune { 0.2 } else { 1.0 }),
                 autotune: !self.no_autotune,
@@ -485,7 +530,7 @@ impl AlgoArgs {
                 Algo::Reinforce(crate::candle::reinforce::ReinforceConfig {
                     hidden: self.hidden.clone(),
                     gamma: self.gamma,
-                    policy_lr: self.lr,
+                    policy_lr,
                     vf_lr: self.vf_lr,
                     episode_steps: self.episode_steps,
                     normalize_advantages: self.normalize_advantages,
@@ -515,7 +560,8 @@ fn threads(n: usize) -> Threads {
 }
 
 /// `learner train`.
-#[derive(Debug, Clone, Args)]
+#[derive(Debug, Clone, Args, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TrainArgs {
     /// Gymnasium id, e.g. Hopper-v5.
     #[arg(long)]
@@ -559,7 +605,8 @@ pub struct TrainArgs {
 }
 
 /// `--engine` and `--device`, shared by the learner's commands.
-#[derive(Debug, Clone, Args)]
+#[derive(Debug, Clone, Args, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EngineArgs {
     /// Which engine trains the networks: fast (hand-written on gemm, the fastest on CPU)
     /// or candle (candle autograd: extensible, any candle device). Both take and give the
@@ -678,37 +725,11 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             let cfg = r.config()?;
             until_shutdown(shutdown, |stop| crate::router::run(cfg, stop))
         }
-        Command::Train(t) => {
-            let mut cfg = crate::train::TrainConfig::new(&t.env, t.algo.algo()?);
-            t.data.check()?;
-            anyhow::ensure!(t.log_every > 0, "--log-every must be positive");
-            cfg.model = t.xml.map(maxent_actor::env::ModelSource::File).unwrap_or_default();
-            cfg.total_steps = t.steps;
-            cfg.seed = t.data.seed;
-            cfg.start_steps = t.data.start_steps;
-            cfg.batch_size = t.data.batch_size;
-            cfg.buffer_size = t.data.buffer_size;
-            cfg.sampler = t.data.sampler();
-            cfg.eval_every = t.eval_every;
-            cfg.eval_episodes = t.eval_episodes;
-            cfg.log_every = t.log_every;
-            cfg.out_dir = t.out;
-            cfg.checkpoint_every = t.checkpoint_every;
-            cfg.checkpoint_buffer = t.checkpoint_buffer;
-            cfg.resume = t.resume;
-            cfg.threads = threads(t.threads);
-            t.engine.check()?;
-            cfg.engine = t.engine.engine;
-            cfg.device = t.engine.device;
-            cfg.matmul = t.engine.matmul()?;
-            cfg.denormals = t.engine.denormals;
-            let mut trainer = crate::train::Trainer::new(cfg)?;
-            let evals = trainer.run(shutdown)?;
-            if let Some(e) = evals.last() {
-                println!("final deterministic evaluation at step {}: {:.2}", e.step, e.mean_return);
-            }
-            println!("outputs in {}", trainer.cfg.out_dir.display());
-            Ok(())
+        Command::Train(t) => train(t, shutdown),
+        Command::Rerun(r) => {
+            let (args, note) = rerun_args(&r)?;
+            println!("rerun of {} into {}{note}", r.run.display(), args.out.display());
+            train(args, shutdown)
         }
         Command::Experiment(e) => {
             let text = std::fs::read_to_string(&e.grid).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
@@ -783,4 +804,76 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             Ok(())
         }
     }
+}
+
+/// `learner rerun`'s train flags: the recorded ones of `r.run`, into `r.out`,
+/// fresh (no resume), with a note on what may keep the rerun from matching.
+fn rerun_args(r: &RerunArgs) -> anyhow::Result<(TrainArgs, String)> {
+    let path = r.run.join("meta.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| anyhow::anyhow!("{}: {e} (a run directory of learner train holds meta.json)", path.display()))?;
+    let meta: std::collections::BTreeMap<String, String> = serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    let recorded = meta.get("train.args").ok_or_else(|| {
+        anyhow::anyhow!("{} records no train.args: it was written by a learner older than `learner rerun` (or by the distributed learner); its flags are not known", path.display())
+    })?;
+    let mut args: TrainArgs = serde_json::from_str(recorded).map_err(|e| anyhow::anyhow!("{}: train.args: {e}", path.display()))?;
+    anyhow::ensure!(
+        r.out.canonicalize().ok().is_none() || r.out.canonicalize().ok() != r.run.canonicalize().ok(),
+        "--out {} is the run being repeated: give the rerun its own directory",
+        r.out.display()
+    );
+    args.out = r.out.clone();
+    args.resume = None;
+    if let Some(steps) = r.steps {
+        anyhow::ensure!(steps >= 1, "--steps must be at least 1");
+        args.steps = steps;
+    }
+    let mut notes = Vec::new();
+    let built = crate::provenance::build();
+    if let Some(b) = meta.get("provenance.build").and_then(|b| serde_json::from_str::<serde_json::Value>(b).ok()) {
+        if b["commit"] != built.commit || b["dirty"] != "false" || built.dirty != "false" {
+            notes.push(format!("recorded by commit {} (dirty: {}), this binary is {} (dirty: {})", b["commit"], b["dirty"], built.commit, built.dirty));
+        }
+    }
+    let segments = std::fs::read_to_string(r.run.join("provenance.jsonl")).map(|t| t.lines().count()).unwrap_or(1);
+    if segments > 1 {
+        notes.push(format!("the run was resumed {} times: each resume restarts the running episode, a rerun runs straight through", segments - 1));
+    }
+    let note = if notes.is_empty() { String::new() } else { format!(" (it may differ: {})", notes.join("; ")) };
+    Ok((args, note))
+}
+
+/// `learner train`.
+fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
+    let recorded_args = Some(serde_json::value::to_raw_value(&t)?);
+    let mut cfg = crate::train::TrainConfig::new(&t.env, t.algo.algo()?);
+    cfg.recorded_args = recorded_args;
+    t.data.check()?;
+    anyhow::ensure!(t.log_every > 0, "--log-every must be positive");
+    cfg.model = t.xml.map(maxent_actor::env::ModelSource::File).unwrap_or_default();
+    cfg.total_steps = t.steps;
+    cfg.seed = t.data.seed;
+    cfg.start_steps = t.data.start_steps;
+    cfg.batch_size = t.data.batch_size;
+    cfg.buffer_size = t.data.buffer_size;
+    cfg.sampler = t.data.sampler();
+    cfg.eval_every = t.eval_every;
+    cfg.eval_episodes = t.eval_episodes;
+    cfg.log_every = t.log_every;
+    cfg.out_dir = t.out;
+    cfg.checkpoint_every = t.checkpoint_every;
+    cfg.checkpoint_buffer = t.checkpoint_buffer;
+    cfg.resume = t.resume;
+    cfg.threads = threads(t.threads);
+    t.engine.check()?;
+    cfg.engine = t.engine.engine;
+    cfg.device = t.engine.device;
+    cfg.matmul = t.engine.matmul()?;
+    cfg.denormals = t.engine.denormals;
+    let mut trainer = crate::train::Trainer::new(cfg)?;
+    let evals = trainer.run(shutdown)?;
+    if let Some(e) = evals.last() {
+        println!("final deterministic evaluation at step {}: {:.2}", e.step, e.mean_return);
+    }
+    println!("outputs in {}", trainer.cfg.out_dir.display());
+    Ok(())
 }

@@ -19,7 +19,8 @@
 //! Only x86-64 has the bits; on other CPUs both modes keep subnormals.
 
 /// What the training threads do with subnormal floats.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Denormals {
     /// Flush to zero (FTZ and DAZ): much faster where subnormals appear.
     #[default]

@@ -16,6 +16,8 @@
 //! - [`agent`], [`checkpoint`]: the seam over engines and algorithms; checkpoints and policy exports.
 //! - [`replay`], [`rate_limiter`]: the replay buffer and the samples-per-insert limiter.
 //! - [`train`], [`bench`], [`cli`], [`certs`]: `learner train`, `bench`, the command line, `certs`;
+//!   [`run_files`]: a train run's metrics.csv, timing.csv and provenance.jsonl;
+//!   [`provenance`]: the build, CPU and settings every run records;
 //!   [`tensorboard`]: event files beside `metrics.csv`; [`plot`]: `learner plot`;
 //!   [`experiment`]: `learner experiment` (grids of train runs).
 //! - [`server`]: the distributed learner; [`ingest`]: what may reach its
@@ -46,6 +48,8 @@ pub mod experiment;
 pub mod plot;
 pub mod tensorboard;
 pub mod train;
+pub mod run_files;
+pub mod provenance;
 pub mod bench;
 pub mod cli;
 pub mod rate_limiter;

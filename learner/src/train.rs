@@ -66,6 +66,10 @@ pub struct TrainConfig {
     pub denormals: crate::fpu::Denormals,
     /// Print the progress line to stdout.
     pub verbose: bool,
+    /// The flags this config was made from (`learner train`'s, every one
+    /// resolved, as JSON), recorded in meta.json so `learner rerun` can
+    /// repeat the run from it alone.
+    pub recorded_args: Option<Box<serde_json::value::RawValue>>,
 }
 
 impl TrainConfig {
@@ -94,7 +98,19 @@ impl TrainConfig {
             denormals: crate::fpu::Denormals::Flush,
             device: crate::candle::DeviceSpec::Cpu,
             verbose: true,
+            recorded_args: None,
         }
+    }
+
+    /// The settings as this machine resolved them (what `--matmul bf16` became, threads, ...).
+    fn resolved(&self) -> serde_json::Value {
+        serde_json::json!({
+            "engine": self.engine,
+            "device": self.device.to_string(),
+            "matmul": format!("{:?}", self.matmul),
+            "threads": format!("{:?}", self.threads),
+            "denormals": self.denormals,
+        })
     }
 }
 
@@ -167,6 +183,10 @@ pub struct Trainer {
     episodes: crate::candle::reinforce::Episodes,
     pub last_metrics: Metrics,
     csv: Option<std::fs::File>,
+    /// `timing.csv`: SPS, updates/s, wall-clock.
+    timing: Option<std::fs::File>,
+    /// Wall-clock seconds of the segments before this start (from the checkpoint).
+    wall_before: f64,
     /// TensorBoard event file beside metrics.csv, the same rows.
     tb: crate::tensorboard::EventWriter,
     tb_failed: bool,
@@ -178,7 +198,7 @@ pub struct Trainer {
     unstable: u64,
 }
 
-const CSV_HEADER: &str = "global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q,charts/prioritized_share";
+use crate::run_files::{self, Row, METRICS_HEADER, TIMING_HEADER};
 
 impl Trainer {
     /// Builds the envs, the agent and the buffer (and loads `cfg.resume`).
@@ -198,7 +218,7 @@ impl Trainer {
         let mut replay = ReplayBuffer::new(capacity, spec.obs_dim, spec.act_dim)?.with_sampler(cfg.sampler);
         let mut actor_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xac70_5eed);
         let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
-        let (mut global_step, mut updates) = (0, 0);
+        let (mut global_step, mut updates, mut wall_before) = (0, 0, 0.0);
         if let Some(dir) = &cfg.resume {
             let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
             let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
@@ -207,17 +227,31 @@ impl Trainer {
             updates = get("updates")?.parse()?;
             actor_rng = checkpoint::rng_from_state(&get("rng.actor")?)?;
             replay_rng = checkpoint::rng_from_state(&get("rng.replay")?)?;
+            wall_before = meta.entries.get("wall_s").and_then(|w| w.parse::<f64>().ok()).filter(|w| w.is_finite()).unwrap_or(0.0);
             // The env restarts below: the episode that was running is over.
             replay.abandon_episode();
             tracing::info!(dir = %dir.display(), global_step, updates, buffer = replay.len(), "resumed");
         }
         std::fs::create_dir_all(&cfg.out_dir)?;
-        let csv_path = cfg.out_dir.join("metrics.csv");
-        let new_file = !csv_path.exists() || cfg.resume.is_none();
-        let mut csv = std::fs::OpenOptions::new().create(true).append(!new_file).write(true).truncate(new_file).open(&csv_path)?;
-        if new_file {
-            writeln!(csv, "{CSV_HEADER}")?;
+        let resume_at = cfg.resume.is_some().then_some(global_step);
+        if resume_at.is_some() {
+            run_files::migrate_v1(&cfg.out_dir)?;
         }
+        let csv = run_files::open_csv(&cfg.out_dir, "metrics.csv", METRICS_HEADER, resume_at)?;
+        let timing = run_files::open_csv(&cfg.out_dir, "timing.csv", TIMING_HEADER, resume_at)?;
+        let new_file = resume_at.is_none();
+        run_files::append_provenance(
+            &cfg.out_dir,
+            &serde_json::json!({
+                "time": crate::provenance::utc_now(),
+                "event": if new_file { "start" } else { "resume" },
+                "global_step": global_step,
+                "build": crate::provenance::build(),
+                "cpu": crate::provenance::cpu(),
+                "resolved": cfg.resolved(),
+                "args": cfg.recorded_args,
+            }),
+        )?;
         let obs = env.reset(Some(cfg.seed.wrapping_add(global_step))).iter().map(|&x| x as f32).collect();
         Ok(Trainer {
             spec,
@@ -240,6 +274,8 @@ impl Trainer {
             episodes: Default::default(),
             last_metrics: Metrics::default(),
             csv: Some(csv),
+            timing: Some(timing),
+            wall_before,
             tb: if new_file { crate::tensorboard::EventWriter::fresh(&cfg.out_dir) } else { crate::tensorboard::EventWriter::new(&cfg.out_dir) },
             tb_failed: false,
             bar: None,
@@ -305,6 +341,9 @@ impl Trainer {
                 self.episode.2.clear();
             }
             self.recent_returns.push(self.episode_return);
+            let mut row = Row::new(METRICS_HEADER, self.global_step);
+            row.set("charts/episodic_return", self.episode_return).set("charts/episodic_length", f64::from(self.episode_length));
+            self.write_row(METRICS_HEADER, &row.line(), false)?;
             self.episode_return = 0.0;
             self.episode_length = 0;
             self.obs = self.env.reset(None).iter().map(|&x| x as f32).collect();
@@ -341,6 +380,13 @@ impl Trainer {
         e.insert("env_id".into(), self.spec.id.clone());
         e.insert("algo".into(), serde_json::to_string(&self.cfg.algo)?);
         e.insert("seed".into(), self.cfg.seed.to_string());
+        e.insert("wall_s".into(), format!("{:.1}", self.wall_s()));
+        e.insert("provenance.build".into(), serde_json::to_string(&crate::provenance::build())?);
+        e.insert("provenance.cpu".into(), serde_json::to_string(&crate::provenance::cpu())?);
+        e.insert("provenance.resolved".into(), self.cfg.resolved().to_string());
+        if let Some(args) = &self.cfg.recorded_args {
+            e.insert("train.args".into(), args.get().to_string());
+        }
         let replay = self.cfg.checkpoint_buffer.then_some(&self.replay);
         checkpoint::save(&self.cfg.out_dir, &self.agent, replay, &meta)?;
         checkpoint::export_policy(&self.cfg.out_dir.join("policy.safetensors"), &self.agent, &self.spec.id, &self.spec.act_low, &self.spec.act_high)?;
@@ -386,19 +432,29 @@ impl Trainer {
                 None => println!("{line}"),
             }
         }
-        let fmt = |x: f64| if x.is_nan() { String::new() } else { format!("{x}") };
-        let mut row = format!("{},{sps:.1},{ups:.1},{},{}", self.global_step, fmt(ret), eval.map(fmt).unwrap_or_default());
-        for (_, v) in m.named() {
-            row.push_str(&format!(",{v}"));
+        let mut row = Row::new(METRICS_HEADER, self.global_step);
+        row.set("charts/episodic_return_mean", ret).set("charts/eval_return", eval.unwrap_or(f64::NAN));
+        for (name, v) in m.named() {
+            row.set_f32(name, v);
         }
-        row.push(',');
-        if let Some(share) = self.replay.prioritized_share() {
-            row.push_str(&format!("{share}"));
+        row.set("charts/prioritized_share", self.replay.prioritized_share().unwrap_or(f64::NAN));
+        self.write_row(METRICS_HEADER, &row.line(), false)?;
+        let mut t = Row::new(TIMING_HEADER, self.global_step);
+        t.set("charts/SPS", (sps * 10.0).round() / 10.0).set("charts/updates_per_s", (ups * 10.0).round() / 10.0).set("time/wall_s", (self.wall_s() * 10.0).round() / 10.0);
+        self.write_row(TIMING_HEADER, &t.line(), true)
+    }
+
+    /// Wall-clock seconds of the whole run: the segments before this start and this one.
+    pub fn wall_s(&self) -> f64 {
+        self.wall_before + self.started.elapsed().as_secs_f64()
+    }
+
+    /// Appends a row to metrics.csv (or timing.csv) and the TensorBoard event file.
+    fn write_row(&mut self, header: &str, line: &str, timing: bool) -> anyhow::Result<()> {
+        if let Some(f) = if timing { self.timing.as_mut() } else { self.csv.as_mut() } {
+            writeln!(f, "{line}")?;
         }
-        if let Some(f) = self.csv.as_mut() {
-            writeln!(f, "{row}")?;
-        }
-        if let Err(e) = self.tb.csv_row(CSV_HEADER, &row) {
+        if let Err(e) = self.tb.csv_row(header, line) {
             if !std::mem::replace(&mut self.tb_failed, true) {
                 tracing::warn!("writing the TensorBoard event file in {} failed: {e} (metrics.csv goes on)", self.cfg.out_dir.display());
             }

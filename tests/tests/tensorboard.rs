@@ -19,9 +19,18 @@ fn read_events(dir: &Path) -> Scalars {
     v.into_iter().map(|(k, pts)| (k, pts.into_iter().map(|(s, x)| (s, x as f32)).collect())).collect()
 }
 
-/// What metrics.csv says TensorBoard should hold.
+/// What metrics.csv (and `learner train`'s timing.csv beside it) say TensorBoard should hold.
 fn from_csv(dir: &Path) -> Scalars {
-    let text = std::fs::read_to_string(dir.join("metrics.csv")).unwrap();
+    let mut out = csv_scalars(&std::fs::read_to_string(dir.join("metrics.csv")).unwrap());
+    if let Ok(timing) = std::fs::read_to_string(dir.join("timing.csv")) {
+        for (tag, points) in csv_scalars(&timing) {
+            assert!(out.insert(tag.clone(), points).is_none(), "{tag} is in both metrics.csv and timing.csv");
+        }
+    }
+    out
+}
+
+fn csv_scalars(text: &str) -> Scalars {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let step_col = header.iter().position(|c| *c == "global_step").unwrap();
@@ -80,6 +89,8 @@ fn learner_train_writes_tensorboard_events_with_the_metrics_csv_values() {
     assert_eq!(event_files(&out), 2);
     let tb = assert_same("learner train, resumed", &out);
     assert_eq!(tb["charts/SPS"].last().unwrap().0, 4000);
+    assert!(tb["time/wall_s"].windows(2).all(|w| w[1].1 >= w[0].1), "wall-clock adds up across the resume");
+    assert!(tb["charts/episodic_length"].iter().all(|p| p.1 >= 1.0), "one point per finished episode");
     // A fresh run in the same directory replaces them (as metrics.csv is replaced).
     train(&out, 2000, false);
     assert_eq!(event_files(&out), 1);

@@ -98,6 +98,20 @@ impl std::fmt::Display for DeviceSpec {
     }
 }
 
+/// As its `--device` name (`cpu`, `cuda:0`, `metal`): a run's recorded settings read as its flags.
+impl serde::Serialize for DeviceSpec {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for DeviceSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<DeviceSpec, D::Error> {
+        let name = <String as serde::Deserialize>::deserialize(d)?;
+        name.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 impl DeviceSpec {
     /// Opens the device.
     pub fn open(self) -> Result<Device, CandleError> {
