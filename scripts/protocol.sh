@@ -28,10 +28,12 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 home=${MAXENT_PROTOCOL_HOME:-$HOME/.local/share/maxent/protocol}
 results=$root/docs/results/protocol
-# The protocol, in issue 24's order: (a) SAC v2 at 1M, (b) seed 001's SAC v1
-# and REINFORCE at 1M, (c) the Hopper ablations at 300k.
+# The protocol, in issue 24's order: (a) SAC v2 at 1M, then the HalfCheetah
+# question (item 4) at 300k, (b) seed 001's SAC v1 and REINFORCE at 1M, (c)
+# the Hopper ablations at 300k.
 GRIDS=(
   experiments/benchmark-sac-v2.toml
+  experiments/halfcheetah-gap.toml
   experiments/seed001-sac-v1.toml
   experiments/seed001-reinforce.toml
   experiments/protocol-hopper-300k.toml

@@ -28,7 +28,7 @@ impl Cli {
     pub fn engine_args(&self) -> Option<(&EngineArgs, usize)> {
         match &self.command {
             None => Some((&self.serve.engine, self.serve.threads)),
-            Some(Command::Train(t)) => Some((&t.engine, t.threads)),
+            Some(Command::Train(t)) => Some((&t.engine, t.threads.fixed().unwrap_or(1))),
             Some(Command::Bench(b)) => Some((&b.engine, b.threads)),
             Some(Command::Rerun(_)) | Some(Command::Certs(_)) | Some(Command::Plot(_)) | Some(Command::Experiment(_)) | Some(Command::Router(_)) => None,
         }
@@ -549,6 +549,111 @@ impl AlgoArgs {
     }
 }
 
+/// `learner train --threads`: a count, or `auto`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ThreadCount {
+    /// Chosen at start for this machine ([`choose_threads`]).
+    Auto,
+    /// This many (1: one thread; 2 or more: the twin critics on two threads).
+    Fixed(usize),
+}
+
+impl ThreadCount {
+    /// The count, unless `auto`.
+    pub fn fixed(self) -> Option<usize> {
+        match self {
+            ThreadCount::Auto => None,
+            ThreadCount::Fixed(n) => Some(n),
+        }
+    }
+}
+
+impl std::str::FromStr for ThreadCount {
+    type Err = String;
+    fn from_str(s: &str) -> Result<ThreadCount, String> {
+        match s {
+            "auto" => Ok(ThreadCount::Auto),
+            n => match n.parse::<usize>() {
+                Ok(n) if (1..=1024).contains(&n) => Ok(ThreadCount::Fixed(n)),
+                _ => Err(format!("{s:?} is not a thread count: 1, 2, ... or auto")),
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for ThreadCount {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ThreadCount::Auto => write!(f, "auto"),
+            ThreadCount::Fixed(n) => write!(f, "{n}"),
+        }
+    }
+}
+
+impl serde::Serialize for ThreadCount {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for ThreadCount {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<ThreadCount, D::Error> {
+        // A count as a JSON number or string, or "auto".
+        match serde_json::Value::deserialize(d)? {
+            serde_json::Value::Number(n) => n.to_string().parse().map_err(serde::de::Error::custom),
+            serde_json::Value::String(s) => s.parse().map_err(serde::de::Error::custom),
+            v => Err(serde::de::Error::custom(format!("{v} is not a thread count"))),
+        }
+    }
+}
+
+/// What `--threads` becomes for a `learner train` run on this machine, and why (printed).
+///
+/// `auto`: one thread where there is one CPU, where `MAXENT_CELLS_PER_MACHINE`
+/// (set by `learner experiment`) says other cells take the other cores, or
+/// on the candle engine; otherwise 40 timed updates each way at the run's
+/// sizes, and two threads where they were at least 10% faster.
+pub fn choose_threads(count: ThreadCount, algo: &Algo, dims: (usize, usize), batch_size: usize, engine: &EngineArgs) -> anyhow::Result<(Threads, String)> {
+    if let Some(n) = count.fixed() {
+        return Ok((threads(n), format!("{n} (--threads {n})")));
+    }
+    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let cells = std::env::var("MAXENT_CELLS_PER_MACHINE").ok().and_then(|v| v.parse::<usize>().ok()).unwrap_or(1).max(1);
+    if cpus / cells < 2 {
+        return Ok((Threads::One, format!("1 (auto: {cpus} CPUs for {cells} run(s) at once)")));
+    }
+    if engine.engine != crate::candle::Engine::Fast {
+        return Ok((Threads::One, "1 (auto: the candle engine's matmuls use RAYON_NUM_THREADS)".into()));
+    }
+    if algo.on_policy() {
+        return Ok((Threads::One, "1 (auto: REINFORCE's updates are on one thread)".into()));
+    }
+    let bench = |t: Threads| {
+        crate::bench::run(&crate::bench::BenchConfig {
+            algo: algo.clone(),
+            obs_dim: dims.0,
+            act_dim: dims.1,
+            batch_size,
+            updates: 40,
+            warmup: 10,
+            threads: t,
+            matmul: engine.matmul.resolve().unwrap_or(crate::bf16::Matmul::F32),
+            denormals: engine.denormals,
+            seed: 0,
+            engine: engine.engine,
+            device: engine.device,
+        })
+        .map(|r| r.updates_per_s)
+    };
+    let (one, two) = (bench(Threads::One)?, bench(Threads::TwinCritics)?);
+    let ratio = two / one.max(1e-9);
+    Ok(if ratio >= 1.1 {
+        (Threads::TwinCritics, format!("2 (auto: two threads measured {ratio:.2}x one here)"))
+    } else {
+        (Threads::One, format!("1 (auto: two threads measured {ratio:.2}x one here, not worth a second core)"))
+    })
+}
+
 /// `--threads N`: 1 = one thread; 2 or more = the twin critics on two threads
 /// (measured faster than splitting each matmul at these sizes).
 fn threads(n: usize) -> Threads {
@@ -594,9 +699,14 @@ pub struct TrainArgs {
     /// Resume from the checkpoint in this directory.
     #[arg(long)]
     pub resume: Option<PathBuf>,
-    /// Matmul threads of the update.
-    #[arg(long, default_value_t = 1)]
-    pub threads: usize,
+    /// Threads of the update: 1, 2 (the twin critics on two threads), or
+    /// auto: 1 where the machine has one CPU or other cells share it (a
+    /// `learner experiment` with a cell per core), else whichever of 1 and 2
+    /// a 0.5 s measurement at start finds faster (2 pays on two real cores,
+    /// not on two hyper-thread siblings). The choice is printed and recorded;
+    /// the update is bit for bit the same either way.
+    #[arg(long, default_value_t = ThreadCount::Auto)]
+    pub threads: ThreadCount,
     #[command(flatten)]
     pub engine: EngineArgs,
     /// Model XML instead of gymnasium's.
@@ -863,7 +973,10 @@ fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
     cfg.checkpoint_every = t.checkpoint_every;
     cfg.checkpoint_buffer = t.checkpoint_buffer;
     cfg.resume = t.resume;
-    cfg.threads = threads(t.threads);
+    let spec = maxent_proto::EnvSpec::lookup(&t.env)?;
+    let (chosen, why) = choose_threads(t.threads, &cfg.algo, (spec.obs_dim, spec.act_dim), t.data.batch_size, &t.engine)?;
+    println!("threads: {why}");
+    cfg.threads = chosen;
     t.engine.check()?;
     cfg.engine = t.engine.engine;
     cfg.device = t.engine.device;

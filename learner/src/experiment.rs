@@ -270,6 +270,8 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
             summary.resumed += usize::from(resumed);
             let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("train.log"))?;
             let mut cmd = Command::new(learner);
+            // `--threads auto` in a cell counts the cells sharing the machine.
+            cmd.env("MAXENT_CELLS_PER_MACHINE", parallel.to_string());
             cmd.args(&args).stdout(Stdio::from(log.try_clone()?)).stderr(Stdio::from(log)).stdin(Stdio::null());
             // The cell stops (and checkpoints) if the experiment dies.
             // SAFETY: prctl in the forked child before exec, async-signal-safe.

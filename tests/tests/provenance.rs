@@ -76,6 +76,18 @@ fn a_rerun_from_meta_json_alone_writes_the_same_metrics_byte_for_byte() {
     let upto: String = text.lines().take_while(|l| l.split(',').next().unwrap().parse::<u64>().map_or(true, |s| s <= 1000)).map(|l| format!("{l}\n")).collect();
     assert_eq!(short, upto, "the first 1000 steps of a rerun are the run's");
 
+    // The thread count is a speed choice only: two threads learn the same bits.
+    let e = dir.join("e");
+    let said = learner(
+        &[
+            "train", "--env", "InvertedPendulum-v5", "--steps", "3000", "--start-steps", "500", "--hidden", "32,32", "--seed", "7",
+            "--eval-every", "1000", "--eval-episodes", "2", "--log-every", "250", "--q-lr", "1e-3", "--batch-size", "64", "--threads", "2",
+        ],
+        &e,
+    );
+    assert!(said.contains("threads: 2 (--threads 2)"), "the choice is printed: {said}");
+    assert!(std::fs::read(e.join("metrics.csv")).unwrap() == text.as_bytes(), "--threads 2 changed the run");
+
     // A directory without the record is refused with a reason.
     let o = Command::new(bin_dir().join("learner")).args(["rerun"]).arg(&dir).arg("--out").arg(dir.join("d")).output().unwrap();
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("meta.json"));
