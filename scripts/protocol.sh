@@ -24,10 +24,16 @@
 # and their committed curves are overwritten by the new ones as they grow:
 # git history keeps the old ones.
 set -euo pipefail
+main() {
 root=$(cd "$(dirname "$0")/.." && pwd)
-cd "$root"
 home=${MAXENT_PROTOCOL_HOME:-$HOME/.local/share/maxent/protocol}
-results=$root/docs/results/protocol
+if [ "${1:-}" = _drive ]; then
+  # The copy in bin/<commit>/: its grids beside it, results into the work tree's folder.
+  root=$(dirname "$0"); results=$MAXENT_PROTOCOL_RESULTS
+else
+  results=$root/docs/results/protocol
+fi
+cd "$root"
 # The protocol, in issue 24's order: (a) SAC v2 at 1M, then the HalfCheetah
 # question (item 4) at 300k, (b) seed 001's SAC v1 and REINFORCE at 1M, (c)
 # the Hopper ablations at 300k.
@@ -86,11 +92,14 @@ case "${1:-}" in
     cp -L .deps/mujoco/libmujoco.so* "$bin/" 2>/dev/null || true
     printf '{"time":"%s","commit":"%s","dirty":%s,"cpu":%s,"parallel":%s}\n' \
       "$(date -u +%FT%TZ)" "$commit" "$dirty" "$(cpu_json)" "$PARALLEL" >> "$results/resumes.jsonl"
-    # The driver: setsid (its own process group, so `stop` reaches every
-    # cell), nice 19 and idle I/O class (builds and tests come first).
-    setsid nohup nice -n 19 ionice -c 3 "$0" _drive "$bin" >> "$home/driver.log" 2>&1 < /dev/null &
-    echo $! > "$home/driver.pid"
-    echo "protocol: started (driver pid $!, binaries $bin); log $home/driver.log"
+    # The driver runs from a copy of this script and of the grids (bash reads
+    # a script as it goes: an edit of the work tree's copy must not reach a
+    # running driver); setsid (its own process group, so `stop` reaches
+    # every cell), nice 19 and idle I/O class (builds and tests come first).
+    cp "$0" "$bin/protocol.sh"
+    mkdir -p "$bin/experiments" && cp "${GRIDS[@]}" "$bin/experiments/"
+    ( cd "$bin" && MAXENT_PROTOCOL_RESULTS="$results" setsid nohup nice -n 19 ionice -c 3 "$bin/protocol.sh" _drive "$bin" >> "$home/driver.log" 2>&1 < /dev/null & echo $! > "$home/driver.pid" )
+    echo "protocol: started (driver pid $(cat "$home/driver.pid"), binaries $bin); log $home/driver.log"
     ;;
   _drive)
     bin=$2
@@ -128,3 +137,7 @@ case "${1:-}" in
     ;;
   *) sed -n '2,9p' "$0"; exit 2 ;;
 esac
+}
+# One function, parsed whole before it runs.
+main "$@"
+exit $?
