@@ -103,6 +103,11 @@ case "${1:-}" in
     ;;
   _drive)
     bin=$2
+    # Hold no descriptor of whoever started us (a pipe kept open would keep `start | tail` waiting).
+    for fd in /proc/$$/fd/*; do
+      fd=${fd##*/}
+      if [ "$fd" -gt 2 ] && [ "$fd" -lt 255 ]; then eval "exec $fd>&-" 2>/dev/null || true; fi
+    done
     export LD_LIBRARY_PATH="$bin${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
     stop=0
     trap 'stop=1; kill -TERM "${exp:-}" 2>/dev/null || true' TERM INT
