@@ -58,7 +58,7 @@ sync_results() {
     [ -f "$d/metrics.csv" ] || continue
     g=$(basename "$(dirname "$d")"); c=$(basename "$d")
     mkdir -p "$results/$g/$c"
-    for f in metrics.csv meta.json provenance.jsonl done; do
+    for f in metrics.csv timing.csv meta.json provenance.jsonl done; do
       [ -f "$d/$f" ] && cp -p "$d/$f" "$results/$g/$c/$f.tmp" && mv "$results/$g/$c/$f.tmp" "$results/$g/$c/$f"
     done
   done

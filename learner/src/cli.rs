@@ -360,6 +360,16 @@ pub struct PlotArgs {
     /// Also write the table to this file (.md: markdown, otherwise CSV).
     #[arg(long)]
     pub table: Option<PathBuf>,
+    /// Average each run's points over windows of this many env steps (for
+    /// per-episode columns like charts/episodic_return; 0: none).
+    #[arg(long, default_value_t = 0)]
+    pub bin: u64,
+    /// Keep only points at multiples of this many env steps (the evaluation grid; 0: all).
+    #[arg(long, default_value_t = 0)]
+    pub every: u64,
+    /// Published values to mark in the panels: a CSV `env,step,value,label`.
+    #[arg(long)]
+    pub reference: Option<PathBuf>,
 }
 
 /// `learner certs`.
@@ -871,7 +881,11 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
         }
         Command::Plot(p) => {
             anyhow::ensure!((64..=8192).contains(&p.width) && (64..=8192).contains(&p.height), "--width and --height must be 64..8192 pixels");
-            let cfg = crate::plot::PlotConfig { dirs: p.dirs, out: p.out.clone(), metric: p.metric.clone(), size: (p.width, p.height), title: p.title, at: p.at };
+            let references = match &p.reference {
+                Some(f) => crate::plot::read_references(f)?,
+                None => Vec::new(),
+            };
+            let cfg = crate::plot::PlotConfig { dirs: p.dirs, out: p.out.clone(), metric: p.metric.clone(), size: (p.width, p.height), title: p.title, at: p.at, bin: p.bin, every: p.every, references };
             let runs = crate::plot::plot(&cfg)?;
             let rows = crate::plot::table(&runs, &cfg.at);
             let md = crate::plot::markdown(&rows, &cfg.metric);

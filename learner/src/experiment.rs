@@ -341,6 +341,9 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
             size: (1200, 800),
             title: Some(format!("{}: deterministic evaluation return, mean and min-max over seeds", grid.name)),
             at: vec![],
+            bin: 0,
+            every: 0,
+            references: vec![],
         };
         match crate::plot::plot(&cfg) {
             Ok(runs) => {

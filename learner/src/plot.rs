@@ -45,6 +45,42 @@ pub struct PlotConfig {
     pub title: Option<String>,
     /// Env steps for the table (default: the last step every run of a setting has).
     pub at: Vec<u64>,
+    /// Average each run's points over windows of this many env steps first
+    /// (0: none): for per-episode columns such as `charts/episodic_return`,
+    /// whose steps differ between seeds. A window (k*bin - bin, k*bin] is drawn at k*bin.
+    pub bin: u64,
+    /// Keep only points at multiples of this many env steps (0: all): the
+    /// evaluation grid, leaving out an evaluation made off it (older
+    /// learners evaluated once more when stopped).
+    pub every: u64,
+    /// Published values drawn as markers in their env's panel.
+    pub references: Vec<Reference>,
+}
+
+/// A published value to draw beside the curves (`--reference FILE`, a CSV
+/// `env,step,value,label`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reference {
+    pub env: String,
+    pub step: u64,
+    pub value: f64,
+    /// The source and its protocol, e.g. "SAC v2 paper (final)".
+    pub label: String,
+}
+
+/// Reads a reference CSV (`env,step,value,label`, a header line first; `#` lines are comments).
+pub fn read_references(path: &Path) -> Result<Vec<Reference>, PlotError> {
+    let text = std::fs::read_to_string(path).map_err(|e| PlotError::Io(path.to_path_buf(), e))?;
+    let mut out = Vec::new();
+    for (k, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.starts_with('#')).skip(1) {
+        let c: Vec<&str> = line.splitn(4, ',').map(str::trim).collect();
+        let bad = |why: &str| PlotError::Csv(path.to_path_buf(), format!("line {}: {why} (want env,step,value,label)", k + 1));
+        let [env, step, value, label] = c[..] else { return Err(bad("four columns")) };
+        let step = step.parse::<u64>().map_err(|_| bad("step is not a whole number"))?;
+        let value = value.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| bad("value is not a finite number"))?;
+        out.push(Reference { env: env.into(), step, value, label: label.trim_matches('"').into() });
+    }
+    Ok(out)
 }
 
 /// One run's curve.
@@ -107,6 +143,20 @@ fn without_seed(name: &str) -> String {
     }
 }
 
+/// Averages points over windows of `bin` env steps, each drawn at its right end.
+pub fn binned(points: &[(u64, f64)], bin: u64) -> Vec<(u64, f64)> {
+    if bin == 0 {
+        return points.to_vec();
+    }
+    let mut at: BTreeMap<u64, (f64, usize)> = BTreeMap::new();
+    for &(s, v) in points {
+        let e = at.entry(s.div_ceil(bin).max(1) * bin).or_default();
+        e.0 += v;
+        e.1 += 1;
+    }
+    at.into_iter().map(|(s, (sum, n))| (s, sum / n as f64)).collect()
+}
+
 /// Reads one run: its env from `meta.json` and the `metric` column of `metrics.csv`.
 pub fn read_run(dir: &Path, metric: &str) -> Result<Run, PlotError> {
     let csv = dir.join("metrics.csv");
@@ -138,6 +188,11 @@ pub fn read_run(dir: &Path, metric: &str) -> Result<Run, PlotError> {
 
 /// Every run under `dirs` (a directory with metrics.csv, or one level of subdirectories).
 pub fn find_runs(dirs: &[PathBuf], metric: &str) -> Result<Vec<Run>, PlotError> {
+    find_runs_binned(dirs, metric, 0)
+}
+
+/// [`find_runs`], each run's points averaged over windows of `bin` env steps ([`binned`]).
+pub fn find_runs_binned(dirs: &[PathBuf], metric: &str, bin: u64) -> Result<Vec<Run>, PlotError> {
     let mut runs = Vec::new();
     for d in dirs {
         if d.join("metrics.csv").exists() {
@@ -150,6 +205,9 @@ pub fn find_runs(dirs: &[PathBuf], metric: &str) -> Result<Vec<Run>, PlotError> 
         for s in subs {
             runs.push(read_run(&s, metric)?);
         }
+    }
+    for r in &mut runs {
+        r.points = binned(&r.points, bin);
     }
     runs.retain(|r| !r.points.is_empty());
     if runs.is_empty() {
@@ -247,7 +305,13 @@ fn steps_label(x: f64) -> String {
 
 /// Draws the figure; returns the runs it drew.
 pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
-    let runs = find_runs(&cfg.dirs, &cfg.metric)?;
+    let mut runs = find_runs_binned(&cfg.dirs, &cfg.metric, cfg.bin)?;
+    if cfg.every > 0 {
+        for r in &mut runs {
+            r.points.retain(|p| p.0 % cfg.every == 0);
+        }
+        runs.retain(|r| !r.points.is_empty());
+    }
     let g = groups(&runs);
     // One colour per setting across panels.
     let settings: Vec<String> = {
@@ -274,7 +338,10 @@ pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
     for ((env, by_setting), area) in g.iter().zip(panels.iter()) {
         let bands: Vec<(&String, Band)> = by_setting.iter().map(|(s, rs)| (s, band(rs))).collect();
         let x_max = bands.iter().flat_map(|(_, b)| b.iter().map(|p| p.0)).max().unwrap_or(1).max(1) as f64;
+        // References beyond the curves' last step are left out (they would squash the curves).
+        let refs: Vec<&Reference> = cfg.references.iter().filter(|r| &r.env == env && r.step as f64 <= x_max * 1.001).collect();
         let (lo, hi) = bands.iter().flat_map(|(_, b)| b.iter()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, c), p| (a.min(p.2), c.max(p.3)));
+        let (lo, hi) = refs.iter().fold((lo, hi), |(a, c), r| (a.min(r.value), c.max(r.value)));
         let pad = ((hi - lo) * 0.05).max(1.0);
         let mut chart = ChartBuilder::on(area)
             .caption(env, ("sans-serif", 20))
@@ -306,6 +373,34 @@ pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
                 .label(format!("{setting} ({seeds} seed{})", if seeds == 1 { "" } else { "s" }))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
         }
+        let mut labels: Vec<&str> = refs.iter().map(|r| r.label.as_str()).collect();
+        labels.dedup();
+        labels.sort();
+        labels.dedup();
+        for (k, label) in labels.iter().enumerate() {
+            let pts: Vec<(f64, f64)> = refs.iter().filter(|r| r.label == *label).map(|r| (r.step as f64, r.value)).collect();
+            let shade = RGBColor(0, 0, 0).mix(1.0 - 0.25 * (k % 3) as f64);
+            let series = pts.into_iter().map(move |p| -> DynElement<'static, BitMapBackend, (f64, f64)> {
+                match k % 4 {
+                    0 => Cross::new(p, 6, shade.stroke_width(2)).into_dyn(),
+                    1 => Circle::new(p, 5, shade.stroke_width(2)).into_dyn(),
+                    2 => TriangleMarker::new(p, 6, shade.stroke_width(2)).into_dyn(),
+                    _ => Rectangle::new([(p.0, p.1), (p.0, p.1)], shade.stroke_width(6)).into_dyn(),
+                }
+            });
+            chart
+                .draw_series(series)
+                .map_err(|e| draw(&e))?
+                .label(label.to_string())
+                .legend(move |(x, y)| -> DynElement<'static, BitMapBackend, (i32, i32)> {
+                    match k % 4 {
+                        0 => Cross::new((x + 10, y), 6, shade.stroke_width(2)).into_dyn(),
+                        1 => Circle::new((x + 10, y), 5, shade.stroke_width(2)).into_dyn(),
+                        2 => TriangleMarker::new((x + 10, y), 6, shade.stroke_width(2)).into_dyn(),
+                        _ => Rectangle::new([(x + 7, y - 3), (x + 13, y + 3)], shade.filled()).into_dyn(),
+                    }
+                });
+        }
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperLeft)
@@ -334,6 +429,18 @@ mod tests {
         assert_eq!(setting_of("hopper"), "hopper");
         assert_eq!(setting_of("env=Hopper-v5,algo=sac,alpha=0.2,seed=1"), "algo=sac,alpha=0.2");
         assert_eq!(setting_of("env=Hopper-v5,seed=1"), "run");
+    }
+
+    #[test]
+    fn points_are_averaged_per_window_and_references_parse() {
+        assert_eq!(binned(&[(5, 1.0), (10, 3.0), (11, 5.0), (25, 7.0)], 10), vec![(10, 2.0), (20, 5.0), (30, 7.0)]);
+        assert_eq!(binned(&[(5, 1.0)], 0), vec![(5, 1.0)]);
+        let p = std::env::temp_dir().join(format!("maxent-refs-{}.csv", std::process::id()));
+        std::fs::write(&p, "# published\nenv,step,value,label\nHopper-v5,1000000,3250,SAC v2 paper, final\n").unwrap();
+        assert_eq!(read_references(&p).unwrap(), vec![Reference { env: "Hopper-v5".into(), step: 1_000_000, value: 3250.0, label: "SAC v2 paper, final".into() }]);
+        std::fs::write(&p, "env,step,value,label\nHopper-v5,1e6,x,y\n").unwrap();
+        assert!(read_references(&p).unwrap_err().to_string().contains("line 2"));
+        std::fs::remove_file(&p).ok();
     }
 
     #[test]

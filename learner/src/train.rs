@@ -484,7 +484,10 @@ impl Trainer {
                 self.checkpoint()?;
             }
         }
-        if self.evals.last().map(|e| e.step) != Some(self.global_step) {
+        // A finished run ends on an evaluation; a stopped one (it resumes
+        // later) does not, so that its curve is the uninterrupted run's.
+        let finished = self.global_step >= self.cfg.total_steps;
+        if finished && self.evals.last().map(|e| e.step) != Some(self.global_step) {
             let e = self.eval();
             self.log(Some(e))?;
         }

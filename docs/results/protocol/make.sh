@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Redraws docs/results/protocol/ from the committed cells (scripts/protocol.sh
+# sync copies them here as the runs grow): per grid, the deterministic
+# evaluation curves with the published values (eval-<grid>.png), the
+# training-return curves (the stochastic policy's episodes, averaged per 10k
+# env steps, as seed 001 and CleanRL plot them; train-<grid>.png), and
+# scores.md (scripts/report.py: IQM and 95% bootstrap CIs of the last 5
+# evaluations at 100k, 300k, 1M).
+#   docs/results/protocol/make.sh      # from the repository root, after a release build
+set -euo pipefail
+cd "$(dirname "$0")/../../.."
+learner=target/release/learner
+d=docs/results/protocol
+# Training-return references: only the sources that report training episodes.
+train_refs=$(mktemp)
+trap 'rm -f "$train_refs"' EXIT
+{ grep -v '^#' "$d/published.csv" | head -1; grep 'training return' "$d/published.csv"; } > "$train_refs"
+for g in "$d"/*/; do
+  name=$(basename "$g")
+  ls "$g"/*/metrics.csv >/dev/null 2>&1 || continue
+  "$learner" plot "$g" --every 10000 --reference "$d/published.csv" --out "$d/eval-$name.png" \
+    --title "$name: deterministic evaluation (10 episodes every 10k env steps), mean and min-max over seeds" >/dev/null
+  "$learner" plot "$g" --metric charts/episodic_return --bin 10000 --reference "$train_refs" --out "$d/train-$name.png" \
+    --title "$name: training episodic return (stochastic policy), mean per 10k env steps, min-max over seeds" >/dev/null
+done
+python3 scripts/report.py "$d" > "$d/scores.md"
+echo "docs/results/protocol: figures and scores.md redrawn"
