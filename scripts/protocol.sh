@@ -98,11 +98,14 @@ case "${1:-}" in
     # every cell), nice 19 and idle I/O class (builds and tests come first).
     cp "$0" "$bin/protocol.sh"
     mkdir -p "$bin/experiments" && cp "${GRIDS[@]}" "$bin/experiments/"
-    ( cd "$bin" && MAXENT_PROTOCOL_RESULTS="$results" setsid nohup nice -n 19 ionice -c 3 "$bin/protocol.sh" _drive "$bin" >> "$home/driver.log" 2>&1 < /dev/null & echo $! > "$home/driver.pid" )
+    rm -f "$home/driver.pid"
+    ( cd "$bin" && MAXENT_PROTOCOL_RESULTS="$results" setsid nohup nice -n 19 ionice -c 3 "$bin/protocol.sh" _drive "$bin" >> "$home/driver.log" 2>&1 < /dev/null & )
+    for _ in $(seq 50); do [ -s "$home/driver.pid" ] && break; sleep 0.1; done
     echo "protocol: started (driver pid $(cat "$home/driver.pid"), binaries $bin); log $home/driver.log"
     ;;
   _drive)
     bin=$2
+    echo $$ > "$home/driver.pid"
     # Hold no descriptor of whoever started us (a pipe kept open would keep `start | tail` waiting).
     for fd in /proc/$$/fd/*; do
       fd=${fd##*/}
