@@ -367,6 +367,9 @@ pub struct PlotArgs {
     /// Keep only points at multiples of this many env steps (the evaluation grid; 0: all).
     #[arg(long, default_value_t = 0)]
     pub every: u64,
+    /// Leave out points past this env step (0: none).
+    #[arg(long, default_value_t = 0)]
+    pub max_step: u64,
     /// Published values to mark in the panels: a CSV `env,step,value,label`.
     #[arg(long)]
     pub reference: Option<PathBuf>,
@@ -885,7 +888,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
                 Some(f) => crate::plot::read_references(f)?,
                 None => Vec::new(),
             };
-            let cfg = crate::plot::PlotConfig { dirs: p.dirs, out: p.out.clone(), metric: p.metric.clone(), size: (p.width, p.height), title: p.title, at: p.at, bin: p.bin, every: p.every, references };
+            let cfg = crate::plot::PlotConfig { dirs: p.dirs, out: p.out.clone(), metric: p.metric.clone(), size: (p.width, p.height), title: p.title, at: p.at, bin: p.bin, every: p.every, max_step: p.max_step, references };
             let runs = crate::plot::plot(&cfg)?;
             let rows = crate::plot::table(&runs, &cfg.at);
             let md = crate::plot::markdown(&rows, &cfg.metric);

@@ -343,6 +343,7 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
             at: vec![],
             bin: 0,
             every: 0,
+            max_step: 0,
             references: vec![],
         };
         match crate::plot::plot(&cfg) {

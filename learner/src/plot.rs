@@ -53,6 +53,8 @@ pub struct PlotConfig {
     /// evaluation grid, leaving out an evaluation made off it (older
     /// learners evaluated once more when stopped).
     pub every: u64,
+    /// Leave out points past this env step (0: none), to compare runs of different lengths.
+    pub max_step: u64,
     /// Published values drawn as markers in their env's panel.
     pub references: Vec<Reference>,
 }
@@ -306,12 +308,10 @@ fn steps_label(x: f64) -> String {
 /// Draws the figure; returns the runs it drew.
 pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
     let mut runs = find_runs_binned(&cfg.dirs, &cfg.metric, cfg.bin)?;
-    if cfg.every > 0 {
-        for r in &mut runs {
-            r.points.retain(|p| p.0 % cfg.every == 0);
-        }
-        runs.retain(|r| !r.points.is_empty());
+    for r in &mut runs {
+        r.points.retain(|p| (cfg.every == 0 || p.0 % cfg.every == 0) && (cfg.max_step == 0 || p.0 <= cfg.max_step));
     }
+    runs.retain(|r| !r.points.is_empty());
     let g = groups(&runs);
     // One colour per setting across panels.
     let settings: Vec<String> = {

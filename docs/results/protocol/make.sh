@@ -8,6 +8,7 @@
 # evaluations at 100k, 300k, 1M).
 #   docs/results/protocol/make.sh      # from the repository root, after a release build
 set -euo pipefail
+shopt -s nullglob
 cd "$(dirname "$0")/../../.."
 learner=target/release/learner
 d=docs/results/protocol
@@ -17,11 +18,22 @@ trap 'rm -f "$train_refs"' EXIT
 { grep -v '^#' "$d/published.csv" | head -1; grep 'training return' "$d/published.csv"; } > "$train_refs"
 for g in "$d"/*/; do
   name=$(basename "$g")
-  ls "$g"/*/metrics.csv >/dev/null 2>&1 || continue
+  m=("$g"/*/metrics.csv); [ ${#m[@]} -gt 0 ] || continue
+  [ "$name" = peer-cleanrl ] && continue # training episodes only: drawn below, beside maxent's
   "$learner" plot "$g" --every 10000 --reference "$d/published.csv" --out "$d/eval-$name.png" \
     --title "$name: deterministic evaluation (10 episodes every 10k env steps), mean and min-max over seeds" >/dev/null
   "$learner" plot "$g" --metric charts/episodic_return --bin 10000 --reference "$train_refs" --out "$d/train-$name.png" \
     --title "$name: training episodic return (stochastic policy), mean per 10k env steps, min-max over seeds" >/dev/null
 done
+# The peer run (CleanRL's SAC on PyTorch, this machine; peer-cleanrl/README.md)
+# beside maxent's SAC v2, training return, on the env steps both have.
+peer=("$d"/peer-cleanrl/*/metrics.csv)
+if [ ${#peer[@]} -gt 0 ]; then
+  peer_envs=$(ls -d "$d"/peer-cleanrl/*/ | sed -n 's/.*env=\([^,]*\),.*/\1/p' | sort -u)
+  cells=()
+  for e in $peer_envs; do cells+=("$d"/benchmark-sac-v2/env="$e",* "$d"/peer-cleanrl/env="$e",*); done
+  "$learner" plot "${cells[@]}" --metric charts/episodic_return --bin 10000 --max-step 100000 --out "$d/train-vs-cleanrl.png" \
+    --title "SAC v2: maxent (fast engine) against CleanRL (PyTorch), training episodic return per 10k env steps, same machine" >/dev/null
+fi
 python3 scripts/report.py "$d" > "$d/scores.md"
 echo "docs/results/protocol: figures and scores.md redrawn"

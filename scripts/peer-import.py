@@ -1,0 +1,47 @@
+#!/usr/bin/env python3
+"""Imports a peer run's episodes into docs/results/protocol/ as cells `learner plot` reads.
+
+    python3 scripts/peer-import.py RUNS_DIR docs/results/protocol/peer-cleanrl
+
+RUNS_DIR holds one folder per run, `<Env-vN>-seed<S>/episodes.csv` with the
+columns `global_step,episodic_return,episodic_length` (one row per finished
+training episode, as CleanRL's sac_continuous_action.py logs them with its
+0-based step index). Each becomes `OUT/env=<Env>,algo=cleanrl-sac,seed=<S>/`
+with a metrics.csv (`global_step` made 1-based, maxent's count of env
+steps taken, the random warm-up included; `charts/episodic_return`,
+`charts/episodic_length`) and a meta.json naming the env, and a `done`
+marker when the run's folder has one. Python 3 standard library only.
+"""
+import csv
+import json
+import os
+import re
+import sys
+
+
+def main():
+    src, out = sys.argv[1], sys.argv[2]
+    for name in sorted(os.listdir(src)):
+        m = re.fullmatch(r"(.+-v\d+)-seed(\d+)", name)
+        path = os.path.join(src, name, "episodes.csv")
+        if not m or not os.path.exists(path):
+            continue
+        env, seed = m.group(1), m.group(2)
+        cell = os.path.join(out, f"env={env},algo=cleanrl-sac,seed={seed}")
+        os.makedirs(cell, exist_ok=True)
+        with open(path) as f:
+            rows = [r for r in csv.DictReader(f) if r.get("episodic_length")]
+        with open(os.path.join(cell, "metrics.csv"), "w") as f:
+            f.write("global_step,charts/episodic_return,charts/episodic_length\n")
+            for r in rows:
+                f.write(f"{int(r['global_step']) + 1},{r['episodic_return']},{r['episodic_length']}\n")
+        with open(os.path.join(cell, "meta.json"), "w") as f:
+            json.dump({"env_id": env, "source": "CleanRL sac_continuous_action.py (see README.md here)"}, f, indent=2)
+            f.write("\n")
+        if os.path.exists(os.path.join(src, name, "done")):
+            open(os.path.join(cell, "done"), "w").close()
+        print(f"{cell}: {len(rows)} episodes, last at {rows[-1]['global_step'] if rows else '-'}")
+
+
+if __name__ == "__main__":
+    main()
