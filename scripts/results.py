@@ -71,7 +71,8 @@ def main():
     for run in sorted(runs(root)):
         groups.setdefault(setting_of(os.path.basename(run)), []).append(load(run))
     head = ["setting", "seeds"] + [f"eval @ {s // 1000}k (mean [min, max])" for s in STEPS]
-    head += ["published @ 20k", "published @ 30k", "wall-clock / run", "updates/s"]
+    # Tianshou's env_step leaves out its 10k random steps: its 20k is 30k env steps here.
+    head += ["Tianshou @ its 20k (30k env steps, 20k updates)", "Tianshou @ its 30k (40k env steps)", "wall-clock / run", "updates/s"]
     print("| " + " | ".join(head) + " |")
     print("|" + "---|" * len(head))
     for setting, rs in sorted(groups.items()):
