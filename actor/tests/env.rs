@@ -167,3 +167,63 @@ fn vec_env_on_threads_equals_one_thread_and_single_envs() {
     bad[4] = f32::NAN;
     assert!(matches!(two.step(&bad), Err(EnvError::ActionNotFinite { .. })));
 }
+
+/// Steps `env` with a fixed pseudo-random action sequence (resetting at episode ends); returns
+/// every observation and reward as bits.
+fn roll(env: &mut Env, steps: usize, salt: u64) -> Vec<u64> {
+    let ad = env.spec().act_dim;
+    let mut out = Vec::new();
+    for t in 0..steps {
+        // A cheap deterministic "random" action in [-1, 1].
+        let a: Vec<f32> = (0..ad).map(|i| (((t as u64 * 7919 + i as u64 * 104_729 + salt) % 2001) as f32 / 1000.0) - 1.0).collect();
+        let low = &env.spec().act_low.clone();
+        let high = &env.spec().act_high.clone();
+        let a: Vec<f32> = a.iter().zip(low.iter().zip(high)).map(|(x, (l, h))| l + (x + 1.0) * 0.5 * (h - l)).collect();
+        let s = env.step(&a).unwrap();
+        out.push(s.reward.to_bits());
+        out.extend(env.obs().iter().map(|x| x.to_bits()));
+        if s.terminated || s.truncated {
+            env.reset(None);
+            out.extend(env.obs().iter().map(|x| x.to_bits()));
+        }
+    }
+    out
+}
+
+#[test]
+fn a_restored_env_takes_the_saved_envs_next_steps_bit_for_bit() {
+    for id in ENV_SPECS {
+        let mut env = Env::make(id).unwrap();
+        env.reset(Some(3));
+        roll(&mut env, 40, 1);
+        // Mid-episode, and (for envs that fall) across the resets of the rollout after it.
+        let state = env.state();
+        let json = serde_json::to_string(&state).unwrap();
+        let expected = roll(&mut env, 60, 2);
+        let mut other = Env::make(id).unwrap();
+        other.reset(Some(99));
+        other.restore(&serde_json::from_str(&json).unwrap()).unwrap();
+        assert_eq!(roll(&mut other, 60, 2), expected, "{id}: the restored env diverged");
+        // At an episode's start too.
+        env.reset(Some(5));
+        let fresh = env.state();
+        assert!(fresh.before_last_step.is_none());
+        let expected = roll(&mut env, 20, 3);
+        other.restore(&fresh).unwrap();
+        assert_eq!(roll(&mut other, 20, 3), expected, "{id}: restored at an episode's start");
+    }
+    // A state that does not fit is refused with a reason.
+    let mut hopper = Env::make("Hopper-v5").unwrap();
+    hopper.reset(Some(0));
+    let mut s = hopper.state();
+    let err = Env::make("Walker2d-v5").unwrap().restore(&s).unwrap_err().to_string();
+    assert!(err.contains("taken from Hopper-v5"), "{err}");
+    s.physics.pop();
+    assert!(hopper.restore(&s).unwrap_err().to_string().contains("physics values"));
+    let mut s = hopper.state();
+    s.physics[1] = f64::NAN.to_bits();
+    assert!(hopper.restore(&s).unwrap_err().to_string().contains("not finite"));
+    let mut s = hopper.state();
+    s.rng_seed = "zz".into();
+    assert!(hopper.restore(&s).unwrap_err().to_string().contains("RNG seed"));
+}

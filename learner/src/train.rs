@@ -219,6 +219,7 @@ impl Trainer {
         let mut actor_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xac70_5eed);
         let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
         let (mut global_step, mut updates, mut wall_before) = (0, 0, 0.0);
+        let mut running: Option<RunningEpisode> = None;
         if let Some(dir) = &cfg.resume {
             let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
             let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
@@ -228,8 +229,12 @@ impl Trainer {
             actor_rng = checkpoint::rng_from_state(&get("rng.actor")?)?;
             replay_rng = checkpoint::rng_from_state(&get("rng.replay")?)?;
             wall_before = meta.entries.get("wall_s").and_then(|w| w.parse::<f64>().ok()).filter(|w| w.is_finite()).unwrap_or(0.0);
-            // The env restarts below: the episode that was running is over.
-            replay.abandon_episode();
+            running = RunningEpisode::from_meta(&meta, &mut env, spec.obs_dim)?;
+            if running.is_none() {
+                // An older checkpoint (or REINFORCE's): the env restarts below,
+                // the episode that was running is over.
+                replay.abandon_episode();
+            }
             tracing::info!(dir = %dir.display(), global_step, updates, buffer = replay.len(), "resumed");
         }
         std::fs::create_dir_all(&cfg.out_dir)?;
@@ -252,16 +257,19 @@ impl Trainer {
                 "args": cfg.recorded_args,
             }),
         )?;
-        let obs = env.reset(Some(cfg.seed.wrapping_add(global_step))).iter().map(|&x| x as f32).collect();
+        let running = match running {
+            Some(r) => r,
+            None => RunningEpisode { obs: env.reset(Some(cfg.seed.wrapping_add(global_step))).iter().map(|&x| x as f32).collect(), ..Default::default() },
+        };
         Ok(Trainer {
             spec,
             agent,
             replay,
             env,
             eval_env,
-            obs,
-            episode_return: 0.0,
-            episode_length: 0,
+            obs: running.obs,
+            episode_return: running.episode_return,
+            episode_length: running.episode_length,
             global_step,
             updates,
             actor_rng,
@@ -269,7 +277,7 @@ impl Trainer {
             batch: Batch::default(),
             sample: Sample::default(),
             evals: Vec::new(),
-            recent_returns: Vec::new(),
+            recent_returns: running.recent_returns,
             episode: Default::default(),
             episodes: Default::default(),
             last_metrics: Metrics::default(),
@@ -387,6 +395,11 @@ impl Trainer {
         if let Some(args) = &self.cfg.recorded_args {
             e.insert("train.args".into(), args.get().to_string());
         }
+        if !self.cfg.algo.on_policy() {
+            // Where the env and its episode stand, so a resume goes on exactly.
+            let r = RunningEpisode { obs: self.obs.clone(), episode_return: self.episode_return, episode_length: self.episode_length, recent_returns: self.recent_returns.clone() };
+            r.to_meta(&mut meta, &self.env)?;
+        }
         let replay = self.cfg.checkpoint_buffer.then_some(&self.replay);
         checkpoint::save(&self.cfg.out_dir, &self.agent, replay, &meta)?;
         checkpoint::export_policy(&self.cfg.out_dir.join("policy.safetensors"), &self.agent, &self.spec.id, &self.spec.act_low, &self.spec.act_high)?;
@@ -499,6 +512,70 @@ impl Trainer {
             bar.finish();
         }
         Ok(self.evals.clone())
+    }
+}
+
+/// The running episode, saved with a checkpoint so a resume continues it
+/// (`train.env_state`: the env's [`maxent_actor::env::EnvState`];
+/// `train.episode`: the observation, return and length so far and the last
+/// 10 returns, floats as bits). Without a replay buffer in the checkpoint
+/// the resume is not exact anyway, but the episode still goes on.
+#[derive(Debug, Default, serde::Serialize, serde::Deserialize)]
+struct RunningEpisode {
+    #[serde(with = "f32_bits")]
+    obs: Vec<f32>,
+    #[serde(with = "f64_bit")]
+    episode_return: f64,
+    episode_length: u32,
+    #[serde(with = "f64_bits")]
+    recent_returns: Vec<f64>,
+}
+
+impl RunningEpisode {
+    fn to_meta(mut self, meta: &mut CheckpointMeta, env: &Env) -> anyhow::Result<()> {
+        let keep = self.recent_returns.len().saturating_sub(10);
+        self.recent_returns.drain(..keep);
+        meta.entries.insert("train.env_state".into(), serde_json::to_string(&env.state())?);
+        meta.entries.insert("train.episode".into(), serde_json::to_string(&self)?);
+        Ok(())
+    }
+
+    /// The saved episode, restored into `env`; None for a checkpoint without one.
+    fn from_meta(meta: &CheckpointMeta, env: &mut Env, obs_dim: usize) -> anyhow::Result<Option<RunningEpisode>> {
+        let (Some(state), Some(episode)) = (meta.entries.get("train.env_state"), meta.entries.get("train.episode")) else { return Ok(None) };
+        let state: maxent_actor::env::EnvState = serde_json::from_str(state).map_err(|e| anyhow::anyhow!("checkpoint's train.env_state: {e}"))?;
+        let episode: RunningEpisode = serde_json::from_str(episode).map_err(|e| anyhow::anyhow!("checkpoint's train.episode: {e}"))?;
+        anyhow::ensure!(episode.obs.len() == obs_dim && episode.obs.iter().all(|x| x.is_finite()), "checkpoint's train.episode: an observation of {} finite values is needed", obs_dim);
+        env.restore(&state).map_err(|e| anyhow::anyhow!("checkpoint's env state: {e}"))?;
+        Ok(Some(episode))
+    }
+}
+
+/// Serde for floats as their bits (JSON carries every f32/f64 exactly then).
+mod f32_bits {
+    pub fn serialize<S: serde::Serializer>(v: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        serde::Serialize::serialize(&v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>(), s)
+    }
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        Ok(<Vec<u32> as serde::Deserialize>::deserialize(d)?.into_iter().map(f32::from_bits).collect())
+    }
+}
+
+mod f64_bits {
+    pub fn serialize<S: serde::Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        serde::Serialize::serialize(&v.iter().map(|x| x.to_bits()).collect::<Vec<u64>>(), s)
+    }
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        Ok(<Vec<u64> as serde::Deserialize>::deserialize(d)?.into_iter().map(f64::from_bits).collect())
+    }
+}
+
+mod f64_bit {
+    pub fn serialize<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        serde::Serialize::serialize(&v.to_bits(), s)
+    }
+    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(f64::from_bits(<u64 as serde::Deserialize>::deserialize(d)?))
     }
 }
 

@@ -93,3 +93,36 @@ fn a_rerun_from_meta_json_alone_writes_the_same_metrics_byte_for_byte() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("meta.json"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_run_stopped_and_resumed_from_its_checkpoint_is_the_uninterrupted_run() {
+    let dir = temp_dir("exact-resume");
+    let (straight, resumed) = (dir.join("straight"), dir.join("resumed"));
+    let common = [
+        "train", "--env", "Hopper-v5", "--start-steps", "500", "--hidden", "32,32", "--seed", "3", "--eval-every", "500", "--eval-episodes", "1",
+        "--log-every", "250", "--batch-size", "64", "--checkpoint-buffer",
+    ];
+    let with = |steps: &'static str| [&common[..], &["--steps", steps]].concat();
+    learner(&with("2000"), &straight);
+    // Stopped at 1000 env steps (on the evaluation and log grid, so the first
+    // segment's rows are the straight run's), in the middle of an episode.
+    learner(&with("1000"), &resumed);
+    let m = meta(&resumed);
+    let state: serde_json::Value = serde_json::from_str(m["train.env_state"].as_str().unwrap()).unwrap();
+    assert!(state["elapsed_steps"].as_u64().unwrap() > 0, "the checkpoint was taken mid-episode: {}", state["elapsed_steps"]);
+    let mut resume = with("2000");
+    let r = resumed.to_str().unwrap().to_string();
+    resume.extend(["--resume", r.as_str()]);
+    learner(&resume, &resumed);
+    let (a, b) = (std::fs::read_to_string(straight.join("metrics.csv")).unwrap(), std::fs::read_to_string(resumed.join("metrics.csv")).unwrap());
+    assert!(a.lines().count() > 40);
+    assert!(a == b, "the resumed run's metrics differ from the uninterrupted run's:\n{}", first_difference(&a, &b));
+    let prov = std::fs::read_to_string(resumed.join("provenance.jsonl")).unwrap();
+    assert_eq!(prov.lines().count(), 2, "a start and a resume: {prov}");
+    assert!(prov.lines().nth(1).unwrap().contains(r#""event":"resume""#));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+fn first_difference(a: &str, b: &str) -> String {
+    a.lines().zip(b.lines()).enumerate().find(|(_, (x, y))| x != y).map(|(i, (x, y))| format!("line {}: {x}\n    vs: {y}", i + 1)).unwrap_or_else(|| "one is a prefix of the other".into())
+}

@@ -64,6 +64,40 @@ pub enum EnvError {
     /// A state of the wrong size was given to `set_state`.
     #[error("state has qpos {qpos} / qvel {qvel}, model has nq {nq} / nv {nv}")]
     StateSize { qpos: usize, qvel: usize, nq: usize, nv: usize },
+    /// A saved [`EnvState`] that does not fit this env (another task or model, or damaged).
+    #[error("saved env state does not fit {id}: {msg}")]
+    BadState { id: String, msg: String },
+}
+
+/// Everything that decides an env's future ([`Env::state`], [`Env::restore`]):
+/// MuJoCo's integration state (`mj_getState(mjSTATE_INTEGRATION)`: time,
+/// qpos, qvel, act, controls, applied forces, mocap, warm start), the
+/// reset-noise RNG's position, and where the episode stands. Restored into an
+/// env of the same task and model, the next steps are the ones the saved env
+/// would have taken, bit for bit. Floats are kept as their bits, so JSON
+/// carries them exactly.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct EnvState {
+    /// Gymnasium id of the env it was taken from.
+    pub id: String,
+    /// `mj_getState` with `mjSTATE_INTEGRATION`, each f64 as its bits.
+    pub physics: Vec<u64>,
+    /// The reset-noise RNG: ChaCha8 seed (hex), stream, word position.
+    pub rng_seed: String,
+    pub rng_stream: u64,
+    pub rng_word_pos: String,
+    /// Steps taken in the running episode.
+    pub elapsed_steps: u32,
+    /// Whether the episode has ended (the next call must be a reset).
+    pub needs_reset: bool,
+    /// The state before the episode's last step and that step's action,
+    /// none at the episode's start. MuJoCo's derived quantities (body
+    /// positions, contact forces) after a step are those of the state the
+    /// step began in, and some rewards read them before the next step
+    /// (Humanoid's centre of mass): [`Env::restore`] replays the last step
+    /// from here to get them bit for bit, and checks that it lands on `physics`.
+    /// (Both as bits: f64 physics, f32 action.)
+    pub before_last_step: Option<(Vec<u64>, Vec<u32>)>,
 }
 
 /// Gymnasium's `info` dict for one step or reset: reward terms and the like.
@@ -258,7 +292,12 @@ pub struct Env {
     needs_reset: bool,
     unstable_episodes: u64,
     info: Info,
+    /// The integration state before the last step, and its action ([`EnvState::before_last_step`]).
+    before_last_step: Option<(Vec<f64>, Vec<f32>)>,
 }
+
+/// MuJoCo's state components an [`EnvState`] holds.
+const STATE_SPEC: u32 = MjtState::mjSTATE_INTEGRATION as u32;
 
 impl Env {
     /// Makes the env with Gymnasium id `id` (e.g. `Hopper-v5`) and its own XML.
@@ -296,6 +335,7 @@ impl Env {
             needs_reset: true,
             unstable_episodes: 0,
             info: Info::default(),
+            before_last_step: None,
         };
         let n = env.obs().len();
         if n != env.spec.obs_dim {
@@ -344,6 +384,7 @@ impl Env {
         }
         self.sim.data.reset();
         self.task.reset_model(&mut self.sim, &mut self.rng);
+        self.before_last_step = None;
         self.elapsed_steps = 0;
         self.needs_reset = false;
         self.info.clear();
@@ -360,11 +401,99 @@ impl Env {
         }
         self.sim.data.reset();
         self.sim.set_state(qpos, qvel);
+        self.before_last_step = None;
         self.elapsed_steps = 0;
         self.needs_reset = false;
         self.info.clear();
         self.task.reset_info(&self.sim, &mut self.info);
         Ok(self.obs())
+    }
+
+    /// What decides this env's future: see [`EnvState`].
+    pub fn state(&self) -> EnvState {
+        let mut physics = vec![0.0; self.sim.model.state_size(STATE_SPEC)];
+        self.sim.data.read_state_into(STATE_SPEC, &mut physics);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<u64>>();
+        EnvState {
+            id: self.spec.id.clone(),
+            physics: bits(&physics),
+            rng_seed: self.rng.get_seed().iter().map(|b| format!("{b:02x}")).collect(),
+            rng_stream: self.rng.get_stream(),
+            rng_word_pos: self.rng.get_word_pos().to_string(),
+            elapsed_steps: self.elapsed_steps,
+            needs_reset: self.needs_reset,
+            before_last_step: self.before_last_step.as_ref().map(|(p, a)| (bits(p), a.iter().map(|x| x.to_bits()).collect())),
+        }
+    }
+
+    /// Puts this env where `state` was taken ([`Env::state`]): the same
+    /// physics, derived quantities, RNG and episode position, so the steps
+    /// that follow are the saved env's bit for bit. On an error the env's
+    /// simulation may have been touched: reset it before use.
+    pub fn restore(&mut self, state: &EnvState) -> Result<(), EnvError> {
+        let bad = |msg: String| EnvError::BadState { id: self.spec.id.clone(), msg };
+        if state.id != self.spec.id {
+            return Err(bad(format!("it was taken from {}", state.id)));
+        }
+        let want = self.sim.model.state_size(STATE_SPEC);
+        let floats = |v: &[u64], what: &str| -> Result<Vec<f64>, EnvError> {
+            let x: Vec<f64> = v.iter().map(|&b| f64::from_bits(b)).collect();
+            if x.len() != want {
+                return Err(bad(format!("{} {what} values, this model has {want}", x.len())));
+            }
+            if x.iter().any(|v| !v.is_finite()) {
+                return Err(bad(format!("a {what} value is not finite")));
+            }
+            Ok(x)
+        };
+        let physics = floats(&state.physics, "physics")?;
+        let before = match &state.before_last_step {
+            Some((p, a)) => {
+                let a: Vec<f32> = a.iter().map(|&b| f32::from_bits(b)).collect();
+                self.check_action(&a).map_err(|e| bad(format!("the last action: {e}")))?;
+                Some((floats(p, "pre-step physics")?, a))
+            }
+            None => None,
+        };
+        let seed_hex = &state.rng_seed;
+        if seed_hex.len() != 64 || !seed_hex.is_ascii() {
+            return Err(bad("the RNG seed is not 32 bytes of hex".into()));
+        }
+        let mut seed = [0u8; 32];
+        for (i, b) in seed.iter_mut().enumerate() {
+            *b = u8::from_str_radix(&seed_hex[2 * i..2 * i + 2], 16).map_err(|_| bad("the RNG seed is not hex".into()))?;
+        }
+        let word_pos: u128 = state.rng_word_pos.parse().map_err(|_| bad("the RNG position is not a number".into()))?;
+        if state.elapsed_steps > self.spec.max_episode_steps {
+            return Err(bad(format!("{} steps into an episode of at most {}", state.elapsed_steps, self.spec.max_episode_steps)));
+        }
+        self.sim.data.reset();
+        match &before {
+            // Replay the last step: MuJoCo's derived quantities as the saved env had them.
+            Some((p, a)) => {
+                self.sim.data.set_state(p, STATE_SPEC).map_err(|e| bad(e.to_string()))?;
+                self.sim.do_simulation(a);
+                let mut now = vec![0.0; want];
+                self.sim.data.read_state_into(STATE_SPEC, &mut now);
+                if now.iter().zip(&physics).any(|(x, y)| x.to_bits() != y.to_bits()) {
+                    return Err(bad("replaying the last step does not land on the saved state (another model or MuJoCo build?)".into()));
+                }
+            }
+            // At an episode's start the env's data is a reset's: the state, then mj_forward.
+            None => {
+                self.sim.data.set_state(&physics, STATE_SPEC).map_err(|e| bad(e.to_string()))?;
+                self.sim.data.forward();
+            }
+        }
+        let mut rng = EnvRng::from_seed(seed);
+        rng.set_stream(state.rng_stream);
+        rng.set_word_pos(word_pos);
+        self.rng = rng;
+        self.elapsed_steps = state.elapsed_steps;
+        self.needs_reset = state.needs_reset;
+        self.before_last_step = before;
+        self.info.clear();
+        Ok(())
     }
 
     /// The current observation (gymnasium's `_get_obs`).
@@ -398,6 +527,12 @@ impl Env {
         }
         self.check_action(action)?;
         self.info.clear();
+        let (mut before, mut last_action) = self.before_last_step.take().unwrap_or_default();
+        before.resize(self.sim.model.state_size(STATE_SPEC), 0.0);
+        self.sim.data.read_state_into(STATE_SPEC, &mut before);
+        last_action.clear();
+        last_action.extend_from_slice(action);
+        self.before_last_step = Some((before, last_action));
         let out = self.task.step(&mut self.sim, action, &mut self.info);
         self.elapsed_steps += 1;
         let time_limit = self.elapsed_steps >= self.spec.max_episode_steps;
