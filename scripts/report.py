@@ -15,6 +15,9 @@ sync` copies it: `<grid>/<env=E,algo=A,...,seed=S>/metrics.csv`, `meta.json`,
   2000 times, percentile interval; one task, so the stratified bootstrap is
   the plain one; the RNG is seeded, so the table is the same every time),
   and the per-seed scores;
+- the training return at 100k: the mean return of the stochastic policy's
+  episodes that ended in the last 10k env steps before it (what CleanRL logs;
+  the peer run has only this);
 - published values at 1M env steps (docs/results/protocol/published.csv);
 - how far each cell has run, its wall-clock (timing.csv, meta.json), the
   CPUs and matmul modes it ran on (provenance.jsonl).
@@ -58,8 +61,10 @@ def read_csv(path):
 
 def load(cell):
     rows = read_csv(os.path.join(cell, "metrics.csv"))
-    evals = {}
+    evals, episodes = {}, []
     for r in rows:
+        if r.get("charts/episodic_return"):
+            episodes.append((int(r["global_step"]), float(r["charts/episodic_return"])))
         v = r.get("charts/eval_return")
         s = int(r["global_step"])
         # Only the evaluation grid (older learners evaluated once more when stopped).
@@ -93,7 +98,7 @@ def load(cell):
                 cpus.add(p["cpu"]["model"])
                 modes.add(p["resolved"]["matmul"])
     reached = max([int(r["global_step"]) for r in rows] or [0])
-    return {"env": meta.get("env_id", "?"), "evals": evals, "reached": reached, "wall_s": wall,
+    return {"env": meta.get("env_id", "?"), "evals": evals, "episodes": episodes, "reached": reached, "wall_s": wall,
             "done": os.path.exists(os.path.join(cell, "done")), "cpus": cpus, "modes": modes}
 
 
@@ -101,6 +106,15 @@ def score(run, step):
     """Mean of the last LAST evaluations up to `step`, or None if the run has not got there."""
     pts = [run["evals"][s] for s in range(step - (LAST - 1) * EVAL_EVERY, step + 1, EVAL_EVERY) if s in run["evals"]]
     return sum(pts) / len(pts) if len(pts) == LAST else None
+
+
+TRAIN_AT = 100_000
+
+
+def train_return(run, step=TRAIN_AT, window=10_000):
+    """Mean training return of the episodes that ended in (step - window, step], or None."""
+    xs = [g for s, g in run["episodes"] if step - window < s <= step]
+    return sum(xs) / len(xs) if xs else None
 
 
 def published(root):
@@ -137,7 +151,7 @@ def main():
         print(f"\n### {grid}\n")
         head = ["setting", "seeds (done)", "env steps reached"]
         head += [f"score @ {s // 1000}k: IQM [95% CI] (seeds)" for s in STEPS]
-        head += ["published @ 1M", "wall-clock / cell", "CPU, matmul"]
+        head += ["training return @ 100k: mean (seeds)", "published @ 1M", "wall-clock / cell", "CPU, matmul"]
         print("| " + " | ".join(head) + " |")
         print("|" + "---|" * len(head))
         for setting, runs in groups.items():
@@ -153,6 +167,9 @@ def main():
                 per = ", ".join("-" if x is None else f"{x:.0f}" for x in xs)
                 band = f" [{lo:.0f}, {hi:.0f}]" if len(have) > 1 else ""
                 cells.append(f"**{iqm(have):.0f}**{band} ({per})" + ("" if len(have) == len(runs) else f" {len(have)} of {len(runs)} seeds"))
+            tr = [train_return(r) for r in runs]
+            have = [x for x in tr if x is not None]
+            cells.append(f"{sum(have) / len(have):.0f} (" + ", ".join("-" if x is None else f"{x:.0f}" for x in tr) + ")" if have else "-")
             cells.append("; ".join(pub.get(runs[0]["env"], [])) or "-")
             walls = [r["wall_s"] for r in runs if r["wall_s"] > 0]
             cells.append(hms(sum(walls) / len(walls)) + (" (so far)" if not all(r["done"] for r in runs) else "") if walls else "-")
