@@ -339,7 +339,7 @@ pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
         let bands: Vec<(&String, Band)> = by_setting.iter().map(|(s, rs)| (s, band(rs))).collect();
         let x_max = bands.iter().flat_map(|(_, b)| b.iter().map(|p| p.0)).max().unwrap_or(1).max(1) as f64;
         // References beyond the curves' last step are left out (they would squash the curves).
-        let refs: Vec<&Reference> = cfg.references.iter().filter(|r| &r.env == env && r.step as f64 <= x_max * 1.001).collect();
+        let refs: Vec<&Reference> = cfg.references.iter().filter(|r| &r.env == env && r.step as f64 <= x_max * 1.02).collect();
         let (lo, hi) = bands.iter().flat_map(|(_, b)| b.iter()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, c), p| (a.min(p.2), c.max(p.3)));
         let (lo, hi) = refs.iter().fold((lo, hi), |(a, c), r| (a.min(r.value), c.max(r.value)));
         let pad = ((hi - lo) * 0.05).max(1.0);
@@ -373,13 +373,19 @@ pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
                 .label(format!("{setting} ({seeds} seed{})", if seeds == 1 { "" } else { "s" }))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
         }
+        // One marker shape and dark colour per source, the same in every panel.
+        let mut all_labels: Vec<&str> = cfg.references.iter().map(|r| r.label.as_str()).collect();
+        all_labels.sort();
+        all_labels.dedup();
         let mut labels: Vec<&str> = refs.iter().map(|r| r.label.as_str()).collect();
-        labels.dedup();
         labels.sort();
         labels.dedup();
-        for (k, label) in labels.iter().enumerate() {
+        const INKS: [(u8, u8, u8); 5] = [(0, 0, 0), (120, 40, 0), (80, 0, 120), (0, 90, 40), (90, 90, 90)];
+        for label in &labels {
+            let k = all_labels.iter().position(|l| l == label).unwrap_or(0);
             let pts: Vec<(f64, f64)> = refs.iter().filter(|r| r.label == *label).map(|r| (r.step as f64, r.value)).collect();
-            let shade = RGBColor(0, 0, 0).mix(1.0 - 0.25 * (k % 3) as f64);
+            let (r, gg, b) = INKS[k % INKS.len()];
+            let shade = RGBColor(r, gg, b).mix(1.0);
             let series = pts.into_iter().map(move |p| -> DynElement<'static, BitMapBackend, (f64, f64)> {
                 match k % 4 {
                     0 => Cross::new(p, 6, shade.stroke_width(2)).into_dyn(),
