@@ -65,6 +65,25 @@ sync_results() {
   return 0
 }
 
+# On a new machine (no runs here), a cell that finished in an earlier
+# session and whose files are committed (done marker included) is put back
+# into the runs folder, so `learner experiment` skips it instead of running
+# it again from step 0. Unfinished cells have no checkpoint here: they start
+# again from 0.
+restore_done() {
+  local d g c
+  for d in "$results"/*/*/; do
+    [ -f "$d/done" ] || continue
+    g=$(basename "$(dirname "$d")"); c=$(basename "$d")
+    case $g in peer-*) continue ;; esac  # imported peer runs, not cells
+    [ -f "$home/runs/$g/$c/done" ] && continue
+    mkdir -p "$home/runs/$g/$c"
+    cp -p "$d"/* "$home/runs/$g/$c/"
+    echo "protocol: $g/$c finished in an earlier session; kept (not rerun)"
+  done
+  return 0
+}
+
 running_pid() {
   local pid
   pid=$(cat "$home/driver.pid" 2>/dev/null) || return 1
@@ -88,6 +107,7 @@ case "${1:-}" in
     dirty=false; git diff --quiet HEAD -- learner proto actor Cargo.toml Cargo.lock || dirty=true
     bin="$home/bin/$commit"; $dirty && bin="$home/bin/$commit-dirty-$(date -u +%Y%m%dT%H%M%SZ)"
     mkdir -p "$bin" "$home/runs" "$results"
+    restore_done
     cp target/release/learner "$bin/learner.tmp" && mv "$bin/learner.tmp" "$bin/learner"
     cp -L .deps/mujoco/libmujoco.so* "$bin/" 2>/dev/null || true
     printf '{"time":"%s","commit":"%s","dirty":%s,"cpu":%s,"parallel":%s}\n' \
