@@ -102,7 +102,7 @@ case "${1:-}" in
   start)
     if pid=$(running_pid); then echo "protocol: already running (driver pid $pid); scripts/protocol.sh status" >&2; exit 0; fi
     scripts/setup.sh
-    cargo build --release --locked -p maxent-learner
+    cargo build --release --locked -p maxent-learner -p maxent-actor  # both: one feature set, no rebuild
     commit=$(git rev-parse HEAD)
     dirty=false; git diff --quiet HEAD -- learner proto actor Cargo.toml Cargo.lock || dirty=true
     bin="$home/bin/$commit"; $dirty && bin="$home/bin/$commit-dirty-$(date -u +%Y%m%dT%H%M%SZ)"
@@ -119,7 +119,7 @@ case "${1:-}" in
     cp "$0" "$bin/protocol.sh"
     mkdir -p "$bin/experiments" && cp "${GRIDS[@]}" "$bin/experiments/"
     rm -f "$home/driver.pid"
-    ( cd "$bin" && MAXENT_PROTOCOL_RESULTS="$results" setsid nohup nice -n 19 ionice -c 3 "$bin/protocol.sh" _drive "$bin" >> "$home/driver.log" 2>&1 < /dev/null & )
+    ( cd "$bin" && MAXENT_PROTOCOL_RESULTS="$results" setsid -f nohup nice -n 19 ionice -c 3 "$bin/protocol.sh" _drive "$bin" >> "$home/driver.log" 2>&1 < /dev/null )
     for _ in $(seq 50); do [ -s "$home/driver.pid" ] && break; sleep 0.1; done
     echo "protocol: started (driver pid $(cat "$home/driver.pid"), binaries $bin); log $home/driver.log"
     ;;
