@@ -11,7 +11,7 @@ fn main() {
 }
 
 /// The commit this binary is built from, and whether the sources that go into
-/// it (learner, proto, actor, the workspace manifest and lock) differ from it:
+/// it (learner, proto, env, net, actor, the workspace manifest and lock) differ from it:
 /// `MAXENT_GIT_COMMIT` ("unknown" outside a git checkout) and `MAXENT_GIT_DIRTY`
 /// ("true"/"false"/"unknown"), which every run's meta.json records.
 fn git_provenance() {
@@ -25,7 +25,7 @@ fn git_provenance() {
             .filter(|o| o.status.success())
             .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
     };
-    let sources = ["learner", "proto", "actor", "Cargo.toml", "Cargo.lock"];
+    let sources = ["learner", "proto", "env", "net", "actor", "Cargo.toml", "Cargo.lock"];
     let commit = git(&["rev-parse", "HEAD"]);
     let dirty = match &commit {
         Some(_) => {

@@ -104,7 +104,7 @@ case "${1:-}" in
     scripts/setup.sh
     cargo build --release --locked -p maxent-learner -p maxent-actor  # both: one feature set, no rebuild
     commit=$(git rev-parse HEAD)
-    dirty=false; git diff --quiet HEAD -- learner proto actor Cargo.toml Cargo.lock || dirty=true
+    dirty=false; git diff --quiet HEAD -- learner proto env net actor Cargo.toml Cargo.lock || dirty=true
     bin="$home/bin/$commit"; $dirty && bin="$home/bin/$commit-dirty-$(date -u +%Y%m%dT%H%M%SZ)"
     mkdir -p "$bin" "$home/runs" "$results"
     restore_done

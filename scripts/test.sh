@@ -15,6 +15,9 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 scripts/setup.sh
 scripts/python-env.sh
+# Structure and docs: no import circle in any crate, no broken relative link.
+python3 scripts/import-graph.py > /dev/null
+python3 docs/check-links.py
 export MAXENT_PYTHON="$root/.venv/bin/python"
 # One build serves the test executables, the multi-process tests' learner
 # and actor, and the cluster test's images: the dependencies compile once.

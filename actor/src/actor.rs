@@ -28,7 +28,7 @@ use rand_distr::StandardNormal;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
-use crate::env::{ModelSource, VecEnv, VecStep};
+use maxent_env::{ModelSource, VecEnv, VecStep};
 
 /// Configuration of one actor process.
 #[derive(Debug, Clone)]
@@ -674,7 +674,7 @@ impl Link {
         let mut tasks = Vec::new();
 
         // Is the learner there? (its liveliness token)
-        let learner_sub = session.liveliness().declare_subscriber(keys.alive("learner")).history(true).await.map_err(zerr)?;
+        let learner_sub = session.liveliness().declare_subscriber(keys.alive_learner()).history(true).await.map_err(zerr)?;
         let (back_tx, mut back_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
         let back_tx2 = back_tx.clone();
         let sh1 = sh.clone();
@@ -1093,7 +1093,7 @@ mod tests {
     #[test]
     fn batches_mark_each_envs_episodes() {
         let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
-        let mut venv = VecEnv::new(&spec.id, &crate::env::ModelSource::Gymnasium, 3, 1, 5).unwrap();
+        let mut venv = VecEnv::new(&spec.id, &maxent_env::ModelSource::Gymnasium, 3, 1, 5).unwrap();
         let mut actor = Actor::new("t".into(), spec.clone(), 3, 5, Arc::new(Mutex::new(None)), Arc::new(ActorStats::default()));
         actor.observe_first(venv.obs());
         let mut batches = Vec::new();

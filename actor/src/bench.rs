@@ -28,7 +28,7 @@ use std::time::Instant;
 use anyhow::Context;
 use mujoco_rs::prelude::*;
 
-use crate::env::Env;
+use maxent_env::Env;
 use crate::rollout::RandomPolicy;
 
 /// Options of [`bench_env`].
@@ -337,7 +337,7 @@ pub fn bench_env(cfg: &BenchConfig) -> anyhow::Result<EnvBench> {
     anyhow::ensure!(cfg.steps > 0, "--steps must be at least 1");
     let env = Env::make(&cfg.env).with_context(|| format!("making {}", cfg.env))?;
     let spec = env.spec().clone();
-    let frame_skip = env.sim().frame_skip;
+    let frame_skip = env.sim().frame_skip();
     let model = env.sim().model().clone();
     let mut data = MjData::try_new(model).context("allocating MjData")?;
 

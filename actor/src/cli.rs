@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use clap::{Parser, Subcommand};
 
 use crate::bench::{bench_env, BenchConfig};
-use crate::env::ModelSource;
+use maxent_env::ModelSource;
 use crate::rollout::{replay_file, rollout, ReplayConfig, RolloutConfig};
 
 /// maxent actor: Gymnasium-exact MuJoCo environments.
@@ -48,7 +48,7 @@ pub fn rayon_threads(current: Option<std::ffi::OsString>) -> Option<&'static str
 #[derive(Debug, Clone, clap::Args)]
 pub struct ActorArgs {
     #[command(flatten)]
-    pub zenoh: crate::net::ZenohArgs,
+    pub zenoh: maxent_net::ZenohArgs,
     /// Run name: keys live under maxent/<run>/.
     #[arg(long, default_value = "default", env = "MAXENT_RUN")]
     pub run: String,
@@ -181,10 +181,10 @@ pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) ->
         let a = cli.actor;
         // An actor is a zenoh client of its learner unless told otherwise: one
         // session to the learner, no listening port, no mesh with other actors.
-        let args = crate::net::ZenohArgs { mode: Some(a.zenoh.mode.unwrap_or(crate::net::Mode::Client)), ..a.zenoh.clone() };
+        let args = maxent_net::ZenohArgs { mode: Some(a.zenoh.mode.unwrap_or(maxent_net::Mode::Client)), ..a.zenoh.clone() };
         let mut zenoh = zenoh::Config::try_from(&args)?;
         match &a.zenoh.tls {
-            Some(dir) => crate::net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
+            Some(dir) => maxent_net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
             None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),
         }
         // A client's open blocks until it connects: each try is bounded (10 s: TCP,
@@ -209,12 +209,7 @@ pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) ->
             status_file: a.status,
         };
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
-        let stop = async move {
-            while !shutdown.load(std::sync::atomic::Ordering::Relaxed) {
-                tokio::time::sleep(std::time::Duration::from_millis(200)).await;
-            }
-        };
-        rt.block_on(crate::actor::run(cfg, stop))?;
+        rt.block_on(crate::actor::run(cfg, maxent_net::signals::until_set(shutdown, std::time::Duration::from_millis(200))))?;
         return Ok(());
     };
     match command {

@@ -1,18 +1,15 @@
-//! The maxent actor: Gymnasium-exact MuJoCo environments, rollouts and
-//! recordings (and, with the distributed issue, the zenoh actor loop).
+//! The maxent actor: the distributed actor loop over zenoh, rollouts,
+//! videos and the env benchmark. The envs themselves are the `maxent-env`
+//! crate, the network and process set-up the `maxent-net` crate: both sit
+//! below this crate and the learner.
 //!
 //! # Layout
-//! - [`env`](mod@env): the eleven Gymnasium v5 tasks ([`env::Env`]), numpy-exact
-//!   arithmetic ([`env::numpy`]), the threaded vector env ([`env::VecEnv`]).
-//! - [`record`]: trajectory recordings (`.npz`) and replay with differences.
-//! - [`npz`]: the `.npz` reader/writer behind recordings.
 //! - [`rollout`]: the `actor rollout` and `actor replay` commands.
 //! - [`video`]: `actor rollout --video`: offscreen MuJoCo rendering (EGL) to GIF or MP4.
 //! - [`bench`](mod@bench): the `actor bench-env` benchmark (env steps/s vs bare `mj_step`).
 //! - [`cli`]: the command line (`main.rs` only parses it and calls [`cli::run`]).
 //! - [`actor`](mod@actor): the distributed actor ([`actor::run`]), its outbox and counters.
 //! - [`inbound`]: what may reach the actor's policy (the `info` reply, weights, control).
-//! - [`net`]: zenoh's CLI shape, and `--tls`: mutual TLS and the learner's access control.
 //!
 //! # Data flow
 //! ```text
@@ -25,12 +22,6 @@ pub mod bench;
 pub mod actor;
 pub mod inbound;
 pub mod cli;
-pub mod net;
-pub mod env;
-pub mod npz;
-pub mod record;
 pub mod rollout;
-pub mod signals;
 pub mod video;
 
-pub use env::{Env, EnvError, VecEnv};

@@ -6,8 +6,8 @@ use anyhow::Context;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::env::{Env, EnvOptions, ModelSource};
-use crate::record::{replay, Recording};
+use maxent_env::{Env, EnvOptions, ModelSource};
+use maxent_env::record::{replay, Recording};
 use crate::video::{VideoConfig, VideoWriter};
 
 /// Options of `actor rollout`.
@@ -142,7 +142,7 @@ pub struct ReplayConfig {
 }
 
 /// Replays a recording; returns the differences.
-pub fn replay_file(cfg: &ReplayConfig) -> anyhow::Result<crate::record::Diff> {
+pub fn replay_file(cfg: &ReplayConfig) -> anyhow::Result<maxent_env::record::Diff> {
     let rec = Recording::load(&cfg.input).with_context(|| format!("reading {}", cfg.input.display()))?;
     let mut env = Env::make_with(&EnvOptions { id: rec.env_id.clone(), model: cfg.model.clone() })?;
     let (ours, diff) = replay(&mut env, &rec)?;

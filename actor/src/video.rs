@@ -36,7 +36,7 @@ use std::process::{Child, Command, Stdio};
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::{MjRenderer, RendererError};
 
-use crate::env::{Env, TaskKind};
+use maxent_env::{Env, TaskKind};
 
 /// How the camera is placed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

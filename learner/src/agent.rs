@@ -1,13 +1,13 @@
 //! One type over the three algorithms, for the training loop, checkpoints
 //! and benchmarks; and the learner's variables by name.
 use std::borrow::Cow;
-use std::collections::BTreeMap;
 
 use crate::candle::reinforce::{CandleReinforce, Episodes, ReinforceConfig};
 use crate::candle::sac_v2::CandleSacV2;
 use crate::candle::v_sac::CandleVSac;
 use crate::candle::{CandleError, DeviceSpec, Engine};
-use crate::common::{LearnerRng, Metrics, Net};
+use crate::common::{LearnerRng, Metrics};
+use crate::variables::{StateError, Variables};
 use crate::nn::Threads;
 use crate::policy::GaussianPolicy;
 use crate::replay::Batch;
@@ -116,24 +116,6 @@ impl std::fmt::Debug for CandleVBox {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "CandleVSac {{ obs_dim: {}, act_dim: {}, entropy: {:?}, device: {:?} }}", self.0.obs_dim, self.0.act_dim, self.0.cfg.entropy, self.0.device)
     }
-}
-
-/// A variable of the learner that a checkpoint restores.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Variable {
-    Tensor(Vec<f32>),
-    Scalar(f64),
-}
-
-/// Errors restoring variables.
-#[derive(Debug, thiserror::Error)]
-pub enum StateError {
-    #[error("checkpoint lacks variable {0:?}")]
-    Missing(String),
-    #[error("variable {name:?} has {got} values, the learner has {expected}")]
-    Size { name: String, got: usize, expected: usize },
-    #[error("the candle engine could not take the variables: {0}")]
-    Engine(String),
 }
 
 impl Agent {
@@ -285,116 +267,42 @@ impl Agent {
 
     /// Every variable by name: parameters, targets, Adam moments and step
     /// counts, the temperature, the RNG position. A checkpoint is exactly this.
-    pub fn variables(&self) -> BTreeMap<String, Variable> {
-        let mut v = BTreeMap::new();
-        let mut net = |name: &str, n: &Net| {
-            v.insert(name.to_string(), Variable::Tensor(n.params.clone()));
-            v.insert(format!("{name}.adam.m"), Variable::Tensor(n.adam.m.clone()));
-            v.insert(format!("{name}.adam.v"), Variable::Tensor(n.adam.v.clone()));
-            v.insert(format!("{name}.adam.t"), Variable::Scalar(n.adam.t as f64));
-        };
+    pub fn variables(&self) -> Variables {
+        // Reading CPU tensors of known shapes: only a device failure can fail for the candle engine.
         match self {
-            Agent::SacV2(a) => {
-                net("pi", &a.pi);
-                net("qf1", &a.qf1);
-                net("qf2", &a.qf2);
-                v.insert("qf1_target".into(), Variable::Tensor(a.qf1_target.clone()));
-                v.insert("qf2_target".into(), Variable::Tensor(a.qf2_target.clone()));
-                v.insert("log_alpha".into(), Variable::Scalar(a.log_alpha as f64));
-                v.insert("log_alpha.adam.m".into(), Variable::Scalar(a.alpha_adam.m[0] as f64));
-                v.insert("log_alpha.adam.v".into(), Variable::Scalar(a.alpha_adam.v[0] as f64));
-                v.insert("log_alpha.adam.t".into(), Variable::Scalar(a.alpha_adam.t as f64));
-            }
-            Agent::VSac { inner: a, .. } => {
-                net("pi", &a.pi);
-                net("qf1", &a.qf1);
-                net("qf2", &a.qf2);
-                net("vf", &a.vf);
-                v.insert("vf_target".into(), Variable::Tensor(a.vf_target.clone()));
-                if let crate::entropy::EntropyTerm::Tsallis(t) = &a.cfg.entropy {
-                    v.insert("q".into(), Variable::Scalar(t.q as f64));
-                }
-            }
-            // Reading CPU tensors of known shapes: only a device failure can fail here.
-            Agent::CandleSacV2(a) => return a.0.variables().expect("reading the candle learner's tensors"),
-            Agent::CandleVSac { inner, .. } => return inner.0.variables().expect("reading the candle learner's tensors"),
-            Agent::Reinforce(a) => return a.0.variables().expect("reading the REINFORCE learner's tensors"),
+            Agent::SacV2(a) => a.variables(),
+            Agent::VSac { inner, .. } => inner.variables(),
+            Agent::CandleSacV2(a) => a.0.variables().expect("reading the candle learner's tensors"),
+            Agent::CandleVSac { inner, .. } => inner.0.variables().expect("reading the candle learner's tensors"),
+            Agent::Reinforce(a) => a.0.variables().expect("reading the REINFORCE learner's tensors"),
         }
-        v
     }
 
     /// Whether every variable is finite (what may be broadcast or saved).
     pub fn all_finite(&self) -> bool {
-        crate::checkpoint::first_non_finite(&self.variables()).is_none()
+        crate::variables::first_non_finite(&self.variables()).is_none()
     }
 
     /// Restores what [`Agent::variables`] gave (sizes checked, nothing changed on error).
-    pub fn load_variables(&mut self, vars: &BTreeMap<String, Variable>) -> Result<(), StateError> {
-        if let Agent::CandleSacV2(a) = self {
-            // Names and sizes checked on a fast-engine twin first: a bad checkpoint changes nothing.
-            let c = &a.0;
-            Agent::SacV2(SacV2::new(c.obs_dim, c.act_dim, c.cfg.clone(), 0)).load_variables(vars)?;
-            return a.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()));
-        }
-        if let Agent::CandleVSac { inner, .. } = self {
-            let c = &inner.0;
-            Agent::VSac { inner: VSac::new(c.obs_dim, c.act_dim, c.cfg.clone(), 0), tac: None }.load_variables(vars)?;
-            return inner.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()));
-        }
-        if let Agent::Reinforce(a) = self {
-            a.0.check_variables(vars)?;
-            return a.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()));
-        }
-        // Validate first, on a copy, so a bad checkpoint changes nothing.
-        let mut next = self.clone();
-        fn tensor(vars: &BTreeMap<String, Variable>, name: &str, into: &mut Vec<f32>) -> Result<(), StateError> {
-            match vars.get(name) {
-                Some(Variable::Tensor(t)) if t.len() == into.len() => {
-                    into.clone_from(t);
-                    Ok(())
-                }
-                Some(Variable::Tensor(t)) => Err(StateError::Size { name: name.into(), got: t.len(), expected: into.len() }),
-                _ => Err(StateError::Missing(name.into())),
+    pub fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
+        match self {
+            Agent::SacV2(a) => a.load_variables(vars),
+            Agent::VSac { inner, .. } => inner.load_variables(vars),
+            Agent::CandleSacV2(a) => {
+                // Names and sizes checked on a fast-engine twin first: a bad checkpoint changes nothing.
+                let c = &a.0;
+                SacV2::new(c.obs_dim, c.act_dim, c.cfg.clone(), 0).load_variables(vars)?;
+                a.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()))
+            }
+            Agent::CandleVSac { inner, .. } => {
+                let c = &inner.0;
+                VSac::new(c.obs_dim, c.act_dim, c.cfg.clone(), 0).load_variables(vars)?;
+                inner.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()))
+            }
+            Agent::Reinforce(a) => {
+                a.0.check_variables(vars)?;
+                a.0.load_variables(vars).map_err(|e| StateError::Engine(e.to_string()))
             }
         }
-        fn scalar(vars: &BTreeMap<String, Variable>, name: &str) -> Result<f64, StateError> {
-            match vars.get(name) {
-                Some(Variable::Scalar(s)) => Ok(*s),
-                _ => Err(StateError::Missing(name.into())),
-            }
-        }
-        fn net(vars: &BTreeMap<String, Variable>, name: &str, n: &mut Net) -> Result<(), StateError> {
-            tensor(vars, name, &mut n.params)?;
-            tensor(vars, &format!("{name}.adam.m"), &mut n.adam.m)?;
-            tensor(vars, &format!("{name}.adam.v"), &mut n.adam.v)?;
-            n.adam.t = scalar(vars, &format!("{name}.adam.t"))? as u64;
-            Ok(())
-        }
-        match &mut next {
-            Agent::SacV2(a) => {
-                net(vars, "pi", &mut a.pi)?;
-                net(vars, "qf1", &mut a.qf1)?;
-                net(vars, "qf2", &mut a.qf2)?;
-                tensor(vars, "qf1_target", &mut a.qf1_target)?;
-                tensor(vars, "qf2_target", &mut a.qf2_target)?;
-                a.log_alpha = scalar(vars, "log_alpha")? as f32;
-                a.alpha_adam.m[0] = scalar(vars, "log_alpha.adam.m")? as f32;
-                a.alpha_adam.v[0] = scalar(vars, "log_alpha.adam.v")? as f32;
-                a.alpha_adam.t = scalar(vars, "log_alpha.adam.t")? as u64;
-            }
-            Agent::VSac { inner: a, .. } => {
-                net(vars, "pi", &mut a.pi)?;
-                net(vars, "qf1", &mut a.qf1)?;
-                net(vars, "qf2", &mut a.qf2)?;
-                net(vars, "vf", &mut a.vf)?;
-                tensor(vars, "vf_target", &mut a.vf_target)?;
-                if let crate::entropy::EntropyTerm::Tsallis(t) = &mut a.cfg.entropy {
-                    t.q = scalar(vars, "q")? as f32;
-                }
-            }
-            Agent::CandleSacV2(_) | Agent::CandleVSac { .. } | Agent::Reinforce(_) => {} // loaded above
-        }
-        *self = next;
-        Ok(())
     }
 }

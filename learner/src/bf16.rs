@@ -24,6 +24,8 @@
 //! `amx` without AMX is an error (never an illegal instruction).
 use std::sync::OnceLock;
 
+use crate::matmul::{matmul_f32, Gemm, Threads};
+
 /// What `--matmul` asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -200,8 +202,8 @@ fn round_up(x: usize, to: usize) -> usize {
 /// # Panics
 /// If AMX is not available (callers hold a [`Matmul::Amx`], which
 /// [`MatmulMode::resolve`] only returns after [`amx_available`]).
-#[allow(clippy::too_many_arguments)]
-pub fn matmul_amx(c: &mut [f32], a: &[f32], b: &[f32], (m, k, n): (usize, usize, usize), a_trans: bool, b_trans: bool, accumulate: bool) {
+pub fn matmul_amx(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm) {
+    let Gemm { m, k, n, a_trans, b_trans, accumulate } = g;
     assert_eq!(c.len(), m * n, "C is not m x n");
     assert_eq!(a.len(), m * k, "A is not m x k");
     assert_eq!(b.len(), k * n, "B is not k x n");
@@ -480,26 +482,16 @@ unsafe fn tiles(c: &mut [f32], ap: &[u16], bp: &[u16], (m, n): (usize, usize), (
 }
 
 /// `C (+)= round_bf16(A) . round_bf16(B)` with the fp32 kernels
-/// ([`crate::nn`]'s): the AMX path's numerics on any CPU (the same operands,
+/// ([`matmul_f32`]): the AMX path's numerics on any CPU (the same operands,
 /// another accumulation order).
-#[allow(clippy::too_many_arguments)]
-pub fn matmul_emulated(
-    c: &mut [f32],
-    a: &[f32],
-    b: &[f32],
-    mkn: (usize, usize, usize),
-    a_trans: bool,
-    b_trans: bool,
-    accumulate: bool,
-    threads: crate::nn::Threads,
-) {
+pub fn matmul_emulated(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm, threads: Threads) {
     thread_local! {
         static ROUNDED: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
     }
     ROUNDED.with_borrow_mut(|(ar, br)| {
         round_into(a, ar);
         round_into(b, br);
-        crate::nn::matmul_f32(c, ar, br, mkn, a_trans, b_trans, accumulate, threads);
+        matmul_f32(c, ar, br, g, threads);
     });
 }
 

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose as Eku, IsCa, Issuer, KeyPair, KeyUsagePurpose as Ku, PKCS_ECDSA_P256_SHA256};
 
-use maxent_actor::net::{actor_cn, ACTOR_CN, ACTOR_IDS_FILE, LEARNER_CN, ROUTER_CN};
+use maxent_net::{actor_cn, ACTOR_CN, ACTOR_IDS_FILE, LEARNER_CN, ROUTER_CN};
 
 /// What to make.
 #[derive(Debug, Clone)]

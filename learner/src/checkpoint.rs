@@ -19,7 +19,8 @@ use std::path::{Path, PathBuf};
 use rand_chacha::ChaCha8Rng;
 use safetensors::tensor::{Dtype, TensorView};
 
-use crate::agent::{Agent, Algo, StateError, Variable};
+use crate::agent::{Agent, Algo};
+use crate::variables::{first_non_finite, StateError, Variable};
 use crate::policy::{LOG_STD_MAX, LOG_STD_MIN};
 use crate::replay::ReplayBuffer;
 
@@ -96,16 +97,6 @@ impl std::fmt::Display for RunIdentity {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "{} with --algo {} --hidden {}", self.env_id, self.algo, self.hidden_flag())
     }
-}
-
-/// The first variable holding a NaN or an infinity, if any.
-pub fn first_non_finite(vars: &BTreeMap<String, Variable>) -> Option<String> {
-    vars.iter()
-        .find(|(_, v)| match v {
-            Variable::Tensor(t) => !t.iter().all(|x| x.is_finite()),
-            Variable::Scalar(s) => !s.is_finite(),
-        })
-        .map(|(k, _)| k.clone())
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {

@@ -112,7 +112,7 @@ impl DataArgs {
 #[derive(Debug, Clone, Args)]
 pub struct ServeArgs {
     #[command(flatten)]
-    pub zenoh: maxent_actor::net::ZenohArgs,
+    pub zenoh: maxent_net::ZenohArgs,
     /// Run name: keys live under maxent/<run>/.
     #[arg(long, default_value = "default", env = "MAXENT_RUN")]
     pub run: String,
@@ -193,7 +193,7 @@ impl ServeArgs {
         let mut zenoh = zenoh::Config::try_from(&self.zenoh)?;
         match &self.zenoh.tls {
             Some(dir) => {
-                maxent_actor::net::secure_learner(&mut zenoh, dir, &self.run)?;
+                maxent_net::secure_learner(&mut zenoh, dir, &self.run)?;
                 tracing::info!(dir = %dir.display(), "mutual TLS with access control by certificate");
             }
             None => tracing::warn!("plain zenoh (no --tls): anyone who reaches the endpoints can join the run; see README, Security"),
@@ -268,7 +268,7 @@ pub enum Command {
 #[derive(Debug, Clone, Args)]
 pub struct RouterArgs {
     #[command(flatten)]
-    pub zenoh: maxent_actor::net::ZenohArgs,
+    pub zenoh: maxent_net::ZenohArgs,
     /// The run whose actors this router serves (needed with --tls: its access control names the run's keys).
     #[arg(long, env = "MAXENT_RUN")]
     pub run: Option<String>,
@@ -287,9 +287,9 @@ impl RouterArgs {
         anyhow::ensure!(!self.zenoh.listen.is_empty() || self.zenoh.config.is_some(), "learner router needs --listen ENDPOINT for the actors to connect to");
         anyhow::ensure!(!self.zenoh.connect.is_empty() || self.zenoh.config.is_some(), "learner router needs --connect ENDPOINT of the learner (or of another router)");
         if let Some(m) = self.zenoh.mode {
-            anyhow::ensure!(m == maxent_actor::net::Mode::Router, "learner router is always --mode router");
+            anyhow::ensure!(m == maxent_net::Mode::Router, "learner router is always --mode router");
         }
-        let mut zenoh = zenoh::Config::try_from(&maxent_actor::net::ZenohArgs { mode: Some(maxent_actor::net::Mode::Router), ..self.zenoh.clone() })?;
+        let mut zenoh = zenoh::Config::try_from(&maxent_net::ZenohArgs { mode: Some(maxent_net::Mode::Router), ..self.zenoh.clone() })?;
         // Its sessions are read from zenoh's admin space (read-only; with --tls
         // the access control keeps everyone else out of `@/**`).
         zenoh
@@ -298,7 +298,7 @@ impl RouterArgs {
         if let Some(dir) = &self.zenoh.tls {
             let run = self.run.as_deref().ok_or_else(|| anyhow::anyhow!("learner router --tls needs --run NAME: its access control is the run's"))?;
             maxent_proto::Keys::new(run)?;
-            maxent_actor::net::secure_router(&mut zenoh, dir, run)?;
+            maxent_net::secure_router(&mut zenoh, dir, run)?;
         }
         Ok(crate::router::RouterConfig { zenoh, log_every: std::time::Duration::from_secs_f64(self.log_every), status: self.status.clone() })
     }
@@ -976,7 +976,7 @@ fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
     cfg.recorded_args = recorded_args;
     t.data.check()?;
     anyhow::ensure!(t.log_every > 0, "--log-every must be positive");
-    cfg.model = t.xml.map(maxent_actor::env::ModelSource::File).unwrap_or_default();
+    cfg.model = t.xml.map(maxent_env::ModelSource::File).unwrap_or_default();
     cfg.total_steps = t.steps;
     cfg.seed = t.data.seed;
     cfg.start_steps = t.data.start_steps;

@@ -31,6 +31,7 @@
 //!        +------------ policy weights (finite, this epoch) <---- zenoh <---------+
 //! ```
 pub mod common;
+pub mod matmul;
 pub mod nn;
 pub mod bf16;
 pub mod fpu;
@@ -41,6 +42,7 @@ pub mod sac_v1;
 pub mod sac_v2;
 pub mod tac;
 pub mod tsallis;
+pub mod variables;
 pub mod agent;
 pub mod candle;
 pub mod checkpoint;

@@ -10,9 +10,9 @@
 //! PyTorch. The tensor names and layout are candle's `Linear`
 //! (`weight: [out, in]`, `bias: [out]`), so the same parameters load into
 //! the candle policy in `maxent_proto::policy` (tested to agree).
-use gemm::{gemm, Parallelism};
-
 use crate::bf16::Matmul;
+pub use crate::matmul::Threads;
+use crate::matmul::{matmul_f32, Gemm};
 
 /// Architecture of one MLP: layer widths `[in, h1, ..., out]`, ReLU between,
 /// and how its matmuls run (not part of its identity: two MLPs of the same
@@ -56,117 +56,20 @@ impl Cache {
     }
 }
 
-/// How many threads the matmuls use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Threads {
-    /// Everything on the calling thread.
-    One,
-    /// Each matmul split over this many rayon threads.
-    Rayon(usize),
-    /// The two critics' work on two rayon threads, each matmul single-threaded
-    /// (the faster use of 2 cores at these sizes; see the README's profile).
-    TwinCritics,
-}
-
-impl Threads {
-    /// Runs `a` and `b`, in parallel under [`Threads::TwinCritics`]: on
-    /// rayon's threads, each in the caller's floating-point mode (its
-    /// `--denormals`, [`crate::fpu`]).
-    pub fn join<A: Send, B: Send>(self, a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
-        if self == Threads::TwinCritics {
-            let fp = crate::fpu::state();
-            rayon::join(
-                move || {
-                    crate::fpu::restore(fp);
-                    a()
-                },
-                move || {
-                    crate::fpu::restore(fp);
-                    b()
-                },
-            )
-        } else {
-            (a(), b())
-        }
-    }
-
-    fn par(self) -> Parallelism {
-        match self {
-            Threads::One | Threads::TwinCritics => Parallelism::None,
-            Threads::Rayon(n) => Parallelism::Rayon(n),
-        }
-    }
-}
-
-/// `C[m, n] (+)= A[m, k] . B[k, n]` (row-major unless transposed), by `mm`.
-#[allow(clippy::too_many_arguments)]
-fn matmul(
-    c: &mut [f32],
-    a: &[f32],
-    b: &[f32],
-    (m, k, n): (usize, usize, usize),
-    a_trans: bool,
-    b_trans: bool,
-    accumulate: bool,
-    threads: Threads,
-    mm: Matmul,
-) {
-    debug_assert_eq!(c.len(), m * n);
-    debug_assert_eq!(a.len(), m * k);
-    debug_assert_eq!(b.len(), k * n);
+/// `C[m, n] (+)= A[m, k] . B[k, n]` as `g` describes it, by `mm`.
+fn matmul(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm, threads: Threads, mm: Matmul) {
+    debug_assert_eq!(c.len(), g.m * g.n);
+    debug_assert_eq!(a.len(), g.m * g.k);
+    debug_assert_eq!(b.len(), g.k * g.n);
     // bf16 only where every dimension fills a tile's 16 rows: the narrow
     // matmuls (an output layer of 1 or 2 x act_dim, an input layer of a few
     // observation dims) are cheap in fp32 and would be mostly padding on AMX.
-    if mm == Matmul::F32 || m.min(k).min(n) < crate::bf16::MIN_DIM {
-        return matmul_f32(c, a, b, (m, k, n), a_trans, b_trans, accumulate, threads);
+    if mm == Matmul::F32 || g.m.min(g.k).min(g.n) < crate::bf16::MIN_DIM {
+        return matmul_f32(c, a, b, g, threads);
     }
     match mm {
-        Matmul::Amx => crate::bf16::matmul_amx(c, a, b, (m, k, n), a_trans, b_trans, accumulate),
-        _ => crate::bf16::matmul_emulated(c, a, b, (m, k, n), a_trans, b_trans, accumulate, threads),
-    }
-}
-
-/// [`matmul`] in fp32 on `gemm`, with explicit strides (also the kernel of
-/// the emulated bf16 path).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn matmul_f32(
-    c: &mut [f32],
-    a: &[f32],
-    b: &[f32],
-    (m, k, n): (usize, usize, usize),
-    a_trans: bool,
-    b_trans: bool,
-    accumulate: bool,
-    threads: Threads,
-) {
-    // Strides (column stride, row stride) of the logical matrices.
-    let (a_cs, a_rs) = if a_trans { (m as isize, 1) } else { (1, k as isize) };
-    let (b_cs, b_rs) = if b_trans { (k as isize, 1) } else { (1, n as isize) };
-    // SAFETY: the slices hold exactly m*k, k*n and m*n elements (asserted in
-    // debug builds, guaranteed by the callers' shapes), the strides address
-    // only those elements, and `c` does not alias `a` or `b` (&mut vs &).
-    unsafe {
-        gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.as_ptr(),
-            a_cs,
-            a_rs,
-            b.as_ptr(),
-            b_cs,
-            b_rs,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            threads.par(),
-        )
+        Matmul::Amx => crate::bf16::matmul_amx(c, a, b, g),
+        _ => crate::bf16::matmul_emulated(c, a, b, g, threads),
     }
 }
 
@@ -244,7 +147,7 @@ impl Mlp {
             let y = &mut rest[0];
             y.resize(batch * o, 0.0);
             // y = x . W^T (W is [out, in]).
-            matmul(y, x, &params[wr], (batch, i, o), false, true, false, threads, self.matmul);
+            matmul(y, x, &params[wr], Gemm::new(batch, i, o).b_trans(), threads, self.matmul);
             let bias = &params[br];
             // Branch-free loops so that they vectorise.
             if l + 1 < nl {
@@ -289,7 +192,7 @@ impl Mlp {
             let dy = &upper[0];
             if let Some(g) = grads.as_deref_mut() {
                 // dW[out, in] += dy^T . x ; db[out] += sum over the batch of dy.
-                matmul(&mut g[wr.clone()], dy, &cache.acts[l], (o, batch, i), true, false, true, threads, self.matmul);
+                matmul(&mut g[wr.clone()], dy, &cache.acts[l], Gemm::new(o, batch, i).a_trans().accumulate(), threads, self.matmul);
                 let db = &mut g[br];
                 for row in dy.chunks_exact(o) {
                     for (d, &v) in db.iter_mut().zip(row) {
@@ -303,7 +206,7 @@ impl Mlp {
             // dx[batch, in] = dy . W, then through the ReLU of the layer below (fused).
             let dx = &mut lower[l];
             dx.resize(batch * i, 0.0);
-            matmul(dx, dy, &params[wr], (batch, o, i), false, false, false, threads, self.matmul);
+            matmul(dx, dy, &params[wr], Gemm::new(batch, o, i), threads, self.matmul);
             if l > 0 {
                 // ReLU backward, branch-free: keep d where the activation is positive.
                 for (d, &a) in dx.iter_mut().zip(&cache.acts[l]) {
@@ -454,14 +357,15 @@ mod tests {
                 let c0: Vec<f32> = (0..m * n).map(|_| rng.random_range(-1.0..1.0)).collect();
                 // The kernels themselves, at every shape (nn::matmul keeps the
                 // narrow ones fp32; checked below).
-                let f = { let mut c = c0.clone(); matmul_f32(&mut c, &a, &b, (m, k, n), at, bt, acc, Threads::One); c };
+                let g = Gemm { m, k, n, a_trans: at, b_trans: bt, accumulate: acc };
+                let f = { let mut c = c0.clone(); matmul_f32(&mut c, &a, &b, g, Threads::One); c };
                 let e = {
                     let mut c = c0.clone();
-                    crate::bf16::matmul_emulated(&mut c, &a, &b, (m, k, n), at, bt, acc, Threads::One);
+                    crate::bf16::matmul_emulated(&mut c, &a, &b, g, Threads::One);
                     c
                 };
-                let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::bf16::matmul_amx(&mut c, &a, &b, (m, k, n), at, bt, acc); c });
-                let routed = |mm: Matmul| { let mut c = c0.clone(); matmul(&mut c, &a, &b, (m, k, n), at, bt, acc, Threads::One, mm); c };
+                let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::bf16::matmul_amx(&mut c, &a, &b, g); c });
+                let routed = |mm: Matmul| { let mut c = c0.clone(); matmul(&mut c, &a, &b, g, Threads::One, mm); c };
                 let narrow = m.min(k).min(n) < crate::bf16::MIN_DIM;
                 let r = routed(Matmul::Bf16Emulated);
                 assert!(r == if narrow { f.clone() } else { e.clone() }, "{m}x{k}x{n}: bf16 routing (narrow: {narrow})");

@@ -16,10 +16,10 @@
 //! reconnect for everyone behind it.
 //!
 //! With `--tls DIR` it presents `router.pem` (CN `router`) to both sides,
-//! and applies the learner's access control ([`maxent_actor::net::learner_acl`])
+//! and applies the learner's access control ([`maxent_net::learner_acl`])
 //! to the actors behind it, so a per-actor certificate is held to its own
 //! keys at the router; the learner gives the router what the shared actor
-//! certificate may do (`maxent_actor::net::secure_router`).
+//! certificate may do (`maxent_net::secure_router`).
 //!
 //! It logs who is connected (clients, peers, routers, from zenoh's admin
 //! space) when that changes, and writes it to `--status FILE` if asked.

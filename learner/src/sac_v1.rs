@@ -9,6 +9,7 @@ use crate::common::{concat_rows, critic_input_grad, twin_critic_regression, half
 use crate::nn::{Cache, Mlp, Threads};
 use crate::policy::{GaussianPolicy, Sample};
 use crate::replay::Batch;
+use crate::variables::{put_net, take_net, take_scalar, take_tensor, StateError, Variable, Variables};
 pub use crate::entropy::EntropyTerm;
 
 /// Which critic the policy loss uses.
@@ -239,5 +240,38 @@ impl VSac {
             q,
             ..Default::default()
         }
+    }
+}
+
+/// SAC v1's (and TAC's) variables by name (see [`crate::variables`]): what a
+/// checkpoint holds and what the candle engine is built from.
+impl VSac {
+    /// Every variable: pi, Q1, Q2, V with their Adam state, the target V, and TAC's `q`.
+    pub fn variables(&self) -> Variables {
+        let mut v = Variables::new();
+        put_net(&mut v, "pi", &self.pi);
+        put_net(&mut v, "qf1", &self.qf1);
+        put_net(&mut v, "qf2", &self.qf2);
+        put_net(&mut v, "vf", &self.vf);
+        v.insert("vf_target".into(), Variable::Tensor(self.vf_target.clone()));
+        if let crate::entropy::EntropyTerm::Tsallis(t) = &self.cfg.entropy {
+            v.insert("q".into(), Variable::Scalar(t.q as f64));
+        }
+        v
+    }
+
+    /// Restores what [`VSac::variables`] gave; names and sizes are checked on a copy first, so an error changes nothing.
+    pub fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
+        let mut next = self.clone();
+        take_net(vars, "pi", &mut next.pi)?;
+        take_net(vars, "qf1", &mut next.qf1)?;
+        take_net(vars, "qf2", &mut next.qf2)?;
+        take_net(vars, "vf", &mut next.vf)?;
+        take_tensor(vars, "vf_target", &mut next.vf_target)?;
+        if let crate::entropy::EntropyTerm::Tsallis(t) = &mut next.cfg.entropy {
+            t.q = take_scalar(vars, "q")? as f32;
+        }
+        *self = next;
+        Ok(())
     }
 }

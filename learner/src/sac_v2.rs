@@ -5,6 +5,7 @@ use crate::common::{concat_rows, critic_input_grad, twin_critic_regression, mean
 use crate::nn::{Adam, Mlp, Threads};
 use crate::policy::{GaussianPolicy, Sample};
 use crate::replay::Batch;
+use crate::variables::{put_net, take_net, take_scalar, take_tensor, StateError, Variable, Variables};
 
 /// SAC v2 hyperparameters (defaults: algorithms.md "Shared pieces").
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -234,5 +235,40 @@ impl SacV2 {
         );
         let alpha_loss = if self.cfg.autotune { self.alpha_loss(log_pi) } else { 0.0 };
         Metrics { qf1_loss, qf2_loss, qf1_values, qf2_values, actor_loss, alpha, alpha_loss, log_pi, ..Default::default() }
+    }
+}
+
+/// SAC v2's variables by name (see [`crate::variables`]): what a checkpoint
+/// holds and what the candle engine is built from.
+impl SacV2 {
+    /// Every variable: pi, Q1, Q2 with their Adam state, the two targets, `log_alpha` with its Adam state.
+    pub fn variables(&self) -> Variables {
+        let mut v = Variables::new();
+        put_net(&mut v, "pi", &self.pi);
+        put_net(&mut v, "qf1", &self.qf1);
+        put_net(&mut v, "qf2", &self.qf2);
+        v.insert("qf1_target".into(), Variable::Tensor(self.qf1_target.clone()));
+        v.insert("qf2_target".into(), Variable::Tensor(self.qf2_target.clone()));
+        v.insert("log_alpha".into(), Variable::Scalar(self.log_alpha as f64));
+        v.insert("log_alpha.adam.m".into(), Variable::Scalar(self.alpha_adam.m[0] as f64));
+        v.insert("log_alpha.adam.v".into(), Variable::Scalar(self.alpha_adam.v[0] as f64));
+        v.insert("log_alpha.adam.t".into(), Variable::Scalar(self.alpha_adam.t as f64));
+        v
+    }
+
+    /// Restores what [`SacV2::variables`] gave; names and sizes are checked on a copy first, so an error changes nothing.
+    pub fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
+        let mut next = self.clone();
+        take_net(vars, "pi", &mut next.pi)?;
+        take_net(vars, "qf1", &mut next.qf1)?;
+        take_net(vars, "qf2", &mut next.qf2)?;
+        take_tensor(vars, "qf1_target", &mut next.qf1_target)?;
+        take_tensor(vars, "qf2_target", &mut next.qf2_target)?;
+        next.log_alpha = take_scalar(vars, "log_alpha")? as f32;
+        next.alpha_adam.m[0] = take_scalar(vars, "log_alpha.adam.m")? as f32;
+        next.alpha_adam.v[0] = take_scalar(vars, "log_alpha.adam.v")? as f32;
+        next.alpha_adam.t = take_scalar(vars, "log_alpha.adam.t")? as u64;
+        *self = next;
+        Ok(())
     }
 }

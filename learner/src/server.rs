@@ -282,7 +282,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
 
     let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
     let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-    let _token = session.liveliness().declare_token(keys.alive("learner")).await.map_err(zerr)?;
+    let _token = session.liveliness().declare_token(keys.alive_learner()).await.map_err(zerr)?;
 
     // Network -> training thread: admitted batches with their payload size
     // (released from the byte budget once inserted).
@@ -938,7 +938,7 @@ pub fn episode_stream(actor_id: &str, incarnation: u64, env_index: u16) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::Variable;
+    use crate::variables::Variable;
     use crate::sac_v2::SacV2Config;
 
     fn trainer(dir: &std::path::Path) -> (Trainer, watch::Receiver<Option<Arc<Vec<u8>>>>) {

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
-use maxent_actor::env::{Env, EnvOptions, ModelSource};
+use maxent_env::{Env, EnvOptions, ModelSource};
 use maxent_proto::EnvSpec;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -516,7 +516,7 @@ impl Trainer {
 }
 
 /// The running episode, saved with a checkpoint so a resume continues it
-/// (`train.env_state`: the env's [`maxent_actor::env::EnvState`];
+/// (`train.env_state`: the env's [`maxent_env::EnvState`];
 /// `train.episode`: the observation, return and length so far and the last
 /// 10 returns, floats as bits). Without a replay buffer in the checkpoint
 /// the resume is not exact anyway, but the episode still goes on.
@@ -543,7 +543,7 @@ impl RunningEpisode {
     /// The saved episode, restored into `env`; None for a checkpoint without one.
     fn from_meta(meta: &CheckpointMeta, env: &mut Env, obs_dim: usize) -> anyhow::Result<Option<RunningEpisode>> {
         let (Some(state), Some(episode)) = (meta.entries.get("train.env_state"), meta.entries.get("train.episode")) else { return Ok(None) };
-        let state: maxent_actor::env::EnvState = serde_json::from_str(state).map_err(|e| anyhow::anyhow!("checkpoint's train.env_state: {e}"))?;
+        let state: maxent_env::EnvState = serde_json::from_str(state).map_err(|e| anyhow::anyhow!("checkpoint's train.env_state: {e}"))?;
         let episode: RunningEpisode = serde_json::from_str(episode).map_err(|e| anyhow::anyhow!("checkpoint's train.episode: {e}"))?;
         anyhow::ensure!(episode.obs.len() == obs_dim && episode.obs.iter().all(|x| x.is_finite()), "checkpoint's train.episode: an observation of {} finite values is needed", obs_dim);
         env.restore(&state).map_err(|e| anyhow::anyhow!("checkpoint's env state: {e}"))?;

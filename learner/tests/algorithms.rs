@@ -1,6 +1,7 @@
 //! Properties of the updates that must hold exactly: TAC at q = 1 is SAC v1,
 //! terminal masking, and checkpoint/resume.
-use maxent_learner::agent::{Agent, Algo, Variable};
+use maxent_learner::agent::{Agent, Algo};
+use maxent_learner::variables::Variable;
 use maxent_learner::checkpoint;
 use maxent_learner::common::rng;
 use maxent_learner::replay::{Batch, ReplayBuffer};

@@ -6,7 +6,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-use maxent_learner::agent::{Algo, Variable};
+use maxent_learner::agent::Algo;
+use maxent_learner::variables::Variable;
 use maxent_learner::candle::Engine;
 use maxent_learner::sac_v1::VSacConfig;
 use maxent_learner::sac_v2::SacV2Config;

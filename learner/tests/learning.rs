@@ -1,7 +1,7 @@
 //! SAC learns: InvertedPendulum-v5 reaches a deterministic evaluation return
 //! of at least 950 (of 1000) within 30k env steps, for a fixed seed, on the
 //! fast engine (fp32 and bf16 matmuls) and on the candle engine.
-use maxent_actor::env::Env;
+use maxent_env::Env;
 use maxent_learner::agent::Algo;
 use maxent_learner::bf16::Matmul;
 use maxent_learner::candle::Engine;

@@ -1,6 +1,6 @@
 //! Key expressions, all under one run namespace `maxent/<run>/...`, so two
 //! runs on the same zenoh network never see each other's messages.
-use crate::codec::Invalid;
+use crate::invalid::{short, Invalid};
 
 /// The keys of one run.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -12,7 +12,7 @@ impl Keys {
     /// Keys for run `run` (letters, digits, `-` and `_` only).
     pub fn new(run: &str) -> Result<Keys, Invalid> {
         if run.is_empty() || run.len() > 64 || !run.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
-            return Err(Invalid::Name(format!("run name {:?}: use 1-64 letters, digits, '-' or '_'", crate::codec::short(run, 32))));
+            return Err(Invalid::Name(format!("run name {:?}: use 1-64 letters, digits, '-' or '_'", short(run, 32))));
         }
         Ok(Keys { run: run.to_string() })
     }
@@ -56,18 +56,29 @@ impl Keys {
     pub fn actor_of_transitions_key<'a>(&self, key: &'a str) -> Option<&'a str> {
         key.strip_prefix("maxent/")?.strip_prefix(self.run.as_str())?.strip_prefix("/transitions/")
     }
+    /// The learner's liveliness token (actors watch it).
+    pub fn alive_learner(&self) -> String {
+        self.alive(LEARNER_ALIVE_ID)
+    }
+    /// Every key of the run (the access-control rules of the learner's own certificate).
+    pub fn everything(&self) -> String {
+        format!("maxent/{}/**", self.run)
+    }
     /// What the learner watches for actor liveliness.
     pub fn alive_all(&self) -> String {
         format!("maxent/{}/alive/*", self.run)
     }
 }
 
+/// The id in the learner's liveliness key (`alive/learner`), which no actor may take.
+const LEARNER_ALIVE_ID: &str = "learner";
+
 /// Checks an actor id (one key chunk: letters, digits, `-`, `_`, `.`).
 pub fn check_actor_id(id: &str) -> Result<(), Invalid> {
     if id.is_empty() || id.len() > 64 || !id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.')) {
-        return Err(Invalid::Name(format!("actor id {:?}: use 1-64 letters, digits, '-', '_' or '.'", crate::codec::short(id, 32))));
+        return Err(Invalid::Name(format!("actor id {:?}: use 1-64 letters, digits, '-', '_' or '.'", short(id, 32))));
     }
-    if id == "learner" {
+    if id == LEARNER_ALIVE_ID {
         return Err(Invalid::Name("actor id \"learner\" is reserved (the learner's liveliness token)".into()));
     }
     Ok(())
@@ -86,5 +97,8 @@ mod tests {
         let k = Keys::new("exp-1").unwrap();
         assert_eq!(k.transitions("a1"), "maxent/exp-1/transitions/a1");
         assert_eq!(k.alive_all(), "maxent/exp-1/alive/*");
+        assert_eq!(k.alive_learner(), "maxent/exp-1/alive/learner");
+        assert_eq!(k.everything(), "maxent/exp-1/**");
+        assert!(check_actor_id("learner").is_err(), "the learner's liveliness id is not an actor's");
     }
 }

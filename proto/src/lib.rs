@@ -7,7 +7,8 @@
 //!   sizes, action bounds, time limit).
 //! - [`msg`]: the messages (each documents sender, key and receiver).
 //! - [`keys`]: key expressions under `maxent/<run>/...`.
-//! - [`codec`]: magic + protocol version + bincode 2, and validation.
+//! - [`codec`]: magic + protocol version + bincode 2, and validation;
+//!   [`invalid`]: why a message is refused (below the codec and the keys).
 //! - [`policy`]: the candle policy network and its safetensors format.
 //!
 //! # Data flow
@@ -22,6 +23,7 @@
 //!   warm-up, pause        <-------- maxent/<run>/control ---------  Control (rate limiter)
 //! ```
 pub mod codec;
+pub mod invalid;
 pub mod keys;
 pub mod msg;
 pub mod policy;

@@ -3,8 +3,8 @@
 //! gymnasium trajectories replayed in Rust. Any difference above 1e-9 in an
 //! observation or reward, or any terminated/truncated mismatch, fails (the
 //! measured difference is exactly 0).
-use maxent_actor::env::{Env, ModelSource};
-use maxent_actor::record::{replay, Recording};
+use maxent_env::{Env, ModelSource};
+use maxent_env::record::{replay, Recording};
 use maxent_actor::rollout::{rollout, RolloutConfig};
 use maxent_tests::{repo_root, run_python, temp_dir};
 

@@ -4,7 +4,7 @@
 //! `actor rollout --policy` for a trained InvertedPendulum-v5 policy.
 use std::process::Command;
 
-use maxent_actor::npz::{self, Array};
+use maxent_env::npz::{self, Array};
 use maxent_proto::policy::PolicyNet;
 use maxent_proto::EnvSpec;
 use maxent_tests::cluster::bin_dir;

@@ -7,7 +7,7 @@ use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{Linear, Module, VarBuilder, VarMap};
 use maxent_proto::policy::relu_mlp;
 
-use crate::agent::Variable;
+use crate::variables::Variable;
 use crate::nn::{AdamRule, Mlp};
 
 /// A ReLU MLP of `Linear` layers, `vb.pp("0")`, `vb.pp("1")`, ...

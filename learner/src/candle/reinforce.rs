@@ -29,7 +29,7 @@ use candle_nn::{VarBuilder, VarMap};
 use super::mlp::{flat_grads, load_net, net_variables, CandleMlp, VarAdam};
 use super::policy::{tanh_log_det, HALF_LOG_2PI};
 use super::CandleError;
-use crate::agent::Variable;
+use crate::variables::{StateError, Variable};
 use crate::common::{rng, LearnerRng, Metrics};
 use crate::nn::Mlp;
 use crate::policy::{GaussianPolicy, LOG_STD_MAX, LOG_STD_MIN};
@@ -244,17 +244,8 @@ impl CandleReinforce {
     }
 
     /// Checks names and sizes against [`CandleReinforce::variables`] without changing anything.
-    pub fn check_variables(&self, vars: &BTreeMap<String, Variable>) -> Result<(), crate::agent::StateError> {
-        for (name, want) in self.variables().map_err(|e| crate::agent::StateError::Engine(e.to_string()))? {
-            match (vars.get(&name), want) {
-                (Some(Variable::Tensor(t)), Variable::Tensor(w)) if t.len() != w.len() => {
-                    return Err(crate::agent::StateError::Size { name, got: t.len(), expected: w.len() })
-                }
-                (Some(Variable::Tensor(_)), Variable::Tensor(_)) | (Some(Variable::Scalar(_)), Variable::Scalar(_)) => {}
-                _ => return Err(crate::agent::StateError::Missing(name)),
-            }
-        }
-        Ok(())
+    pub fn check_variables(&self, vars: &BTreeMap<String, Variable>) -> Result<(), StateError> {
+        crate::variables::check_layout(vars, &self.variables().map_err(|e| StateError::Engine(e.to_string()))?)
     }
 
     /// Sets every variable from a map of [`CandleReinforce::variables`]' shape.

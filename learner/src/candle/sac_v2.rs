@@ -8,7 +8,7 @@ use candle_nn::{VarBuilder, VarMap};
 
 use super::mlp::{fixed, flat_grads, flatten, forward_params, load_net, net_variables, polyak, scalar_var, split_flat, tensor_var, CandleMlp, VarAdam};
 use super::CandleError;
-use crate::agent::Variable;
+use crate::variables::Variable;
 use crate::common::{LearnerRng, Metrics};
 use crate::nn::Mlp;
 use crate::policy::GaussianPolicy;
@@ -79,7 +79,7 @@ impl CandleSacV2 {
             record_grads: false,
             grads: BTreeMap::new(),
         };
-        a.load_variables(&fast_variables(f))?;
+        a.load_variables(&f.variables())?;
         Ok(a)
     }
 
@@ -240,10 +240,6 @@ impl CandleSacV2 {
     }
 }
 
-/// A fast-engine SAC v2's variables (the names [`crate::agent::Agent::variables`] gives).
-fn fast_variables(f: &SacV2) -> BTreeMap<String, Variable> {
-    crate::agent::Agent::SacV2(f.clone()).variables()
-}
 
 #[cfg(test)]
 mod tests {

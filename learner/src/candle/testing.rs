@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use rand::{Rng, SeedableRng};
 
 use super::mlp::CandleMlp;
-use crate::agent::Variable;
+use crate::variables::Variable;
 use crate::common::Metrics;
 use crate::replay::Batch;
 

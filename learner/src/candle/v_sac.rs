@@ -15,7 +15,7 @@ use candle_nn::{VarBuilder, VarMap};
 
 use super::mlp::{fixed, flat_grads, forward_params, load_net, net_variables, polyak, scalar_var, split_flat, tensor_var, CandleMlp, VarAdam};
 use super::CandleError;
-use crate::agent::Variable;
+use crate::variables::Variable;
 use crate::common::{LearnerRng, Metrics};
 use crate::entropy::{EntropyTerm, LogQForm, TsallisTerm, DENSITY_CAP, DENSITY_FLOOR};
 use crate::nn::Mlp;
@@ -120,7 +120,7 @@ impl CandleVSac {
             record_grads: false,
             grads: BTreeMap::new(),
         };
-        a.load_variables(&crate::agent::Agent::VSac { inner: f.clone(), tac: None }.variables())?;
+        a.load_variables(&f.variables())?;
         Ok(a)
     }
 

@@ -39,7 +39,7 @@ fn tls() -> Option<&'static std::path::Path> {
 /// A learner-side (listen) or actor-side (connect) session config, built as the binaries build theirs.
 fn config(listen: Option<u16>, connect: Option<u16>) -> zenoh::Config {
     let scheme = if tls().is_some() { "tls" } else { "tcp" };
-    let args = maxent_actor::net::ZenohArgs {
+    let args = maxent_net::ZenohArgs {
         listen: listen.map(|p| vec![format!("{scheme}/127.0.0.1:{p}")]).unwrap_or_default(),
         connect: connect.map(|p| vec![format!("{scheme}/127.0.0.1:{p}")]).unwrap_or_default(),
         ..Default::default()
@@ -47,9 +47,9 @@ fn config(listen: Option<u16>, connect: Option<u16>) -> zenoh::Config {
     let mut c = zenoh::Config::try_from(&args).expect("zenoh config");
     if let Some(dir) = tls() {
         if listen.is_some() {
-            maxent_actor::net::secure_learner(&mut c, dir, "bench").expect("tls learner");
+            maxent_net::secure_learner(&mut c, dir, "bench").expect("tls learner");
         } else {
-            maxent_actor::net::secure_actor(&mut c, dir, None).expect("tls actor");
+            maxent_net::secure_actor(&mut c, dir, None).expect("tls actor");
         }
     }
     c

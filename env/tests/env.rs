@@ -1,6 +1,6 @@
 //! Behaviour of the environments that parity with gymnasium does not cover:
 //! bad input, time limits, instability, shared models and threads.
-use maxent_actor::env::{Env, EnvError, TaskKind, VecEnv, ModelSource};
+use maxent_env::{Env, EnvError, TaskKind, VecEnv, ModelSource};
 use maxent_proto::{EnvSpec, ENV_SPECS};
 
 #[test]
@@ -115,11 +115,11 @@ fn mujoco_writes_no_log_file() {
 fn user_xml_is_accepted_and_a_missing_one_is_a_clear_error() {
     let dir = std::env::temp_dir().join(format!("maxent-xml-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let xml = maxent_actor::env::GYM_ASSETS.iter().find(|(n, _)| *n == "hopper.xml").unwrap().1;
+    let xml = maxent_env::GYM_ASSETS.iter().find(|(n, _)| *n == "hopper.xml").unwrap().1;
     // Weaker gravity: same task, different physics.
     let p = dir.join("moon_hopper.xml");
     std::fs::write(&p, xml.replace("<option ", "<option gravity=\"0 0 -5\" ")).unwrap();
-    let opts = |m| maxent_actor::env::EnvOptions { id: "Hopper-v5".into(), model: m };
+    let opts = |m| maxent_env::EnvOptions { id: "Hopper-v5".into(), model: m };
     let mut a = Env::make_with(&opts(ModelSource::File(p.clone()))).unwrap();
     let mut b = Env::make("Hopper-v5").unwrap();
     a.reset(Some(0));

@@ -21,7 +21,7 @@
 //! actuator activations; `time` is 0 after `mj_resetData`.
 use std::path::Path;
 
-use crate::env::{Env, EnvError, Step};
+use crate::{Env, EnvError, Step};
 use crate::npz::{self, Array, Npz, NpzError, NpzExt};
 
 /// A set of recorded episodes of one env.

@@ -1,7 +1,17 @@
-//! zenoh's command-line shape, shared by `actor` and `learner`: `--mode`,
-//! `--listen`, `--connect`, `--config`, `--multicast-scouting`, `--tls`,
-//! turned into a `zenoh::Config` with `From`. Multicast scouting is off
-//! unless asked for; zenoh's largest message is the codec's limit.
+//! What both maxent binaries need of the network and of the process: the
+//! `maxent-net` crate, below `actor` and `learner` (neither imports the other).
+//!
+//! # Layout
+//! - this file: zenoh's command-line shape ([`ZenohArgs`]: `--mode`,
+//!   `--listen`, `--connect`, `--config`, `--multicast-scouting`, `--tls`),
+//!   turned into a `zenoh::Config` with `TryFrom`; `--tls` (mutual TLS and
+//!   the learner's access control, [`learner_acl`], built from
+//!   [`maxent_proto::Keys`]); the certificate names of the roles;
+//! - [`signals`]: SIGINT/SIGTERM as a flag and as a shutdown future;
+//! - [`logging`]: the tracing subscriber both `main.rs` start.
+//!
+//! Multicast scouting is off unless asked for; zenoh's largest message is
+//! the codec's limit.
 //!
 //! With `--tls DIR` (the files `learner certs --out DIR` makes) a session
 //! speaks TLS only, with mutual authentication: the learner
@@ -13,9 +23,13 @@
 //! site router ([`secure_router`], `learner router`) between a site's
 //! actors and the learner presents `router.pem` on both sides and applies
 //! the learner's access control to the actors behind it.
+pub mod logging;
+pub mod signals;
+
 use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
+use maxent_proto::Keys;
 
 /// zenoh session mode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -186,7 +200,8 @@ fn secure_node(c: &mut zenoh::Config, dir: &std::path::Path, run: &str, tls: &st
     for id in &ids {
         maxent_proto::keys::check_actor_id(id).map_err(|e| ZenohConfigError(format!("{ACTOR_IDS_FILE}: {e}")))?;
     }
-    c.insert_json5("access_control", &learner_acl(run, &ids)).map_err(err)?;
+    let keys = Keys::new(run).map_err(|e| ZenohConfigError(format!("--run: {e}")))?;
+    c.insert_json5("access_control", &learner_acl(&keys, &ids)).map_err(err)?;
     Ok(())
 }
 
@@ -210,8 +225,9 @@ pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&st
     Ok(())
 }
 
-/// The learner's zenoh access control for run `run`, by certificate common
-/// name; everything not listed is denied.
+/// The learner's zenoh access control for the run of `keys`, by certificate
+/// common name; everything not listed is denied. Every key expression comes
+/// from [`Keys`], the one place the run's keys are spelled.
 ///
 /// - `learner` (another learner process of the run, e.g. a standby): everything under `maxent/<run>/**`.
 /// - `actor` (the shared actor certificate): put on `transitions/*` and
@@ -227,8 +243,8 @@ pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&st
 /// `reply`: their weights, control and query answers never reach anyone.
 /// The egress rules let the learner's own messages and declarations reach
 /// the actors (zenoh clients only send to declared subscribers and queryables).
-pub fn learner_acl(run: &str, actor_ids: &[&str]) -> String {
-    let k = |s: &str| format!("\"maxent/{run}/{s}\"");
+pub fn learner_acl(keys: &Keys, actor_ids: &[&str]) -> String {
+    let k = |key: String| format!("\"{key}\"");
     let rule = |id: &str, msgs: &[&str], flow: &str, keys: &[String]| {
         let msgs: Vec<String> = msgs.iter().map(|m| format!("\"{m}\"")).collect();
         format!(
@@ -239,23 +255,23 @@ pub fn learner_acl(run: &str, actor_ids: &[&str]) -> String {
     };
     let all = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable", "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"];
     let mut rules = vec![
-        rule("learner_in", &all, "ingress", &[k("**")]),
-        rule("learner_out", &all, "egress", &[k("**")]),
+        rule("learner_in", &all, "ingress", &[k(keys.everything())]),
+        rule("learner_out", &all, "egress", &[k(keys.everything())]),
         // What every actor may send.
-        rule("actor_episodes", &["put"], "ingress", &[k("episodes")]),
-        rule("actor_subscribe", &["declare_subscriber"], "ingress", &[k("policy"), k("control")]),
-        rule("actor_query", &["query"], "ingress", &[k("info"), k("policy/latest")]),
-        rule("actor_watch_learner", &["declare_liveliness_subscriber", "liveliness_query"], "ingress", &[k("alive/learner")]),
+        rule("actor_episodes", &["put"], "ingress", &[k(keys.episodes())]),
+        rule("actor_subscribe", &["declare_subscriber"], "ingress", &[k(keys.policy()), k(keys.control())]),
+        rule("actor_query", &["query"], "ingress", &[k(keys.info()), k(keys.policy_latest())]),
+        rule("actor_watch_learner", &["declare_liveliness_subscriber", "liveliness_query"], "ingress", &[k(keys.alive_learner())]),
         // What the learner sends every actor.
-        rule("to_actor_put", &["put"], "egress", &[k("policy"), k("control")]),
-        rule("to_actor_reply", &["reply"], "egress", &[k("info"), k("policy/latest"), k("alive/learner")]),
-        rule("to_actor_token", &["liveliness_token"], "egress", &[k("alive/learner")]),
-        rule("to_actor_decl_sub", &["declare_subscriber"], "egress", &[k("transitions/**"), k("episodes")]),
-        rule("to_actor_decl_qabl", &["declare_queryable"], "egress", &[k("info"), k("policy/latest")]),
-        rule("to_actor_decl_live", &["declare_liveliness_subscriber"], "egress", &[k("alive/**")]),
+        rule("to_actor_put", &["put"], "egress", &[k(keys.policy()), k(keys.control())]),
+        rule("to_actor_reply", &["reply"], "egress", &[k(keys.info()), k(keys.policy_latest()), k(keys.alive_learner())]),
+        rule("to_actor_token", &["liveliness_token"], "egress", &[k(keys.alive_learner())]),
+        rule("to_actor_decl_sub", &["declare_subscriber"], "egress", &[k(keys.transitions_all()), k(keys.episodes())]),
+        rule("to_actor_decl_qabl", &["declare_queryable"], "egress", &[k(keys.info()), k(keys.policy_latest())]),
+        rule("to_actor_decl_live", &["declare_liveliness_subscriber"], "egress", &[k(keys.alive_all())]),
         // The shared actor certificate: any id (the learner checks that key and payload agree).
-        rule("any_actor_put", &["put"], "ingress", &[k("transitions/*")]),
-        rule("any_actor_token", &["liveliness_token"], "ingress", &[k("alive/*")]),
+        rule("any_actor_put", &["put"], "ingress", &[k(keys.transitions_all())]),
+        rule("any_actor_token", &["liveliness_token"], "ingress", &[k(keys.alive_all())]),
     ];
     let common = ["actor_episodes", "actor_subscribe", "actor_query", "actor_watch_learner", "to_actor_put", "to_actor_reply", "to_actor_token", "to_actor_decl_sub", "to_actor_decl_qabl", "to_actor_decl_live"];
     let quote = |v: &[String]| v.iter().map(|r| format!("\"{r}\"")).collect::<Vec<_>>().join(", ");
@@ -271,8 +287,8 @@ pub fn learner_acl(run: &str, actor_ids: &[&str]) -> String {
         format!("{{ id: \"p_actor\", rules: [{}], subjects: [\"actor\", \"router\"] }}", quote(&shared)),
     ];
     for (i, id) in actor_ids.iter().enumerate() {
-        rules.push(rule(&format!("own_put_{i}"), &["put"], "ingress", &[k(&format!("transitions/{id}"))]));
-        rules.push(rule(&format!("own_token_{i}"), &["liveliness_token"], "ingress", &[k(&format!("alive/{id}"))]));
+        rules.push(rule(&format!("own_put_{i}"), &["put"], "ingress", &[k(keys.transitions(id))]));
+        rules.push(rule(&format!("own_token_{i}"), &["liveliness_token"], "ingress", &[k(keys.alive(id))]));
         subjects.push(format!("{{ id: \"actor_{i}\", cert_common_names: [\"{}\"] }}", actor_cn(id)));
         let mut own: Vec<String> = common.iter().map(|s| s.to_string()).collect();
         own.extend([format!("own_put_{i}"), format!("own_token_{i}")]);
@@ -293,7 +309,7 @@ mod tests {
     #[test]
     fn the_acl_parses_as_zenoh_config() {
         let mut c = zenoh::Config::default();
-        c.insert_json5("access_control", &learner_acl("run-1", &["a1", "b.2"])).unwrap();
+        c.insert_json5("access_control", &learner_acl(&Keys::new("run-1").unwrap(), &["a1", "b.2"])).unwrap();
         let acl = c.get_json("access_control").unwrap();
         assert!(acl.contains("actor-a1") && acl.contains("maxent/run-1/transitions/b.2"), "{acl}");
         assert!(!acl.contains("\"maxent/run-1/policy\"],\"messages\":[\"put\"],\"flows\":[\"ingress\"]"));

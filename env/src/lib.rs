@@ -1,4 +1,16 @@
-//! Gymnasium v5 MuJoCo environments, bit for bit.
+//! Gymnasium v5 MuJoCo environments, bit for bit: the `maxent-env` crate,
+//! below both the actor (which steps them for a distributed run) and the
+//! learner (whose `learner train` steps them in-process).
+//!
+//! # Layout
+//! - this file: [`Env`] (one task: `reset`, `step`, `state`/`restore`),
+//!   [`EnvOptions`], [`ModelSource`], Gymnasium's model XMLs ([`GYM_ASSETS`]);
+//! - [`tasks`]: the eleven Gymnasium v5 tasks' observation, reward and
+//!   termination rules;
+//! - [`numpy`]: numpy-exact arithmetic (pairwise sums);
+//! - [`vec_env`]: [`VecEnv`], E envs stepped on worker threads;
+//! - [`record`]: trajectory recordings (`.npz`) and replay with differences;
+//!   [`npz`]: the `.npz` reader/writer behind them.
 //!
 //! Each task in [`tasks`] is a transcription of gymnasium 1.4.0's
 //! `gymnasium/envs/mujoco/*_v5.py` with its default options: the same XML,
@@ -20,7 +32,9 @@
 //!   counted ([`Env::unstable_episodes`]); gymnasium would carry on silently
 //!   from MuJoCo's reset state.
 //! - Stepping a finished episode without `reset` is an error.
+pub mod npz;
 pub mod numpy;
+pub mod record;
 pub mod tasks;
 pub mod vec_env;
 
@@ -150,6 +164,10 @@ const INSTABILITY_WARNINGS: [MjtWarning; 3] =
     [MjtWarning::mjWARN_BADQACC, MjtWarning::mjWARN_BADQPOS, MjtWarning::mjWARN_BADQVEL];
 
 impl Sim {
+    /// MuJoCo steps per env step.
+    pub fn frame_skip(&self) -> usize {
+        self.frame_skip
+    }
     /// Gymnasium's `dt`: `opt.timestep * frame_skip`.
     pub fn dt(&self) -> f64 {
         self.model.opt().timestep * self.frame_skip as f64
@@ -218,7 +236,9 @@ impl Sim {
     /// The MuJoCo data, mutably: for the renderer, whose scene update takes
     /// `mjData*` (it reads the state and writes no part of it the
     /// simulation uses).
-    pub(crate) fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
+    /// The MuJoCo data, mutably (the renderer's `sync_data` takes it; the
+    /// episode is exact only if nothing else changes it).
+    pub fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
         &mut self.data
     }
 }
@@ -360,7 +380,7 @@ impl Env {
         &self.sim
     }
     /// The simulator, mutably (for the renderer).
-    pub(crate) fn sim_mut(&mut self) -> &mut Sim {
+    pub fn sim_mut(&mut self) -> &mut Sim {
         &mut self.sim
     }
     /// Steps taken in the current episode.
