@@ -15,7 +15,7 @@
 use std::collections::{BTreeMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use maxent_proto::msg::{Control, EpisodeResult, Hello, PolicyWeights, RunInfo, TransitionBatch};
 use maxent_proto::policy::PolicyNet;
@@ -303,16 +303,12 @@ pub struct Actor {
     random: bool,
 }
 
-fn now_us() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0)
-}
-
 impl Actor {
     fn new(id: String, spec: EnvSpec, n: usize, seed: u64, slot: WeightSlot, stats: Arc<ActorStats>) -> Actor {
         let pending = TransitionBatch::empty(id.clone(), 0);
         Actor {
             id,
-            incarnation: now_us(),
+            incarnation: maxent_proto::now_us(),
             spec: spec.clone(),
             n,
             policy: None,
@@ -343,7 +339,7 @@ impl Actor {
                 self.policy = Some(p);
                 self.stats.policy_version.store(w.version, Ordering::Relaxed);
                 self.stats.weights_applied.fetch_add(1, Ordering::Relaxed);
-                let latency = now_us().saturating_sub(w.published_us);
+                let latency = maxent_proto::now_us().saturating_sub(w.published_us);
                 self.stats.last_apply_latency_us.store(latency, Ordering::Relaxed);
                 remember(&self.stats.recent_apply_latency_us, latency);
             }
@@ -531,7 +527,7 @@ impl Shared {
                 let mut s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
                 if s.as_ref().is_none_or(|old| old.epoch != w.epoch || w.version > old.version) {
                     self.stats.weights_received.fetch_add(1, Ordering::Relaxed);
-                    remember(&self.stats.recent_receive_latency_us, now_us().saturating_sub(w.published_us));
+                    remember(&self.stats.recent_receive_latency_us, maxent_proto::now_us().saturating_sub(w.published_us));
                     *s = Some(w);
                     drop(s);
                     self.wake.notify();
@@ -1053,9 +1049,8 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
                         weights_received: stats.weights_received.load(Ordering::Relaxed),
                         recent_receive_latency_us: stats.recent_receive_latency_us.lock().unwrap_or_else(|e| e.into_inner()).iter().copied().collect(),
                     };
-                    let tmp = p.with_extension("tmp");
-                    if std::fs::write(&tmp, serde_json::to_vec(&st).unwrap_or_default()).is_ok() {
-                        let _ = std::fs::rename(&tmp, p);
+                    if let Err(e) = serde_json::to_vec(&st).map_err(std::io::Error::other).and_then(|b| maxent_proto::write_atomic(p, &b)) {
+                        tracing::warn!("actor status: {e}");
                     }
                 }
                 if ticks % 5 != 0 {

@@ -115,22 +115,20 @@ fn encode(a: &Array) -> Vec<u8> {
     }
 }
 
-/// Writes `arrays` to `path` as an uncompressed `.npz`.
+/// Writes `arrays` to `path` as an uncompressed `.npz`, atomically
+/// ([`maxent_proto::write_atomic_with`]).
 pub fn write(path: &Path, arrays: &Npz) -> Result<(), NpzError> {
-    let tmp = path.with_extension("npz.tmp");
-    {
-        let f = std::fs::File::create(&tmp)?;
+    maxent_proto::write_atomic_with(path, |f| {
         let mut z = zip::ZipWriter::new(std::io::BufWriter::new(f));
         let opts = zip::write::SimpleFileOptions::default()
             .compression_method(zip::CompressionMethod::Stored)
             .large_file(true);
         for (name, a) in arrays {
-            z.start_file(format!("{name}.npy"), opts)?;
+            z.start_file(format!("{name}.npy"), opts).map_err(std::io::Error::other)?;
             z.write_all(&encode(a))?;
         }
-        z.finish()?.flush()?;
-    }
-    std::fs::rename(&tmp, path)?;
+        z.finish().map_err(std::io::Error::other)?.flush()
+    })?;
     Ok(())
 }
 

@@ -103,35 +103,11 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
     move |source| CheckpointError::Io { path: path.to_path_buf(), source }
 }
 
-/// Writes `bytes` to `path` atomically: a temp file in the same directory
-/// (`NAME.tmp.PID`), fsync, rename, fsync of the directory. On failure the
-/// temp file is removed and `path` is untouched; a process killed in the
-/// middle leaves `path` as it was (and a temp file that
-/// [`crate::durable::remove_stale_temp_files`] clears at the next start).
+/// Writes `bytes` to `path` atomically ([`maxent_proto::write_atomic`]; a
+/// temp file a killed process leaves is cleared by
+/// [`crate::durable::remove_stale_temp_files`] at the next start).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    use std::io::Write;
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    std::fs::create_dir_all(dir).map_err(io(dir))?;
-    let tmp = path.with_extension(format!("tmp.{}", std::process::id()));
-    let written = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()
-    })();
-    if let Err(e) = written {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(CheckpointError::Io { path: tmp, source: e });
-    }
-    if let Err(e) = std::fs::rename(&tmp, path) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(CheckpointError::Io { path: path.to_path_buf(), source: e });
-    }
-    // The rename is durable once the directory is.
-    std::fs::File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))?;
-    Ok(())
+    maxent_proto::write_atomic(path, bytes).map_err(|source| CheckpointError::Io { path: path.to_path_buf(), source })
 }
 
 fn f32_bytes(v: &[f32]) -> Vec<u8> {

@@ -90,8 +90,7 @@ pub async fn run(cfg: RouterConfig, shutdown: impl std::future::Future<Output = 
                         }
                         if let Some(p) = &cfg.status {
                             let text = serde_json::to_vec_pretty(&last)?;
-                            let tmp = p.with_extension("tmp");
-                            if let Err(e) = std::fs::write(&tmp, text).and_then(|_| std::fs::rename(&tmp, p)) {
+                            if let Err(e) = maxent_proto::write_atomic(p, &text) {
                                 tracing::warn!("router status {}: {e}", p.display());
                             }
                         }

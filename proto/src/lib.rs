@@ -10,6 +10,7 @@
 //! - [`codec`]: magic + protocol version + bincode 2, and validation;
 //!   [`invalid`]: why a message is refused (below the codec and the keys).
 //! - [`policy`]: the candle policy network and its safetensors format.
+//! - [`files`]: the wire's clock ([`now_us`]) and atomic file writes.
 //!
 //! # Data flow
 //! ```text
@@ -23,12 +24,14 @@
 //!   warm-up, pause        <-------- maxent/<run>/control ---------  Control (rate limiter)
 //! ```
 pub mod codec;
+pub mod files;
 pub mod invalid;
 pub mod keys;
 pub mod msg;
 pub mod policy;
 pub mod spec;
 
+pub use files::{now_us, write_atomic, write_atomic_with};
 pub use codec::{decode, encode, validate, DecodeError, Invalid};
 pub use keys::Keys;
 pub use msg::Message;

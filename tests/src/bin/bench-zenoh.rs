@@ -18,7 +18,7 @@
 //! `cargo run --release -p maxent-tests --bin bench-zenoh [-- --seconds S --batch B]`
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use maxent_learner::agent::{Agent, Algo};
 use maxent_learner::replay::ReplayBuffer;
@@ -53,10 +53,6 @@ fn config(listen: Option<u16>, connect: Option<u16>) -> zenoh::Config {
         }
     }
     c
-}
-
-fn now_us() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0)
 }
 
 fn arg(name: &str, default: f64) -> f64 {
@@ -158,7 +154,7 @@ async fn broadcast(n_subs: usize, rounds: usize) -> anyhow::Result<()> {
             while let Ok(sample) = sub.recv_async().await {
                 if let Ok(Message::Policy(w)) = codec::decode(&sample.payload().to_bytes()) {
                     if PolicyNet::from_safetensors(&w.safetensors).is_ok() {
-                        lat.lock().unwrap().push(now_us().saturating_sub(w.published_us));
+                        lat.lock().unwrap().push(maxent_proto::now_us().saturating_sub(w.published_us));
                     }
                 }
             }
@@ -167,7 +163,7 @@ async fn broadcast(n_subs: usize, rounds: usize) -> anyhow::Result<()> {
     }
     tokio::time::sleep(Duration::from_millis(800)).await;
     for v in 1..=rounds as u64 {
-        let msg = codec::encode(&Message::Policy(PolicyWeights { epoch: 1, version: v, updates: v, published_us: now_us(), safetensors: weights.clone() }));
+        let msg = codec::encode(&Message::Policy(PolicyWeights { epoch: 1, version: v, updates: v, published_us: maxent_proto::now_us(), safetensors: weights.clone() }));
         publ.put(msg).await.map_err(|e| anyhow::anyhow!("{e}"))?;
         tokio::time::sleep(Duration::from_millis(50)).await;
     }

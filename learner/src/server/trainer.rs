@@ -1,537 +1,45 @@
-//! The distributed learner (`learner --listen ...`): a zenoh session, an
-//! ingest task that admits transition batches through [`crate::ingest`]
-//! and hands them to the training thread (never blocking it), the rate
-//! limiter, policy broadcasts every `weight_sync_period` updates with a
-//! queryable for late joiners, actor liveliness, counters, a progress line,
-//! metrics CSV, `status.json` and checkpoints ([`crate::durable`]: a failed
-//! write never stops training).
-//!
-//! What may reach the replay buffer is decided in [`crate::ingest`]; what
-//! may reach the policy broadcast and the checkpoint is decided in
-//! [`Trainer::guard`]: an update whose losses are not finite is rolled back
-//! to the last finite variables, and non-finite parameters are never
-//! published or saved.
-use std::collections::{BTreeMap, HashMap, HashSet};
-use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{mpsc, Arc, Mutex};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+//! The training thread: inserts admitted batches, updates under the rate
+//! limiter, guards against non-finite values, publishes every
+//! `weight_sync_period` updates, checkpoints, and writes metrics and status.
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::{Duration, Instant};
 
-use maxent_proto::msg::{Control, EpisodeResult, PolicyWeights, RunInfo, TransitionBatch};
-use maxent_proto::{codec, EnvSpec, Keys, Message};
-use rand::SeedableRng;
+use maxent_proto::msg::{Control, PolicyWeights, TransitionBatch};
+use maxent_proto::{codec, EnvSpec, Message};
 use rand_chacha::ChaCha8Rng;
 use tokio::sync::watch;
-use zenoh::qos::CongestionControl;
-use zenoh::sample::SampleKind;
 
-use crate::agent::{Agent, Algo};
+use super::{ServeConfig, Stats, Status};
+use crate::agent::Agent;
 use crate::checkpoint::{self, CheckpointMeta};
 use crate::common::Metrics;
-use crate::durable::{IoFailures, MetricsCsv, Retry};
-use crate::ingest::{admit_episode, EpisodeMsg, IngestConfig, QueueBudget, Rejections, TransitionGate, MAX_EPISODE_PAYLOAD};
-use crate::nn::Threads;
+use crate::durable::{MetricsCsv, Retry};
+use crate::ingest::QueueBudget;
 use crate::rate_limiter::RateLimiter;
 use crate::replay::{Batch, ReplayBuffer};
 
-/// Configuration of the distributed learner.
-#[derive(Debug, Clone)]
-pub struct ServeConfig {
-    /// The zenoh session's configuration.
-    pub zenoh: zenoh::Config,
-    /// Run name: every key is under `maxent/<run>/`.
-    pub run: String,
-    /// Gymnasium id the actors must step.
-    pub env: String,
-    /// Algorithm and hyperparameters.
-    pub algo: Algo,
-    /// Seed of the learner's random sources (actors derive theirs from it).
-    pub seed: u64,
-    /// Transitions inserted before learning starts; actors act uniformly at random until then.
-    pub start_steps: u64,
-    /// Minibatch size, transitions.
-    pub batch_size: usize,
-    /// Replay capacity, transitions.
-    pub buffer_size: usize,
-    /// How minibatches are drawn (uniform, or by episode return).
-    pub sampler: crate::replay::Sampler,
-    /// The samples-per-insert rate limiter (its `min_size` is `start_steps`).
-    pub updates_per_insert: f64,
-    /// Allowed drift of the update count, updates.
-    pub error_buffer: f64,
-    /// Broadcast the policy every this many updates (Acme's variable update period).
-    pub weight_sync_period: u64,
-    /// How the broadcast weights are stored (f16: half the bytes, rounded;
-    /// checkpoints and `policy.safetensors` are always f32).
-    pub broadcast_dtype: checkpoint::WireDtype,
-    /// Stop after this many updates (None: run until shutdown).
-    pub max_updates: Option<u64>,
-    /// Output directory: metrics.csv, status.json, checkpoint, policy.
-    pub out_dir: PathBuf,
-    /// Checkpoint every this many updates (0: only at shutdown).
-    pub checkpoint_every: u64,
-    /// Put the replay buffer in checkpoints.
-    pub checkpoint_buffer: bool,
-    /// Resume from the checkpoint in this directory.
-    pub resume: Option<PathBuf>,
-    /// Progress line, metrics row and status.json every this many seconds.
-    pub log_every: Duration,
-    /// Matmul threads of the update.
-    pub threads: Threads,
-    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
-    pub engine: crate::candle::Engine,
-    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
-    pub device: crate::candle::DeviceSpec,
-    /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
-    pub matmul: crate::bf16::Matmul,
-    /// Subnormal floats on the threads that run the updates: flushed to zero or kept ([`crate::fpu`]).
-    pub denormals: crate::fpu::Denormals,
-    /// Print the progress line.
-    pub verbose: bool,
-    /// Limits of what may enter the replay buffer.
-    pub ingest: IngestConfig,
-}
-
-/// Counters shared by the tasks (all monotone).
-#[derive(Debug, Default)]
-pub struct Stats {
-    pub received: AtomicU64,
-    pub lost_batches: AtomicU64,
-    pub inserted: AtomicU64,
-    pub updates: AtomicU64,
-    pub policy_version: AtomicU64,
-    pub lag_sum: AtomicU64,
-    pub lag_count: AtomicU64,
-    pub episodes: AtomicU64,
-    pub eval_episodes: AtomicU64,
-    /// Updates rolled back because a loss or a parameter was not finite.
-    pub non_finite_updates: AtomicU64,
-    /// Refused payloads, by reason code.
-    pub rejections: Rejections,
-    /// Failed writes, by what was written.
-    pub io_failures: IoFailures,
-    /// Actor ids with a live liveliness token (at most `max_actors`).
-    pub alive: Mutex<HashSet<String>>,
-    /// Recent training returns and evaluation returns (the last [`RECENT_RETURNS`] of each).
-    pub returns: Mutex<(Vec<f64>, Vec<f64>)>,
-    /// Set while the rate limiter pauses the actors (the ingest gate enforces it).
-    pub paused: Arc<AtomicBool>,
-    /// Transitions of uniformly random actions (batches of policy version 0)
-    /// that arrived after `--start-steps` were in the buffer: warm-up that was
-    /// in flight (over a slow link, when the pause came) or from an actor
-    /// without weights yet. Discarded, not inserted: `--start-steps` is how
-    /// much random data the run asked for.
-    pub warmup_surplus: AtomicU64,
-}
-
-/// The flow-control acknowledgements the control message carries
-/// ([`Control::acks`]): per actor id, its newest incarnation and the next
-/// sequence number the ingest gate expects from it.
-#[derive(Debug, Default)]
-pub struct Acks {
-    map: Mutex<HashMap<String, (u64, u64, u64)>>,
-    /// Set when an entry moved since the last control message.
-    dirty: AtomicBool,
-    clock: AtomicU64,
-}
-
-/// At most this many actors are acknowledged (the least recently heard are
-/// forgotten; an actor whose liveliness goes is forgotten at once). As the
-/// ingest gate's default `--max-actors`.
-pub const MAX_ACKS: usize = 1024;
-
-/// How often the control message goes out while acknowledgements move, besides on change and every 200 ms.
-pub const ACK_PERIOD: Duration = Duration::from_millis(50);
-
-impl Acks {
-    /// Batch `seq` of `actor`'s `incarnation` was admitted (a gap before it counted lost).
-    pub fn record(&self, actor: &str, incarnation: u64, seq: u64) {
-        let t = self.clock.fetch_add(1, Ordering::Relaxed);
-        let mut m = self.map.lock().unwrap_or_else(|e| e.into_inner());
-        match m.get_mut(actor) {
-            Some(e) if e.0 > incarnation => return,
-            Some(e) => *e = (incarnation, seq.saturating_add(1), t),
-            None => {
-                if m.len() >= MAX_ACKS {
-                    if let Some(oldest) = m.iter().min_by_key(|(_, v)| v.2).map(|(k, _)| k.clone()) {
-                        m.remove(&oldest);
-                    }
-                }
-                m.insert(actor.to_string(), (incarnation, seq.saturating_add(1), t));
-            }
-        }
-        self.dirty.store(true, Ordering::Relaxed);
-    }
-
-    /// Forgets `actor` (its liveliness went: the control no longer carries it).
-    pub fn forget(&self, actor: &str) {
-        if self.map.lock().unwrap_or_else(|e| e.into_inner()).remove(actor).is_some() {
-            self.dirty.store(true, Ordering::Relaxed);
-        }
-    }
-
-    /// Every entry, by actor id.
-    pub fn snapshot(&self) -> Vec<maxent_proto::msg::Ack> {
-        let m = self.map.lock().unwrap_or_else(|e| e.into_inner());
-        let mut v: Vec<_> = m.iter().map(|(id, &(incarnation, next_seq, _))| maxent_proto::msg::Ack { actor_id: id.clone(), incarnation, next_seq }).collect();
-        v.sort_by(|a, b| a.actor_id.cmp(&b.actor_id));
-        v
-    }
-}
-
-/// Bytes charged to the ingest budget per queued sample on top of its payload.
-const SAMPLE_OVERHEAD: usize = 256;
-
-/// Episode returns kept for the status.
-const RECENT_RETURNS: usize = 100;
-
-/// The learner's `status.json`: what tests and operators read.
-#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
-pub struct Status {
-    pub run: String,
-    pub env: String,
-    pub updates: u64,
-    pub inserted: u64,
-    pub policy_version: u64,
-    pub actors_alive: Vec<String>,
-    /// Transitions of random actions that arrived after `--start-steps` were in the buffer (discarded).
-    #[serde(default)]
-    pub warmup_surplus: u64,
-    pub received: u64,
-    pub rejected: u64,
-    pub lost_batches: u64,
-    pub mean_policy_lag: f64,
-    pub updates_per_s: f64,
-    pub inserts_per_s: f64,
-    pub episodes: u64,
-    pub eval_episodes: u64,
-    pub recent_return: Option<f64>,
-    pub last_eval_return: Option<f64>,
-    pub best_eval_return: Option<f64>,
-    /// Refusals by reason code (a fixed set: `decode/*`, `invalid/*`, `key/*`, `seq/*`, `rate/*`, `queue/*`).
-    pub rejections: BTreeMap<String, u64>,
-    pub resumed_from_updates: u64,
-    pub paused: bool,
-    pub warmup: bool,
-    /// Updates rolled back because a loss or parameter was not finite.
-    #[serde(default)]
-    pub non_finite_updates: u64,
-    /// Failed writes by what was written (`checkpoint`, `status`, `metrics`).
-    #[serde(default)]
-    pub io_failures: BTreeMap<String, u64>,
-    /// Checkpoints written by this process.
-    #[serde(default)]
-    pub checkpoints: u64,
-    /// The learner process's epoch (what actors accept weights from).
-    #[serde(default)]
-    pub epoch: u64,
-}
-
-fn now_us() -> u64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(0)
-}
-
 /// What the training thread hands the network tasks.
-struct Outputs {
-    weights: watch::Sender<Option<Arc<Vec<u8>>>>,
-    control: watch::Sender<Control>,
-}
-
-/// What `run` returns when it stops.
-#[derive(Debug, Clone)]
-pub struct ServeSummary {
-    pub status: Status,
-}
-
-/// Runs the distributed learner until `shutdown` resolves (or `max_updates`).
-pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = ()> + Send) -> anyhow::Result<ServeSummary> {
-    let keys = Keys::new(&cfg.run)?;
-    let spec = EnvSpec::lookup(&cfg.env)?;
-    std::fs::create_dir_all(&cfg.out_dir)?;
-    crate::durable::remove_stale_temp_files(&cfg.out_dir);
-    // Everything that can fail on bad input fails before the network starts.
-    let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
-    agent.set_matmul(cfg.matmul);
-    agent.set_threads(cfg.threads);
-    if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
-        p.check(cfg.batch_size)?;
-    }
-    let mut replay = ReplayBuffer::new(cfg.buffer_size, spec.obs_dim, spec.act_dim)?.with_sampler(cfg.sampler);
-    let stats = Arc::new(Stats::default());
-    let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
-    let mut version = 0u64;
-    let mut resumed_from = 0u64;
-    if let Some(dir) = &cfg.resume {
-        let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
-        let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
-        let get = |k: &str| -> anyhow::Result<u64> {
-            Ok(meta.entries.get(k).ok_or_else(|| anyhow::anyhow!("checkpoint lacks {k}"))?.parse()?)
-        };
-        stats.updates.store(get("updates")?, Ordering::Relaxed);
-        stats.inserted.store(get("inserted")?, Ordering::Relaxed);
-        version = get("policy_version")?;
-        resumed_from = get("updates")?;
-        if let Some(r) = meta.entries.get("rng.replay") {
-            replay_rng = checkpoint::rng_from_state(r)?;
-        }
-        tracing::info!(dir = %dir.display(), updates = resumed_from, version, buffer = replay.len(), "resumed from checkpoint");
-    }
-    stats.policy_version.store(version, Ordering::Relaxed);
-    // This process's epoch: actors learn it from the info reply.
-    let epoch = now_us();
-
-    let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
-    let zerr = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-    let _token = session.liveliness().declare_token(keys.alive_learner()).await.map_err(zerr)?;
-
-    // Network -> training thread: admitted batches with their payload size
-    // (released from the byte budget once inserted).
-    let budget = Arc::new(QueueBudget::new(cfg.ingest.queue_bytes));
-    let (batch_tx, batch_rx) = mpsc::channel::<(TransitionBatch, usize)>();
-    let (weights_tx, weights_rx) = watch::channel::<Option<Arc<Vec<u8>>>>(None);
-    let first_control = Control { epoch, warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0, acks: vec![], window: 0 };
-    let (control_tx, control_rx) = watch::channel(first_control);
-
-    // Ingest: the byte budget in zenoh's callback, then the gate (never waits on training).
-    let (raw_tx, raw_rx) = flume::unbounded::<zenoh::sample::Sample>();
-    let transitions = {
-        let (stats, budget) = (stats.clone(), budget.clone());
-        session
-            .declare_subscriber(keys.transitions_all())
-            .callback(move |sample| {
-                stats.received.fetch_add(1, Ordering::Relaxed);
-                // Payload bytes plus what a queued sample costs, so even empty puts are bounded.
-                let n = sample.payload().len() + SAMPLE_OVERHEAD;
-                if budget.try_acquire(n) {
-                    if raw_tx.send(sample).is_err() {
-                        budget.release(n);
-                    }
-                } else {
-                    stats.rejections.count("queue/full", sample.key_expr().as_str(), &format!("{n} bytes do not fit the ingest budget"));
-                }
-            })
-            .await
-            .map_err(zerr)?
-    };
-    let acks = Arc::new(Acks::default());
-    let ingest = {
-        let (stats, budget, acks) = (stats.clone(), budget.clone(), acks.clone());
-        let mut gate = TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone());
-        tokio::spawn(async move {
-            while let Ok(sample) = raw_rx.recv_async().await {
-                let n = sample.payload().len() + SAMPLE_OVERHEAD;
-                let key = sample.key_expr().as_str();
-                match gate.admit(key, &sample.payload().to_bytes()) {
-                    Ok(a) => {
-                        stats.lost_batches.fetch_add(a.lost, Ordering::Relaxed);
-                        acks.record(&a.batch.actor_id, a.batch.incarnation, a.batch.seq);
-                        if batch_tx.send((a.batch, n)).is_err() {
-                            budget.release(n);
-                            break;
-                        }
-                    }
-                    Err((code, detail)) => {
-                        budget.release(n);
-                        stats.rejections.count(code, key, &detail);
-                    }
-                }
-            }
-        })
-    };
-    let episodes = session.declare_subscriber(keys.episodes()).with(flume::bounded(1024)).await.map_err(zerr)?;
-    let episodes_task = {
-        let (stats, spec, bound) = (stats.clone(), spec.clone(), cfg.ingest.max_abs_value);
-        tokio::spawn(async move {
-            while let Ok(sample) = episodes.recv_async().await {
-                stats.received.fetch_add(1, Ordering::Relaxed);
-                let key = sample.key_expr().as_str();
-                // Size first: a huge payload is never copied out of zenoh's buffers.
-                let admitted = if sample.payload().len() > MAX_EPISODE_PAYLOAD {
-                    Err(("decode/too_large", format!("{} bytes", sample.payload().len())))
-                } else {
-                    admit_episode(&sample.payload().to_bytes(), &spec, bound)
-                };
-                match admitted {
-                    Ok(EpisodeMsg::Hello(h)) => tracing::info!(actor = %h.actor_id, envs = h.n_envs, eval = h.eval, "actor said hello"),
-                    Ok(EpisodeMsg::Episode(e)) => record_episode(&stats, &e),
-                    Err((code, detail)) => stats.rejections.count(code, key, &detail),
-                }
-            }
-        })
-    };
-    // Liveliness of actors (bounded: at most max_actors ids are tracked).
-    let alive_sub = session.liveliness().declare_subscriber(keys.alive_all()).history(true).await.map_err(zerr)?;
-    let alive_task = {
-        let (stats, max, acks) = (stats.clone(), cfg.ingest.max_actors, acks.clone());
-        tokio::spawn(async move {
-            let mut warned = false;
-            while let Ok(sample) = alive_sub.recv_async().await {
-                let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
-                if id == "learner" {
-                    continue;
-                }
-                let mut a = stats.alive.lock().unwrap_or_else(|e| e.into_inner());
-                match sample.kind() {
-                    SampleKind::Put if a.len() >= max && !a.contains(&id) => {
-                        if !warned {
-                            tracing::warn!(max, "more live actors than --max-actors; not tracking the rest");
-                            warned = true;
-                        }
-                    }
-                    SampleKind::Put => {
-                        tracing::info!(actor = %codec::short(&id, 64), "actor alive");
-                        a.insert(id);
-                    }
-                    SampleKind::Delete => {
-                        tracing::info!(actor = %codec::short(&id, 64), "actor gone");
-                        a.remove(&id);
-                        acks.forget(&id);
-                    }
-                }
-            }
-        })
-    };
-    // Run info queryable.
-    let sizes = agent.policy_arch().mlp.sizes().to_vec();
-    let info = codec::encode(&Message::RunInfo(RunInfo {
-        run: cfg.run.clone(),
-        spec: spec.clone(),
-        algo: cfg.algo.name().into(),
-        hidden: sizes[1..sizes.len() - 1].iter().map(|&h| h as u32).collect(),
-        seed: cfg.seed,
-        epoch,
-    }));
-    let info_q = session.declare_queryable(keys.info()).await.map_err(zerr)?;
-    let info_task = tokio::spawn(async move {
-        while let Ok(q) = info_q.recv_async().await {
-            let _ = q.reply(q.key_expr().clone(), info.clone()).await;
-        }
-    });
-    // Latest weights: broadcast on change, and served to late joiners.
-    let policy_pub = session.declare_publisher(keys.policy()).congestion_control(CongestionControl::Drop).await.map_err(zerr)?;
-    let latest_q = session.declare_queryable(keys.policy_latest()).await.map_err(zerr)?;
-    let mut wrx = weights_rx.clone();
-    let broadcast_task = tokio::spawn(async move {
-        while wrx.changed().await.is_ok() {
-            let w = wrx.borrow_and_update().clone();
-            if let Some(w) = w {
-                let _ = policy_pub.put(w.as_slice().to_vec()).await;
-            }
-        }
-    });
-    let latest_task = tokio::spawn(async move {
-        while let Ok(q) = latest_q.recv_async().await {
-            let w = weights_rx.borrow().clone();
-            if let Some(w) = w {
-                let _ = q.reply(q.key_expr().clone(), w.as_slice().to_vec()).await;
-            }
-        }
-    });
-    // Control: on change, every ACK_PERIOD while acknowledgements move, and
-    // every 200 ms (so late joiners learn the state).
-    let control_pub = session.declare_publisher(keys.control()).await.map_err(zerr)?;
-    let mut crx = control_rx;
-    let (alive_stats, error_buffer, ratio) = (stats.clone(), cfg.error_buffer, cfg.updates_per_insert);
-    let control_task = tokio::spawn(async move {
-        'publish: loop {
-            let mut c = crx.borrow_and_update().clone();
-            acks.dirty.store(false, Ordering::Relaxed);
-            c.acks = acks.snapshot();
-            // The error buffer (updates) in transitions, shared among the actors
-            // alive; no advice in the warm-up (the rate limiter does not pause
-            // then, and random transitions beyond it are discarded anyway).
-            let alive = alive_stats.alive.lock().unwrap_or_else(|e| e.into_inner()).len().max(1) as f64;
-            c.window = if c.warmup { 0 } else { (error_buffer / ratio.max(1e-9) / alive).clamp(1.0, 1e12) as u64 };
-            let _ = control_pub.put(codec::encode(&Message::Control(c))).await;
-            let sent = Instant::now();
-            loop {
-                tokio::select! {
-                    r = crx.changed() => if r.is_err() { break 'publish } else { continue 'publish },
-                    _ = tokio::time::sleep(ACK_PERIOD) => {
-                        if acks.dirty.load(Ordering::Relaxed) || sent.elapsed() >= Duration::from_millis(200) {
-                            continue 'publish;
-                        }
-                    }
-                }
-            }
-        }
-    });
-
-    // The training thread.
-    let stop = Arc::new(AtomicBool::new(false));
-    let train = {
-        let trainer = Trainer::new(TrainerParts {
-            cfg: cfg.clone(),
-            spec: spec.clone(),
-            agent,
-            replay,
-            replay_rng,
-            epoch,
-            version,
-            resumed_from,
-            batches: batch_rx,
-            budget,
-            out: Outputs { weights: weights_tx, control: control_tx },
-            stats: stats.clone(),
-            stop: stop.clone(),
-        });
-        std::thread::Builder::new().name("train".into()).spawn(move || trainer.run())?
-    };
-    let train_done = tokio::task::spawn_blocking(move || train.join());
-    tokio::pin!(train_done);
-    // The training thread's result, whether it ends first (--max-updates) or
-    // after the shutdown signal (a finished JoinHandle must not be polled again).
-    let joined = tokio::select! {
-        _ = shutdown => {
-            tracing::info!("shutting down");
-            stop.store(true, Ordering::Relaxed);
-            (&mut train_done).await
-        }
-        r = &mut train_done => r,
-    };
-    let status = match joined {
-        Ok(Ok(r)) => r?,
-        Ok(Err(_)) => anyhow::bail!("the training thread panicked"),
-        Err(e) => anyhow::bail!("training task: {e}"),
-    };
-    for t in [ingest, episodes_task, alive_task, info_task, broadcast_task, latest_task, control_task] {
-        t.abort();
-    }
-    drop(transitions);
-    let _ = session.close().await;
-    Ok(ServeSummary { status })
-}
-
-fn record_episode(stats: &Stats, e: &EpisodeResult) {
-    let mut r = stats.returns.lock().unwrap_or_else(|e| e.into_inner());
-    let list = if e.eval {
-        stats.eval_episodes.fetch_add(1, Ordering::Relaxed);
-        &mut r.1
-    } else {
-        stats.episodes.fetch_add(1, Ordering::Relaxed);
-        &mut r.0
-    };
-    list.push(e.episode_return);
-    if list.len() > RECENT_RETURNS {
-        list.drain(..RECENT_RETURNS / 2);
-    }
+pub(super) struct Outputs {
+    pub(super) weights: watch::Sender<Option<Arc<Vec<u8>>>>,
+    pub(super) control: watch::Sender<Control>,
 }
 
 /// Everything the training thread starts with.
-struct TrainerParts {
-    cfg: ServeConfig,
-    spec: EnvSpec,
-    agent: Agent,
-    replay: ReplayBuffer,
-    replay_rng: ChaCha8Rng,
-    epoch: u64,
-    version: u64,
-    resumed_from: u64,
-    batches: mpsc::Receiver<(TransitionBatch, usize)>,
-    budget: Arc<QueueBudget>,
-    out: Outputs,
-    stats: Arc<Stats>,
-    stop: Arc<AtomicBool>,
+pub(super) struct TrainerParts {
+    pub(super) cfg: ServeConfig,
+    pub(super) spec: EnvSpec,
+    pub(super) agent: Agent,
+    pub(super) replay: ReplayBuffer,
+    pub(super) replay_rng: ChaCha8Rng,
+    pub(super) epoch: u64,
+    pub(super) version: u64,
+    pub(super) resumed_from: u64,
+    pub(super) batches: mpsc::Receiver<(TransitionBatch, usize)>,
+    pub(super) budget: Arc<QueueBudget>,
+    pub(super) out: Outputs,
+    pub(super) stats: Arc<Stats>,
+    pub(super) stop: Arc<AtomicBool>,
 }
 
 /// Take a finite snapshot of the variables at most this often, updates.
@@ -539,7 +47,7 @@ const SNAPSHOT_EVERY: u64 = 100;
 
 /// The training thread: inserts admitted batches, updates under the rate
 /// limiter, guards against non-finite values, publishes, checkpoints, logs.
-struct Trainer {
+pub(super) struct Trainer {
     p: TrainerParts,
     limiter: RateLimiter,
     updates: u64,
@@ -563,7 +71,7 @@ struct Trainer {
 const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,charts/policy_version,charts/policy_lag,charts/actors,counters/received,counters/rejected,counters/lost_batches,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q";
 
 impl Trainer {
-    fn new(p: TrainerParts) -> Trainer {
+    pub(super) fn new(p: TrainerParts) -> Trainer {
         let limiter = RateLimiter { ratio: p.cfg.updates_per_insert, min_size: p.cfg.start_steps, error_buffer: p.cfg.error_buffer };
         let updates = p.stats.updates.load(Ordering::Relaxed);
         let inserted = p.stats.inserted.load(Ordering::Relaxed);
@@ -599,7 +107,7 @@ impl Trainer {
         }
     }
 
-    fn run(mut self) -> anyhow::Result<Status> {
+    pub(super) fn run(mut self) -> anyhow::Result<Status> {
         // The train thread runs the updates: its subnormal mode.
         let _fp = crate::fpu::scoped(self.p.cfg.denormals);
         self.p.version += 1;
@@ -765,7 +273,7 @@ impl Trainer {
         });
         match bytes {
             Ok(bytes) => {
-                let msg = Message::Policy(PolicyWeights { epoch: self.p.epoch, version: self.p.version, updates: self.updates, published_us: now_us(), safetensors: bytes });
+                let msg = Message::Policy(PolicyWeights { epoch: self.p.epoch, version: self.p.version, updates: self.updates, published_us: maxent_proto::now_us(), safetensors: bytes });
                 let _ = self.p.out.weights.send(Some(Arc::new(codec::encode(&msg))));
                 self.p.stats.policy_version.store(self.p.version, Ordering::Relaxed);
             }
@@ -938,6 +446,10 @@ pub fn episode_stream(actor_id: &str, incarnation: u64, env_index: u16) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::agent::Algo;
+    use crate::ingest::IngestConfig;
+    use crate::nn::Threads;
+    use rand::SeedableRng;
     use crate::variables::Variable;
     use crate::sac_v2::SacV2Config;
 
@@ -1091,35 +603,6 @@ mod tests {
     /// each actor's newest incarnation; an older incarnation cannot move it
     /// back; at most MAX_ACKS actors, the least recently heard forgotten.
     #[test]
-    fn acks_follow_each_actors_newest_incarnation_and_stay_bounded() {
-        let a = Acks::default();
-        a.record("a1", 10, 0);
-        a.record("a1", 10, 4);
-        a.record("a2", 7, 2);
-        assert!(a.dirty.load(Ordering::Relaxed));
-        let v = a.snapshot();
-        assert_eq!(v.len(), 2);
-        assert_eq!((v[0].actor_id.as_str(), v[0].incarnation, v[0].next_seq), ("a1", 10, 5));
-        assert_eq!((v[1].actor_id.as_str(), v[1].incarnation, v[1].next_seq), ("a2", 7, 3));
-        a.record("a1", 9, 100);
-        assert_eq!(a.snapshot()[0].next_seq, 5, "an older incarnation is ignored");
-        a.record("a1", 11, 0);
-        assert_eq!((a.snapshot()[0].incarnation, a.snapshot()[0].next_seq), (11, 1), "a restarted actor starts over");
-        for i in 0..MAX_ACKS + 10 {
-            a.record(&format!("x{i}"), 1, 0);
-        }
-        let v = a.snapshot();
-        assert_eq!(v.len(), MAX_ACKS);
-        assert!(!v.iter().any(|x| x.actor_id == "a2"), "the least recently heard are forgotten first");
-        assert!(v.iter().any(|x| x.actor_id == format!("x{}", MAX_ACKS + 9)));
-    }
-
-    /// Random-action transitions (policy version 0) that arrive after
-    /// `--start-steps` are in the buffer (warm-up that was in flight) are
-    /// discarded and counted: they neither fill the buffer nor make the
-    /// rate limiter owe updates and pause the actors; policy transitions
-    /// count as before.
-    #[test]
     fn random_transitions_after_the_warm_up_are_discarded_and_counted() {
         let dir = std::env::temp_dir().join(format!("maxent-surplus-{}", std::process::id()));
         let (mut t, _w) = trainer(&dir);
@@ -1247,4 +730,3 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
-

@@ -1,0 +1,237 @@
+//! The distributed learner (`learner --listen ...`).
+//!
+//! # Layout
+//!
+//! ```text
+//!  actors ── transitions/<id> ──> tasks::transitions (zenoh callback: byte budget)
+//!                                   └─> tasks::ingest (crate::ingest gate) ──mpsc──> trainer (its own thread)
+//!  actors ── episodes ──────────> tasks::episodes ──> stats (returns)                  │
+//!  actors ── alive/<id> ────────> tasks::alive ─────> stats (live ids), flow::Acks      │
+//!  actors <── policy, policy/latest ─ tasks::policy <──watch── trainer::publish ───────┤
+//!  actors <── control ────────────── flow::control  <──watch── trainer::control ───────┘
+//!  actors <── info ───────────────── tasks::info (run name, env, algorithm, seed, epoch)
+//! ```
+//!
+//! - [`run`] wires the pieces: everything that can fail on bad input fails
+//!   before the network starts; then one function per zenoh task
+//!   ([`tasks`], [`flow`]) and the training thread ([`trainer`]).
+//! - [`trainer`]: inserts admitted batches, updates under the rate limiter,
+//!   broadcasts every `weight_sync_period` updates, checkpoints
+//!   ([`crate::durable`]: a failed write never stops training), logs.
+//! - [`stats`]: the counters the tasks share and the `status.json` they make.
+//!
+//! What may reach the replay buffer is decided in [`crate::ingest`]; what
+//! may reach the policy broadcast and the checkpoint is decided in
+//! `Trainer::guard`: an update whose losses are not finite is rolled back
+//! to the last finite variables, and non-finite parameters are never
+//! published or saved.
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc};
+use std::time::Duration;
+
+use maxent_proto::msg::{Control, TransitionBatch};
+use maxent_proto::{EnvSpec, Keys};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tokio::sync::watch;
+
+use crate::agent::{Agent, Algo};
+use crate::checkpoint;
+use crate::ingest::{IngestConfig, QueueBudget};
+use crate::nn::Threads;
+use crate::replay::ReplayBuffer;
+
+pub mod flow;
+pub mod stats;
+mod tasks;
+mod trainer;
+
+pub use flow::{Acks, ACK_PERIOD, MAX_ACKS};
+pub use stats::{Stats, Status};
+pub use trainer::episode_stream;
+use trainer::{Outputs, Trainer, TrainerParts};
+
+/// Configuration of the distributed learner.
+#[derive(Debug, Clone)]
+pub struct ServeConfig {
+    /// The zenoh session's configuration.
+    pub zenoh: zenoh::Config,
+    /// Run name: every key is under `maxent/<run>/`.
+    pub run: String,
+    /// Gymnasium id the actors must step.
+    pub env: String,
+    /// Algorithm and hyperparameters.
+    pub algo: Algo,
+    /// Seed of the learner's random sources (actors derive theirs from it).
+    pub seed: u64,
+    /// Transitions inserted before learning starts; actors act uniformly at random until then.
+    pub start_steps: u64,
+    /// Minibatch size, transitions.
+    pub batch_size: usize,
+    /// Replay capacity, transitions.
+    pub buffer_size: usize,
+    /// How minibatches are drawn (uniform, or by episode return).
+    pub sampler: crate::replay::Sampler,
+    /// The samples-per-insert rate limiter (its `min_size` is `start_steps`).
+    pub updates_per_insert: f64,
+    /// Allowed drift of the update count, updates.
+    pub error_buffer: f64,
+    /// Broadcast the policy every this many updates (Acme's variable update period).
+    pub weight_sync_period: u64,
+    /// How the broadcast weights are stored (f16: half the bytes, rounded;
+    /// checkpoints and `policy.safetensors` are always f32).
+    pub broadcast_dtype: checkpoint::WireDtype,
+    /// Stop after this many updates (None: run until shutdown).
+    pub max_updates: Option<u64>,
+    /// Output directory: metrics.csv, status.json, checkpoint, policy.
+    pub out_dir: PathBuf,
+    /// Checkpoint every this many updates (0: only at shutdown).
+    pub checkpoint_every: u64,
+    /// Put the replay buffer in checkpoints.
+    pub checkpoint_buffer: bool,
+    /// Resume from the checkpoint in this directory.
+    pub resume: Option<PathBuf>,
+    /// Progress line, metrics row and status.json every this many seconds.
+    pub log_every: Duration,
+    /// Matmul threads of the update.
+    pub threads: Threads,
+    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
+    pub engine: crate::candle::Engine,
+    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
+    pub device: crate::candle::DeviceSpec,
+    /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
+    pub matmul: crate::bf16::Matmul,
+    /// Subnormal floats on the threads that run the updates: flushed to zero or kept ([`crate::fpu`]).
+    pub denormals: crate::fpu::Denormals,
+    /// Print the progress line.
+    pub verbose: bool,
+    /// Limits of what may enter the replay buffer.
+    pub ingest: IngestConfig,
+}
+
+/// What `run` returns when it stops.
+#[derive(Debug, Clone)]
+pub struct ServeSummary {
+    pub status: Status,
+}
+
+/// What a run starts from: the agent, its replay buffer and counters, fresh or from `--resume`.
+struct Start {
+    spec: EnvSpec,
+    agent: Agent,
+    replay: ReplayBuffer,
+    replay_rng: ChaCha8Rng,
+    version: u64,
+    resumed_from: u64,
+    stats: Arc<Stats>,
+}
+
+/// Builds the agent and the buffer and loads the checkpoint: everything that
+/// can fail on bad input, before the network starts.
+fn start(cfg: &ServeConfig) -> anyhow::Result<Start> {
+    let spec = EnvSpec::lookup(&cfg.env)?;
+    std::fs::create_dir_all(&cfg.out_dir)?;
+    crate::durable::remove_stale_temp_files(&cfg.out_dir);
+    let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
+    agent.set_matmul(cfg.matmul);
+    agent.set_threads(cfg.threads);
+    if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
+        p.check(cfg.batch_size)?;
+    }
+    let mut replay = ReplayBuffer::new(cfg.buffer_size, spec.obs_dim, spec.act_dim)?.with_sampler(cfg.sampler);
+    let stats = Arc::new(Stats::default());
+    let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
+    let (mut version, mut resumed_from) = (0u64, 0u64);
+    if let Some(dir) = &cfg.resume {
+        let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
+        let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
+        let get = |k: &str| -> anyhow::Result<u64> {
+            Ok(meta.entries.get(k).ok_or_else(|| anyhow::anyhow!("checkpoint lacks {k}"))?.parse()?)
+        };
+        stats.updates.store(get("updates")?, Ordering::Relaxed);
+        stats.inserted.store(get("inserted")?, Ordering::Relaxed);
+        version = get("policy_version")?;
+        resumed_from = get("updates")?;
+        if let Some(r) = meta.entries.get("rng.replay") {
+            replay_rng = checkpoint::rng_from_state(r)?;
+        }
+        tracing::info!(dir = %dir.display(), updates = resumed_from, version, buffer = replay.len(), "resumed from checkpoint");
+    }
+    stats.policy_version.store(version, Ordering::Relaxed);
+    Ok(Start { spec, agent, replay, replay_rng, version, resumed_from, stats })
+}
+
+/// Runs the distributed learner until `shutdown` resolves (or `max_updates`).
+pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = ()> + Send) -> anyhow::Result<ServeSummary> {
+    let keys = Keys::new(&cfg.run)?;
+    let Start { spec, agent, replay, replay_rng, version, resumed_from, stats } = start(&cfg)?;
+    // This process's epoch: actors learn it from the info reply.
+    let epoch = maxent_proto::now_us();
+
+    let session = zenoh::open(cfg.zenoh.clone()).await.map_err(|e| anyhow::anyhow!("zenoh open: {e}"))?;
+    let _token = session.liveliness().declare_token(keys.alive_learner()).await.map_err(tasks::zerr)?;
+
+    // Network -> training thread: admitted batches with their payload size
+    // (released from the byte budget once inserted).
+    let budget = Arc::new(QueueBudget::new(cfg.ingest.queue_bytes));
+    let (batch_tx, batch_rx) = mpsc::channel::<(TransitionBatch, usize)>();
+    let (weights_tx, weights_rx) = watch::channel::<Option<Arc<Vec<u8>>>>(None);
+    let first_control = Control { epoch, warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0, acks: vec![], window: 0 };
+    let (control_tx, control_rx) = watch::channel(first_control);
+    let acks = Arc::new(Acks::default());
+
+    let (transitions, raw) = tasks::transitions(&session, &keys, stats.clone(), budget.clone()).await?;
+    let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch };
+    let spawned = [
+        tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()), batch_tx, stats.clone(), budget.clone(), acks.clone()),
+        tasks::episodes(&session, &keys, spec.clone(), cfg.ingest.max_abs_value, stats.clone()).await?,
+        tasks::alive(&session, &keys, cfg.ingest.max_actors, stats.clone(), acks.clone()).await?,
+        tasks::info(&session, &keys, info).await?,
+        tasks::policy_broadcast(&session, &keys, weights_rx.clone()).await?,
+        tasks::policy_latest(&session, &keys, weights_rx).await?,
+        flow::control(&session, &keys, control_rx, acks, stats.clone(), flow::Window { error_buffer: cfg.error_buffer, updates_per_insert: cfg.updates_per_insert }).await?,
+    ];
+
+    // The training thread.
+    let stop = Arc::new(AtomicBool::new(false));
+    let trainer = Trainer::new(TrainerParts {
+        cfg: cfg.clone(),
+        spec,
+        agent,
+        replay,
+        replay_rng,
+        epoch,
+        version,
+        resumed_from,
+        batches: batch_rx,
+        budget,
+        out: Outputs { weights: weights_tx, control: control_tx },
+        stats,
+        stop: stop.clone(),
+    });
+    let train = std::thread::Builder::new().name("train".into()).spawn(move || trainer.run())?;
+    let train_done = tokio::task::spawn_blocking(move || train.join());
+    tokio::pin!(train_done);
+    // The training thread's result, whether it ends first (--max-updates) or
+    // after the shutdown signal (a finished JoinHandle must not be polled again).
+    let joined = tokio::select! {
+        _ = shutdown => {
+            tracing::info!("shutting down");
+            stop.store(true, Ordering::Relaxed);
+            (&mut train_done).await
+        }
+        r = &mut train_done => r,
+    };
+    let status = match joined {
+        Ok(Ok(r)) => r?,
+        Ok(Err(_)) => anyhow::bail!("the training thread panicked"),
+        Err(e) => anyhow::bail!("training task: {e}"),
+    };
+    for t in spawned {
+        t.abort();
+    }
+    drop(transitions);
+    let _ = session.close().await;
+    Ok(ServeSummary { status })
+}

@@ -1,0 +1,182 @@
+//! One function per zenoh task of the learner: each declares its
+//! subscriber, queryable or publisher and spawns the loop that serves it.
+use std::sync::atomic::Ordering;
+use std::sync::{mpsc, Arc};
+
+use maxent_proto::msg::{RunInfo, TransitionBatch};
+use maxent_proto::{codec, EnvSpec, Keys, Message};
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::{Sample, SampleKind};
+
+use super::flow::Acks;
+use super::stats::{record_episode, Stats};
+use crate::agent::Algo;
+use crate::ingest::{admit_episode, EpisodeMsg, QueueBudget, TransitionGate, MAX_EPISODE_PAYLOAD};
+
+/// Bytes charged to the ingest budget per queued sample on top of its payload.
+const SAMPLE_OVERHEAD: usize = 256;
+
+pub(super) fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// The transitions subscriber: zenoh's callback charges each sample's bytes
+/// to the ingest budget and queues it, or refuses it (`queue/full`); it
+/// never waits. The subscriber lives as long as the returned handle.
+pub(super) async fn transitions(session: &zenoh::Session, keys: &Keys, stats: Arc<Stats>, budget: Arc<QueueBudget>) -> anyhow::Result<(zenoh::pubsub::Subscriber<()>, flume::Receiver<Sample>)> {
+    let (raw_tx, raw_rx) = flume::unbounded::<Sample>();
+    let subscriber = session
+        .declare_subscriber(keys.transitions_all())
+        .callback(move |sample| {
+            stats.received.fetch_add(1, Ordering::Relaxed);
+            // Payload bytes plus what a queued sample costs, so even empty puts are bounded.
+            let n = sample.payload().len() + SAMPLE_OVERHEAD;
+            if budget.try_acquire(n) {
+                if raw_tx.send(sample).is_err() {
+                    budget.release(n);
+                }
+            } else {
+                stats.rejections.count("queue/full", sample.key_expr().as_str(), &format!("{n} bytes do not fit the ingest budget"));
+            }
+        })
+        .await
+        .map_err(zerr)?;
+    Ok((subscriber, raw_rx))
+}
+
+/// The ingest task: each queued sample through the gate ([`crate::ingest`]),
+/// admitted batches to the training thread (never waits on training).
+pub(super) fn ingest(raw: flume::Receiver<Sample>, mut gate: TransitionGate, batches: mpsc::Sender<(TransitionBatch, usize)>, stats: Arc<Stats>, budget: Arc<QueueBudget>, acks: Arc<Acks>) -> JoinHandle<()> {
+    tokio::spawn(async move {
+        while let Ok(sample) = raw.recv_async().await {
+            let n = sample.payload().len() + SAMPLE_OVERHEAD;
+            let key = sample.key_expr().as_str();
+            match gate.admit(key, &sample.payload().to_bytes()) {
+                Ok(a) => {
+                    stats.lost_batches.fetch_add(a.lost, Ordering::Relaxed);
+                    acks.record(&a.batch.actor_id, a.batch.incarnation, a.batch.seq);
+                    if batches.send((a.batch, n)).is_err() {
+                        budget.release(n);
+                        break;
+                    }
+                }
+                Err((code, detail)) => {
+                    budget.release(n);
+                    stats.rejections.count(code, key, &detail);
+                }
+            }
+        }
+    })
+}
+
+/// The episodes task: hellos are logged, episode returns counted.
+pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, spec: EnvSpec, max_abs_value: f32, stats: Arc<Stats>) -> anyhow::Result<JoinHandle<()>> {
+    let episodes = session.declare_subscriber(keys.episodes()).with(flume::bounded(1024)).await.map_err(zerr)?;
+    Ok(tokio::spawn(async move {
+        while let Ok(sample) = episodes.recv_async().await {
+            stats.received.fetch_add(1, Ordering::Relaxed);
+            let key = sample.key_expr().as_str();
+            // Size first: a huge payload is never copied out of zenoh's buffers.
+            let admitted = if sample.payload().len() > MAX_EPISODE_PAYLOAD {
+                Err(("decode/too_large", format!("{} bytes", sample.payload().len())))
+            } else {
+                admit_episode(&sample.payload().to_bytes(), &spec, max_abs_value)
+            };
+            match admitted {
+                Ok(EpisodeMsg::Hello(h)) => tracing::info!(actor = %h.actor_id, envs = h.n_envs, eval = h.eval, "actor said hello"),
+                Ok(EpisodeMsg::Episode(e)) => record_episode(&stats, &e),
+                Err((code, detail)) => stats.rejections.count(code, key, &detail),
+            }
+        }
+    }))
+}
+
+/// The liveliness task: which actor ids are alive (at most `max_actors`
+/// are tracked); an actor that goes is forgotten by the acknowledgements.
+pub(super) async fn alive(session: &zenoh::Session, keys: &Keys, max_actors: usize, stats: Arc<Stats>, acks: Arc<Acks>) -> anyhow::Result<JoinHandle<()>> {
+    let alive_sub = session.liveliness().declare_subscriber(keys.alive_all()).history(true).await.map_err(zerr)?;
+    Ok(tokio::spawn(async move {
+        let mut warned = false;
+        while let Ok(sample) = alive_sub.recv_async().await {
+            let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+            if id == "learner" {
+                continue;
+            }
+            let mut a = stats.alive.lock().unwrap_or_else(|e| e.into_inner());
+            match sample.kind() {
+                SampleKind::Put if a.len() >= max_actors && !a.contains(&id) => {
+                    if !warned {
+                        tracing::warn!(max = max_actors, "more live actors than --max-actors; not tracking the rest");
+                        warned = true;
+                    }
+                }
+                SampleKind::Put => {
+                    tracing::info!(actor = %codec::short(&id, 64), "actor alive");
+                    a.insert(id);
+                }
+                SampleKind::Delete => {
+                    tracing::info!(actor = %codec::short(&id, 64), "actor gone");
+                    a.remove(&id);
+                    acks.forget(&id);
+                }
+            }
+        }
+    }))
+}
+
+/// What the info queryable answers: the run's identity.
+pub(super) struct RunInfoFor<'a> {
+    pub run: &'a str,
+    pub spec: &'a EnvSpec,
+    pub algo: &'a Algo,
+    /// The policy network's layer sizes, input to output.
+    pub sizes: &'a [usize],
+    pub seed: u64,
+    pub epoch: u64,
+}
+
+/// The info queryable: run name, env spec, algorithm, hidden sizes, seed, epoch.
+pub(super) async fn info(session: &zenoh::Session, keys: &Keys, i: RunInfoFor<'_>) -> anyhow::Result<JoinHandle<()>> {
+    let info = codec::encode(&Message::RunInfo(RunInfo {
+        run: i.run.to_string(),
+        spec: i.spec.clone(),
+        algo: i.algo.name().into(),
+        hidden: i.sizes[1..i.sizes.len() - 1].iter().map(|&h| h as u32).collect(),
+        seed: i.seed,
+        epoch: i.epoch,
+    }));
+    let info_q = session.declare_queryable(keys.info()).await.map_err(zerr)?;
+    Ok(tokio::spawn(async move {
+        while let Ok(q) = info_q.recv_async().await {
+            let _ = q.reply(q.key_expr().clone(), info.clone()).await;
+        }
+    }))
+}
+
+/// The policy broadcast: the newest weights, on change (dropped under congestion: a newer one follows).
+pub(super) async fn policy_broadcast(session: &zenoh::Session, keys: &Keys, mut weights: watch::Receiver<Option<Arc<Vec<u8>>>>) -> anyhow::Result<JoinHandle<()>> {
+    let policy_pub = session.declare_publisher(keys.policy()).congestion_control(CongestionControl::Drop).await.map_err(zerr)?;
+    Ok(tokio::spawn(async move {
+        while weights.changed().await.is_ok() {
+            let w = weights.borrow_and_update().clone();
+            if let Some(w) = w {
+                let _ = policy_pub.put(w.as_slice().to_vec()).await;
+            }
+        }
+    }))
+}
+
+/// The latest-policy queryable: late joiners ask for the newest weights.
+pub(super) async fn policy_latest(session: &zenoh::Session, keys: &Keys, weights: watch::Receiver<Option<Arc<Vec<u8>>>>) -> anyhow::Result<JoinHandle<()>> {
+    let latest_q = session.declare_queryable(keys.policy_latest()).await.map_err(zerr)?;
+    Ok(tokio::spawn(async move {
+        while let Ok(q) = latest_q.recv_async().await {
+            let w = weights.borrow().clone();
+            if let Some(w) = w {
+                let _ = q.reply(q.key_expr().clone(), w.as_slice().to_vec()).await;
+            }
+        }
+    }))
+}
