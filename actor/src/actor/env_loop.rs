@@ -1,0 +1,168 @@
+//! The env loop, on its own thread: steps the envs with the actor's
+//! actions, queues batches in the outbox, and holds while the learner
+//! pauses, the flow-control window is full, or the sender falls behind.
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use maxent_env::VecEnv;
+use maxent_proto::msg::{Control, EpisodeResult};
+use maxent_proto::EnvSpec;
+
+use super::outbox::{Outbox, OUTBOX_HIGH_WATER};
+use super::status::ActorStats;
+use super::{Actor, ActorConfig, Wake, WeightSlot};
+
+/// A learner that is there but has acknowledged nothing new for this long
+/// (it refused what was in flight) does not hold the actor back: the flow
+/// control window slides.
+pub const ACK_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Transitions per batch: `--batch-size`, or the learner's advised window
+/// (its error buffer shared among the actors alive, in transitions; 0: no
+/// advice) where that is smaller. With 64 actors and a 1000-update error
+/// buffer the window is 15 transitions: batches of 64, one in flight per
+/// actor, overshot the rate limiter by ~8000 transitions each time it let
+/// the actors go, and it then held them for ~40 s (measured: a 4 s burst,
+/// then a pause, policy lag 13.6 versions).
+pub fn batch_len(batch_size: usize, window: u64) -> usize {
+    let b = batch_size.max(1);
+    if window == 0 {
+        b
+    } else {
+        b.min(usize::try_from(window).unwrap_or(usize::MAX))
+    }
+}
+
+/// Flow control: at most `--max-unacked` batches (or the learner's advised
+/// window) beyond the learner's acknowledgement, also while the learner is
+/// away: then the outbox holds at most the window, and a learner that comes
+/// back is not flooded with data it did not ask for.
+#[derive(Debug, Default)]
+struct FlowControl {
+    /// Batches made before this learner epoch are not its to acknowledge: (epoch, batches made then).
+    ack_floor: (u64, u64),
+    last_ack: u64,
+    blocked_since: Option<Instant>,
+}
+
+impl FlowControl {
+    /// Whether the window is full. `made`: (batches made, incarnation).
+    fn full(&mut self, (made, incarnation): (u64, u64), c: &Control, cfg: &ActorConfig, stats: &ActorStats, learner_alive: bool) -> bool {
+        let acked = if stats.acked_incarnation.load(Ordering::Relaxed) == incarnation { stats.acked_next_seq.load(Ordering::Relaxed) } else { 0 };
+        if self.ack_floor.0 != c.epoch {
+            self.ack_floor = (c.epoch, made);
+        }
+        if acked != self.last_ack {
+            (self.last_ack, self.blocked_since) = (acked, None);
+        }
+        // The learner's advice: its error buffer shared among the actors alive.
+        let window = if c.window > 0 { (c.window / batch_len(cfg.batch_size, c.window) as u64).max(1).min(cfg.max_unacked as u64) } else { cfg.max_unacked as u64 };
+        let full = made.saturating_sub(acked.max(self.ack_floor.1)) >= window;
+        if !full {
+            self.blocked_since = None;
+        } else if learner_alive && self.blocked_since.get_or_insert_with(Instant::now).elapsed() > ACK_TIMEOUT {
+            // The learner is there but has acknowledged nothing for a while
+            // (it refused what was in flight): slide the window rather than
+            // wait forever.
+            stats.ack_timeouts.fetch_add(1, Ordering::Relaxed);
+            (self.ack_floor.1, self.blocked_since) = (made, None);
+        }
+        full && self.ack_floor.1 != made
+    }
+}
+
+/// What the env loop runs with.
+pub(super) struct EnvLoop {
+    pub cfg: ActorConfig,
+    pub spec: EnvSpec,
+    pub id: String,
+    pub seed: u64,
+    pub stop: Arc<AtomicBool>,
+    pub stats: Arc<ActorStats>,
+    pub outbox: Arc<Outbox>,
+    pub control: Arc<Mutex<Control>>,
+    pub slot: WeightSlot,
+    pub wake: Arc<Wake>,
+    pub learner_alive: Arc<AtomicBool>,
+    pub episodes: tokio::sync::mpsc::UnboundedSender<EpisodeResult>,
+}
+
+/// The env loop's state between steps.
+struct Loop {
+    l: EnvLoop,
+    flow: FlowControl,
+    /// The evaluator's last evaluated policy (epoch, version).
+    evaluated_version: (u64, u64),
+}
+
+impl Loop {
+    /// How long to hold before looking again (woken early by a control or
+    /// new weights), or `None`: step now.
+    fn hold(&mut self, actor: &Actor, c: &Control) -> Option<Duration> {
+        let l = &self.l;
+        if l.cfg.eval {
+            // One deterministic episode per new policy version.
+            return (actor.applied() == self.evaluated_version || c.warmup).then_some(Duration::from_millis(100));
+        }
+        if c.paused {
+            // Until the control or the weights change (the stop flag: within 100 ms).
+            return Some(Duration::from_millis(100));
+        }
+        if l.cfg.max_unacked > 0 && self.flow.full(actor.made(), c, &l.cfg, &l.stats, l.learner_alive.load(Ordering::Relaxed)) {
+            // Until the next control (its acknowledgements), or 100 ms.
+            l.stats.flow_waits.fetch_add(1, Ordering::Relaxed);
+            return Some(Duration::from_millis(100));
+        }
+        if l.learner_alive.load(Ordering::Relaxed) && l.outbox.len() >= OUTBOX_HIGH_WATER {
+            // The link carries less than the envs make (a WAN, a warm-up at
+            // full speed): wait for the sender instead of queueing. The
+            // outbox is for a learner that is away, not a send queue, and
+            // what is queued here the learner's rate limiter cannot see.
+            return Some(Duration::from_millis(20));
+        }
+        None
+    }
+
+    /// One step of every env; episodes reported, the batch queued when full.
+    fn step(&mut self, actor: &mut Actor, venv: &mut VecEnv, c: &Control) -> anyhow::Result<()> {
+        let l = &self.l;
+        let (unit, scaled) = actor.select_action(c.warmup && !l.cfg.eval, l.cfg.eval);
+        let step = venv.step(&scaled)?;
+        l.stats.env_steps.fetch_add(venv.len() as u64, Ordering::Relaxed);
+        for &(_, ret, len) in &step.episodes {
+            l.stats.episodes.fetch_add(1, Ordering::Relaxed);
+            l.stats.last_episode_return.store(ret.to_bits(), Ordering::Relaxed);
+            let _ = l.episodes.send(EpisodeResult { actor_id: l.id.clone(), episode_return: ret, length: len, eval: l.cfg.eval, policy_version: actor.applied().1 });
+            if l.cfg.eval {
+                self.evaluated_version = actor.applied();
+            }
+        }
+        if l.cfg.eval {
+            actor.observe_first(&step.obs);
+        } else if let Some(b) = actor.observe(&unit, &step, batch_len(l.cfg.batch_size, c.window)) {
+            let dropped = l.outbox.push(b);
+            l.stats.batches_dropped.fetch_add(dropped as u64, Ordering::Relaxed);
+        }
+        Ok(())
+    }
+}
+
+/// Runs the env loop until the stop flag is set or an env fails.
+pub(super) fn run(l: EnvLoop) -> anyhow::Result<()> {
+    let n = if l.cfg.eval { 1 } else { l.cfg.envs };
+    let mut venv = VecEnv::new(&l.spec.id, &l.cfg.model, n, l.cfg.env_threads, l.seed)?;
+    let mut actor = Actor::new(l.id.clone(), l.spec.clone(), n, l.seed, l.slot.clone(), l.stats.clone());
+    actor.observe_first(venv.obs());
+    let mut lp = Loop { l, flow: FlowControl::default(), evaluated_version: (0, 0) };
+    while !lp.l.stop.load(Ordering::Relaxed) {
+        let seen = lp.l.wake.generation();
+        actor.update();
+        let c = lp.l.control.lock().unwrap_or_else(|e| e.into_inner()).clone();
+        match lp.hold(&actor, &c) {
+            Some(wait) => lp.l.wake.wait(seen, wait),
+            None => lp.step(&mut actor, &mut venv, &c)?,
+        }
+    }
+    Ok(())
+}
