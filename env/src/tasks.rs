@@ -345,185 +345,219 @@ impl Task {
 
     /// gymnasium's `step` up to (not including) the `TimeLimit` wrapper.
     pub(crate) fn step(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
-        let dt = sim.dt();
         match self.kind {
-            TaskKind::Hopper | TaskKind::Walker2d => {
-                let x_before = sim.qpos()[0];
-                let unstable = sim.do_simulation(action);
-                let q = sim.qpos();
-                let x_after = q[0];
-                let x_velocity = (x_after - x_before) / dt;
-                let (z, angle) = (q[1], q[2]);
-                let healthy = if self.kind == TaskKind::Hopper {
-                    let state_ok = q[2..].iter().chain(sim.qvel()).all(|&s| -100.0 < s && s < 100.0);
-                    state_ok && 0.7 < z && z < f64::INFINITY && -0.2 < angle && angle < 0.2
-                } else {
-                    0.8 < z && z < 2.0 && -1.0 < angle && angle < 1.0
-                };
-                let forward_reward = 1.0 * x_velocity;
-                let healthy_reward = if healthy { 1.0 } else { 0.0 };
-                let ctrl_cost = ctrl_cost_f32(1e-3, action);
-                let reward = (forward_reward + healthy_reward) - ctrl_cost as f64;
-                info.push("x_position", x_after);
-                info.push("z_distance_from_origin", q[1] - self.init_qpos[1]);
-                info.push("x_velocity", x_velocity);
-                info.push("reward_forward", forward_reward);
-                info.push("reward_ctrl", -ctrl_cost as f64);
-                info.push("reward_survive", healthy_reward);
-                StepOut { reward, terminated: !healthy, unstable }
-            }
-            TaskKind::HalfCheetah => {
-                let x_before = sim.qpos()[0];
-                let unstable = sim.do_simulation(action);
-                let x_after = sim.qpos()[0];
-                let x_velocity = (x_after - x_before) / dt;
-                let forward_reward = 1.0 * x_velocity;
-                let ctrl_cost = ctrl_cost_f32(0.1, action);
-                let reward = forward_reward - ctrl_cost as f64;
-                info.push("x_position", x_after);
-                info.push("x_velocity", x_velocity);
-                info.push("reward_forward", forward_reward);
-                info.push("reward_ctrl", -ctrl_cost as f64);
-                StepOut { reward, terminated: false, unstable }
-            }
-            TaskKind::Swimmer => {
-                let before = [sim.qpos()[0], sim.qpos()[1]];
-                let unstable = sim.do_simulation(action);
-                let after = [sim.qpos()[0], sim.qpos()[1]];
-                let x_velocity = (after[0] - before[0]) / dt;
-                let y_velocity = (after[1] - before[1]) / dt;
-                let forward_reward = 1.0 * x_velocity;
-                let ctrl_cost = ctrl_cost_f32(1e-4, action);
-                let reward = forward_reward - ctrl_cost as f64;
-                info.push("x_position", after[0]);
-                info.push("y_position", after[1]);
-                info.push("distance_from_origin", norm(&after));
-                info.push("x_velocity", x_velocity);
-                info.push("y_velocity", y_velocity);
-                info.push("reward_forward", forward_reward);
-                info.push("reward_ctrl", -ctrl_cost as f64);
-                StepOut { reward, terminated: false, unstable }
-            }
-            TaskKind::Ant => {
-                let torso = self.bodies[0];
-                let before = sim.data.xpos()[torso];
-                let unstable = sim.do_simulation(action);
-                let after = sim.data.xpos()[torso];
-                let x_velocity = (after[0] - before[0]) / dt;
-                let y_velocity = (after[1] - before[1]) / dt;
-                let (q, v) = (sim.qpos(), sim.qvel());
-                let healthy = q.iter().chain(v).all(|s| s.is_finite()) && 0.2 <= q[2] && q[2] <= 1.0;
-                let forward_reward = x_velocity * 1.0;
-                let healthy_reward = if healthy { 1.0 } else { 0.0 };
-                let ctrl_cost = ctrl_cost_f32(0.5, action);
-                let clipped: Vec<f64> =
-                    sim.data.cfrc_ext().iter().flatten().map(|&x| clip(x, -1.0, 1.0)).collect();
-                let contact_cost = 5e-4 * sum_sq(&clipped);
-                let costs = ctrl_cost as f64 + contact_cost;
-                let reward = (forward_reward + healthy_reward) - costs;
-                info.push("x_position", q[0]);
-                info.push("y_position", q[1]);
-                info.push("distance_from_origin", norm(&q[0..2]));
-                info.push("x_velocity", x_velocity);
-                info.push("y_velocity", y_velocity);
-                info.push("reward_forward", forward_reward);
-                info.push("reward_ctrl", -ctrl_cost as f64);
-                info.push("reward_contact", -contact_cost);
-                info.push("reward_survive", healthy_reward);
-                StepOut { reward, terminated: !healthy, unstable }
-            }
-            TaskKind::Humanoid => {
-                let before = self.mass_center(sim);
-                let unstable = sim.do_simulation(action);
-                let after = self.mass_center(sim);
-                let x_velocity = (after[0] - before[0]) / dt;
-                let y_velocity = (after[1] - before[1]) / dt;
-                let q = sim.qpos();
-                let healthy = 1.0 < q[2] && q[2] < 2.0;
-                let forward_reward = 1.25 * x_velocity;
-                let healthy_reward = if healthy { 5.0 } else { 0.0 };
-                let ctrl_cost = 0.1 * sum_sq(sim.data.ctrl());
-                let flat: Vec<f64> = sim.data.cfrc_ext().iter().flatten().copied().collect();
-                let contact_cost = clip(5e-7 * sum_sq(&flat), f64::NEG_INFINITY, 10.0);
-                let reward = (forward_reward + healthy_reward) - (ctrl_cost + contact_cost);
-                info.push("x_position", q[0]);
-                info.push("y_position", q[1]);
-                info.push("distance_from_origin", norm(&q[0..2]));
-                info.push("x_velocity", x_velocity);
-                info.push("y_velocity", y_velocity);
-                info.push("reward_survive", healthy_reward);
-                info.push("reward_forward", forward_reward);
-                info.push("reward_ctrl", -ctrl_cost);
-                info.push("reward_contact", -contact_cost);
-                StepOut { reward, terminated: !healthy, unstable }
-            }
-            TaskKind::HumanoidStandup => {
-                let unstable = sim.do_simulation(action);
-                let q = sim.qpos();
-                let uph_cost = (q[2] - 0.0) / sim.model.opt().timestep;
-                let quad_ctrl_cost = 0.1 * sum_sq(sim.data.ctrl());
-                let flat: Vec<f64> = sim.data.cfrc_ext().iter().flatten().copied().collect();
-                let quad_impact_cost = clip(5e-7 * sum_sq(&flat), f64::NEG_INFINITY, 10.0);
-                let reward = uph_cost - quad_ctrl_cost - quad_impact_cost + 1.0;
-                info.push("x_position", q[0]);
-                info.push("y_position", q[1]);
-                info.push("z_distance_from_origin", q[2] - self.init_qpos[2]);
-                info.push("reward_linup", uph_cost);
-                info.push("reward_quadctrl", -quad_ctrl_cost);
-                info.push("reward_impact", -quad_impact_cost);
-                StepOut { reward, terminated: false, unstable }
-            }
-            TaskKind::Pusher => {
-                let unstable = sim.do_simulation(action);
-                let xpos = sim.data.xpos();
-                let [tips, object, goal] = self.bodies;
-                let vec_1 = sub3(xpos[object], xpos[tips]);
-                let vec_2 = sub3(xpos[object], xpos[goal]);
-                let reward_near = -norm(&vec_1) * 0.5;
-                let reward_dist = -norm(&vec_2) * 1.0;
-                let reward_ctrl = -sum_sq(action) * 0.1f32;
-                let reward = (reward_dist + reward_ctrl as f64) + reward_near;
-                info.push("reward_dist", reward_dist);
-                info.push("reward_ctrl", reward_ctrl as f64);
-                info.push("reward_near", reward_near);
-                StepOut { reward, terminated: false, unstable }
-            }
-            TaskKind::Reacher => {
-                let unstable = sim.do_simulation(action);
-                let xpos = sim.data.xpos();
-                let vec = sub3(xpos[self.bodies[0]], xpos[self.bodies[1]]);
-                let reward_dist = -norm(&vec) * 1.0;
-                let reward_ctrl = -sum_sq(action) * 1.0f32;
-                let reward = reward_dist + reward_ctrl as f64;
-                info.push("reward_dist", reward_dist);
-                info.push("reward_ctrl", reward_ctrl as f64);
-                StepOut { reward, terminated: false, unstable }
-            }
-            TaskKind::InvertedPendulum => {
-                let unstable = sim.do_simulation(action);
-                let (q, v) = (sim.qpos(), sim.qvel());
-                let finite = q.iter().chain(v).all(|x| x.is_finite());
-                let terminated = !finite || q[1].abs() > 0.2;
-                let reward = if terminated { 0.0 } else { 1.0 };
-                info.push("reward_survive", reward);
-                StepOut { reward, terminated, unstable }
-            }
-            TaskKind::InvertedDoublePendulum => {
-                let unstable = sim.do_simulation(action);
-                let site = sim.data.site_xpos()[0];
-                let (x, y) = (site[0], site[2]);
-                let terminated = y <= 1.0;
-                let v = sim.qvel();
-                let (v1, v2) = (v[1], v[2]);
-                let dist_penalty = 0.01 * (x * x) + (y - 2.0) * (y - 2.0);
-                let vel_penalty = 1e-3 * (v1 * v1) + 5e-3 * (v2 * v2);
-                let alive_bonus = 10.0 * if terminated { 0.0 } else { 1.0 };
-                let reward = alive_bonus - dist_penalty - vel_penalty;
-                info.push("reward_survive", alive_bonus);
-                info.push("distance_penalty", -dist_penalty);
-                info.push("velocity_penalty", -vel_penalty);
-                StepOut { reward, terminated, unstable }
-            }
+            TaskKind::Hopper | TaskKind::Walker2d => self.step_hopper_or_walker2d(sim, action, info),
+            TaskKind::HalfCheetah => self.step_half_cheetah(sim, action, info),
+            TaskKind::Swimmer => self.step_swimmer(sim, action, info),
+            TaskKind::Ant => self.step_ant(sim, action, info),
+            TaskKind::Humanoid => self.step_humanoid(sim, action, info),
+            TaskKind::HumanoidStandup => self.step_humanoid_standup(sim, action, info),
+            TaskKind::Pusher => self.step_pusher(sim, action, info),
+            TaskKind::Reacher => self.step_reacher(sim, action, info),
+            TaskKind::InvertedPendulum => self.step_inverted_pendulum(sim, action, info),
+            TaskKind::InvertedDoublePendulum => self.step_inverted_double_pendulum(sim, action, info),
         }
+    }
+
+    /// Hopper and Walker2d's reward and termination (gymnasium's `step`).
+    fn step_hopper_or_walker2d(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let dt = sim.dt();
+        let x_before = sim.qpos()[0];
+        let unstable = sim.do_simulation(action);
+        let q = sim.qpos();
+        let x_after = q[0];
+        let x_velocity = (x_after - x_before) / dt;
+        let (z, angle) = (q[1], q[2]);
+        let healthy = if self.kind == TaskKind::Hopper {
+            let state_ok = q[2..].iter().chain(sim.qvel()).all(|&s| -100.0 < s && s < 100.0);
+            state_ok && 0.7 < z && z < f64::INFINITY && -0.2 < angle && angle < 0.2
+        } else {
+            0.8 < z && z < 2.0 && -1.0 < angle && angle < 1.0
+        };
+        let forward_reward = 1.0 * x_velocity;
+        let healthy_reward = if healthy { 1.0 } else { 0.0 };
+        let ctrl_cost = ctrl_cost_f32(1e-3, action);
+        let reward = (forward_reward + healthy_reward) - ctrl_cost as f64;
+        info.push("x_position", x_after);
+        info.push("z_distance_from_origin", q[1] - self.init_qpos[1]);
+        info.push("x_velocity", x_velocity);
+        info.push("reward_forward", forward_reward);
+        info.push("reward_ctrl", -ctrl_cost as f64);
+        info.push("reward_survive", healthy_reward);
+        StepOut { reward, terminated: !healthy, unstable }
+    }
+
+    /// HalfCheetah's reward and termination (gymnasium's `step`).
+    fn step_half_cheetah(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let dt = sim.dt();
+        let x_before = sim.qpos()[0];
+        let unstable = sim.do_simulation(action);
+        let x_after = sim.qpos()[0];
+        let x_velocity = (x_after - x_before) / dt;
+        let forward_reward = 1.0 * x_velocity;
+        let ctrl_cost = ctrl_cost_f32(0.1, action);
+        let reward = forward_reward - ctrl_cost as f64;
+        info.push("x_position", x_after);
+        info.push("x_velocity", x_velocity);
+        info.push("reward_forward", forward_reward);
+        info.push("reward_ctrl", -ctrl_cost as f64);
+        StepOut { reward, terminated: false, unstable }
+    }
+
+    /// Swimmer's reward and termination (gymnasium's `step`).
+    fn step_swimmer(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let dt = sim.dt();
+        let before = [sim.qpos()[0], sim.qpos()[1]];
+        let unstable = sim.do_simulation(action);
+        let after = [sim.qpos()[0], sim.qpos()[1]];
+        let x_velocity = (after[0] - before[0]) / dt;
+        let y_velocity = (after[1] - before[1]) / dt;
+        let forward_reward = 1.0 * x_velocity;
+        let ctrl_cost = ctrl_cost_f32(1e-4, action);
+        let reward = forward_reward - ctrl_cost as f64;
+        info.push("x_position", after[0]);
+        info.push("y_position", after[1]);
+        info.push("distance_from_origin", norm(&after));
+        info.push("x_velocity", x_velocity);
+        info.push("y_velocity", y_velocity);
+        info.push("reward_forward", forward_reward);
+        info.push("reward_ctrl", -ctrl_cost as f64);
+        StepOut { reward, terminated: false, unstable }
+    }
+
+    /// Ant's reward and termination (gymnasium's `step`).
+    fn step_ant(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let dt = sim.dt();
+        let torso = self.bodies[0];
+        let before = sim.data.xpos()[torso];
+        let unstable = sim.do_simulation(action);
+        let after = sim.data.xpos()[torso];
+        let x_velocity = (after[0] - before[0]) / dt;
+        let y_velocity = (after[1] - before[1]) / dt;
+        let (q, v) = (sim.qpos(), sim.qvel());
+        let healthy = q.iter().chain(v).all(|s| s.is_finite()) && 0.2 <= q[2] && q[2] <= 1.0;
+        let forward_reward = x_velocity * 1.0;
+        let healthy_reward = if healthy { 1.0 } else { 0.0 };
+        let ctrl_cost = ctrl_cost_f32(0.5, action);
+        let clipped: Vec<f64> =
+            sim.data.cfrc_ext().iter().flatten().map(|&x| clip(x, -1.0, 1.0)).collect();
+        let contact_cost = 5e-4 * sum_sq(&clipped);
+        let costs = ctrl_cost as f64 + contact_cost;
+        let reward = (forward_reward + healthy_reward) - costs;
+        info.push("x_position", q[0]);
+        info.push("y_position", q[1]);
+        info.push("distance_from_origin", norm(&q[0..2]));
+        info.push("x_velocity", x_velocity);
+        info.push("y_velocity", y_velocity);
+        info.push("reward_forward", forward_reward);
+        info.push("reward_ctrl", -ctrl_cost as f64);
+        info.push("reward_contact", -contact_cost);
+        info.push("reward_survive", healthy_reward);
+        StepOut { reward, terminated: !healthy, unstable }
+    }
+
+    /// Humanoid's reward and termination (gymnasium's `step`).
+    fn step_humanoid(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let dt = sim.dt();
+        let before = self.mass_center(sim);
+        let unstable = sim.do_simulation(action);
+        let after = self.mass_center(sim);
+        let x_velocity = (after[0] - before[0]) / dt;
+        let y_velocity = (after[1] - before[1]) / dt;
+        let q = sim.qpos();
+        let healthy = 1.0 < q[2] && q[2] < 2.0;
+        let forward_reward = 1.25 * x_velocity;
+        let healthy_reward = if healthy { 5.0 } else { 0.0 };
+        let ctrl_cost = 0.1 * sum_sq(sim.data.ctrl());
+        let flat: Vec<f64> = sim.data.cfrc_ext().iter().flatten().copied().collect();
+        let contact_cost = clip(5e-7 * sum_sq(&flat), f64::NEG_INFINITY, 10.0);
+        let reward = (forward_reward + healthy_reward) - (ctrl_cost + contact_cost);
+        info.push("x_position", q[0]);
+        info.push("y_position", q[1]);
+        info.push("distance_from_origin", norm(&q[0..2]));
+        info.push("x_velocity", x_velocity);
+        info.push("y_velocity", y_velocity);
+        info.push("reward_survive", healthy_reward);
+        info.push("reward_forward", forward_reward);
+        info.push("reward_ctrl", -ctrl_cost);
+        info.push("reward_contact", -contact_cost);
+        StepOut { reward, terminated: !healthy, unstable }
+    }
+
+    /// HumanoidStandup's reward and termination (gymnasium's `step`).
+    fn step_humanoid_standup(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let unstable = sim.do_simulation(action);
+        let q = sim.qpos();
+        let uph_cost = (q[2] - 0.0) / sim.model.opt().timestep;
+        let quad_ctrl_cost = 0.1 * sum_sq(sim.data.ctrl());
+        let flat: Vec<f64> = sim.data.cfrc_ext().iter().flatten().copied().collect();
+        let quad_impact_cost = clip(5e-7 * sum_sq(&flat), f64::NEG_INFINITY, 10.0);
+        let reward = uph_cost - quad_ctrl_cost - quad_impact_cost + 1.0;
+        info.push("x_position", q[0]);
+        info.push("y_position", q[1]);
+        info.push("z_distance_from_origin", q[2] - self.init_qpos[2]);
+        info.push("reward_linup", uph_cost);
+        info.push("reward_quadctrl", -quad_ctrl_cost);
+        info.push("reward_impact", -quad_impact_cost);
+        StepOut { reward, terminated: false, unstable }
+    }
+
+    /// Pusher's reward and termination (gymnasium's `step`).
+    fn step_pusher(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let unstable = sim.do_simulation(action);
+        let xpos = sim.data.xpos();
+        let [tips, object, goal] = self.bodies;
+        let vec_1 = sub3(xpos[object], xpos[tips]);
+        let vec_2 = sub3(xpos[object], xpos[goal]);
+        let reward_near = -norm(&vec_1) * 0.5;
+        let reward_dist = -norm(&vec_2) * 1.0;
+        let reward_ctrl = -sum_sq(action) * 0.1f32;
+        let reward = (reward_dist + reward_ctrl as f64) + reward_near;
+        info.push("reward_dist", reward_dist);
+        info.push("reward_ctrl", reward_ctrl as f64);
+        info.push("reward_near", reward_near);
+        StepOut { reward, terminated: false, unstable }
+    }
+
+    /// Reacher's reward and termination (gymnasium's `step`).
+    fn step_reacher(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let unstable = sim.do_simulation(action);
+        let xpos = sim.data.xpos();
+        let vec = sub3(xpos[self.bodies[0]], xpos[self.bodies[1]]);
+        let reward_dist = -norm(&vec) * 1.0;
+        let reward_ctrl = -sum_sq(action) * 1.0f32;
+        let reward = reward_dist + reward_ctrl as f64;
+        info.push("reward_dist", reward_dist);
+        info.push("reward_ctrl", reward_ctrl as f64);
+        StepOut { reward, terminated: false, unstable }
+    }
+
+    /// InvertedPendulum's reward and termination (gymnasium's `step`).
+    fn step_inverted_pendulum(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let unstable = sim.do_simulation(action);
+        let (q, v) = (sim.qpos(), sim.qvel());
+        let finite = q.iter().chain(v).all(|x| x.is_finite());
+        let terminated = !finite || q[1].abs() > 0.2;
+        let reward = if terminated { 0.0 } else { 1.0 };
+        info.push("reward_survive", reward);
+        StepOut { reward, terminated, unstable }
+    }
+
+    /// InvertedDoublePendulum's reward and termination (gymnasium's `step`).
+    fn step_inverted_double_pendulum(&self, sim: &mut Sim, action: &[f32], info: &mut Info) -> StepOut {
+        let unstable = sim.do_simulation(action);
+        let site = sim.data.site_xpos()[0];
+        let (x, y) = (site[0], site[2]);
+        let terminated = y <= 1.0;
+        let v = sim.qvel();
+        let (v1, v2) = (v[1], v[2]);
+        let dist_penalty = 0.01 * (x * x) + (y - 2.0) * (y - 2.0);
+        let vel_penalty = 1e-3 * (v1 * v1) + 5e-3 * (v2 * v2);
+        let alive_bonus = 10.0 * if terminated { 0.0 } else { 1.0 };
+        let reward = alive_bonus - dist_penalty - vel_penalty;
+        info.push("reward_survive", alive_bonus);
+        info.push("distance_penalty", -dist_penalty);
+        info.push("velocity_penalty", -vel_penalty);
+        StepOut { reward, terminated, unstable }
     }
 }
