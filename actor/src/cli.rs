@@ -99,70 +99,82 @@ pub struct ActorArgs {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run episodes (uniform-random actions) and print each return and length.
-    Rollout {
-        /// Gymnasium id, e.g. Hopper-v5.
-        #[arg(long)]
-        env: String,
-        /// Number of episodes.
-        #[arg(long, default_value_t = 1)]
-        episodes: u32,
-        /// Seed of the first reset and of the actions.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Write a recording (.npz, see the README) to this file.
-        #[arg(long)]
-        record: Option<PathBuf>,
-        /// Act with this policy (a policy.safetensors from the learner), deterministically.
-        #[arg(long)]
-        policy: Option<PathBuf>,
-        /// Use this model XML instead of gymnasium's.
-        #[arg(long)]
-        xml: Option<PathBuf>,
-        /// Render the episodes offscreen into this video: .gif, or .mp4 (needs ffmpeg).
-        /// One frame after each reset and each step, at the env's frame rate (1/dt).
-        #[arg(long)]
-        video: Option<PathBuf>,
-        /// Video frame size, WIDTHxHEIGHT in pixels (gymnasium's: 480x480).
-        #[arg(long, default_value = "480x480", value_parser = parse_size)]
-        video_size: (u32, u32),
-        /// Keep every N-th frame (a GIF frame lasts at least 20 ms: use 3 for Hopper's 8 ms steps).
-        #[arg(long, default_value_t = 1)]
-        video_stride: u32,
-        /// Camera: gymnasium (its default camera, fixed) or track (follows the torso).
-        #[arg(long, default_value = "gymnasium")]
-        camera: crate::video::CameraMode,
-    },
+    Rollout(RolloutArgs),
     /// Re-simulate a recording from its states and actions and print the largest differences.
-    Replay {
-        /// The recording (.npz).
-        #[arg(long)]
-        input: PathBuf,
-        /// Write this env's own trajectory (same format) here.
-        #[arg(long)]
-        output: Option<PathBuf>,
-        /// Use this model XML instead of gymnasium's.
-        #[arg(long)]
-        xml: Option<PathBuf>,
-        /// Fail (exit 1) if any difference exceeds this.
-        #[arg(long)]
-        tolerance: Option<f64>,
-    },
+    Replay(ReplayArgs),
     /// Benchmark one env, single-threaded: `Env::step` steps/s (uniform-random
     /// actions, resets counted in) and bare `mj_step` x frame_skip steps/s.
-    BenchEnv {
-        /// Gymnasium id, e.g. Hopper-v5.
-        #[arg(long)]
-        env: String,
-        /// Timed env steps (the bare loop runs as many).
-        #[arg(long, default_value_t = 20_000)]
-        steps: usize,
-        /// Seed of the first reset and of the actions.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        /// Print one JSON line instead of text.
-        #[arg(long)]
-        json: bool,
-    },
+    BenchEnv(BenchEnvArgs),
+}
+
+/// `actor rollout`'s options.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RolloutArgs {
+    /// Gymnasium id, e.g. Hopper-v5.
+    #[arg(long)]
+    pub env: String,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 1)]
+    pub episodes: u32,
+    /// Seed of the first reset and of the actions.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write a recording (.npz, see the README) to this file.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Act with this policy (a policy.safetensors from the learner), deterministically.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// Use this model XML instead of gymnasium's.
+    #[arg(long)]
+    pub xml: Option<PathBuf>,
+    /// Render the episodes offscreen into this video: .gif, or .mp4 (needs ffmpeg).
+    /// One frame after each reset and each step, at the env's frame rate (1/dt).
+    #[arg(long)]
+    pub video: Option<PathBuf>,
+    /// Video frame size, WIDTHxHEIGHT in pixels (gymnasium's: 480x480).
+    #[arg(long, default_value = "480x480", value_parser = parse_size)]
+    pub video_size: (u32, u32),
+    /// Keep every N-th frame (a GIF frame lasts at least 20 ms: use 3 for Hopper's 8 ms steps).
+    #[arg(long, default_value_t = 1)]
+    pub video_stride: u32,
+    /// Camera: gymnasium (its default camera, fixed) or track (follows the torso).
+    #[arg(long, default_value = "gymnasium")]
+    pub camera: crate::video::CameraMode,
+}
+
+/// `actor replay`'s options.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReplayArgs {
+    /// The recording (.npz).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Write this env's own trajectory (same format) here.
+    #[arg(long)]
+    pub output: Option<PathBuf>,
+    /// Use this model XML instead of gymnasium's.
+    #[arg(long)]
+    pub xml: Option<PathBuf>,
+    /// Fail (exit 1) if any difference exceeds this.
+    #[arg(long)]
+    pub tolerance: Option<f64>,
+}
+
+/// `actor bench-env`'s options.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BenchEnvArgs {
+    /// Gymnasium id, e.g. Hopper-v5.
+    #[arg(long)]
+    pub env: String,
+    /// Timed env steps (the bare loop runs as many).
+    #[arg(long, default_value_t = 20_000)]
+    pub steps: usize,
+    /// Seed of the first reset and of the actions.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Print one JSON line instead of text.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `--relink-after-s`: finite and >= 0 (0 turns the watchdog off); at least 1 s otherwise.
@@ -177,104 +189,123 @@ fn model(xml: Option<PathBuf>) -> ModelSource {
 
 /// Runs a parsed command line; the distributed actor stops when `shutdown` is set.
 pub fn run(cli: Cli, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) -> anyhow::Result<()> {
-    let Some(command) = cli.command else {
-        let a = cli.actor;
-        // An actor is a zenoh client of its learner unless told otherwise: one
-        // session to the learner, no listening port, no mesh with other actors.
-        let args = maxent_net::ZenohArgs { mode: Some(a.zenoh.mode.unwrap_or(maxent_net::Mode::Client)), ..a.zenoh.clone() };
-        let mut zenoh = zenoh::Config::try_from(&args)?;
-        match &a.zenoh.tls {
-            Some(dir) => maxent_net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
-            None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),
-        }
-        // A client's open blocks until it connects: each try is bounded (10 s: TCP,
-        // TLS and zenoh's handshake over a long WAN), and the actor tries again.
-        zenoh
-            .insert_json5("connect/timeout_ms", "{ router: -1, peer: -1, client: 10000 }")
-            .map_err(|e| anyhow::anyhow!("zenoh configuration: {e}"))?;
-        let cfg = crate::actor::ActorConfig {
-            zenoh,
-            run: a.run,
-            id: a.id,
-            envs: a.envs,
-            env_threads: a.env_threads,
-            seed: a.seed,
-            eval: a.eval,
-            batch_size: a.batch_size,
-            outbox_capacity: a.outbox,
-            max_unacked: a.max_unacked,
-            outbox_bytes: a.outbox_mib.saturating_mul(1 << 20),
-            relink_after: relink_after(a.relink_after_s)?,
-            model: model(a.xml),
-            status_file: a.status,
-        };
-        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
-        rt.block_on(crate::actor::run(cfg, maxent_net::signals::until_set(shutdown, std::time::Duration::from_millis(200))))?;
-        return Ok(());
-    };
-    match command {
-        Command::Rollout { env, episodes, seed, record, policy, xml, video, video_size, video_stride, camera } => {
-            let video = video.map(|path| crate::video::VideoConfig {
-                path,
-                width: video_size.0,
-                height: video_size.1,
-                stride: video_stride,
-                camera,
-            });
-            let cfg = RolloutConfig { env, model: model(xml), episodes, seed, record, policy, video };
-            for (i, ep) in rollout(&cfg)?.iter().enumerate() {
-                println!(
-                    "episode {i}: return {:.6} length {}{}{}",
-                    ep.episode_return,
-                    ep.length,
-                    if ep.terminated { " terminated" } else { "" },
-                    if ep.unstable { " unstable" } else { "" }
-                );
-            }
-            if let Some(p) = &cfg.record {
-                println!("recorded to {}", p.display());
-            }
-            if let Some(v) = &cfg.video {
-                println!("video written to {}", v.path.display());
-            }
-            Ok(())
-        }
-        Command::Replay { input, output, xml, tolerance } => {
-            let d = replay_file(&ReplayConfig { input, output, model: model(xml) })?;
-            println!(
-                "max |diff|: reset_obs {:e} obs {:e} reward {:e}; terminated mismatches {}, truncated mismatches {}",
-                d.reset_obs, d.obs, d.reward, d.terminated, d.truncated
-            );
-            if let Some(t) = tolerance {
-                anyhow::ensure!(d.max() <= t, "replay differs by more than {t:e}");
-            }
-            Ok(())
-        }
-        Command::BenchEnv { env, steps, seed, json } => {
-            let b = bench_env(&BenchConfig { env, steps, seed })?;
-            if json {
-                println!("{}", b.to_json());
-            } else {
-                println!(
-                    "{}: {} steps, {} episodes, frame_skip {}, rates in {} time\n  env (step + obs, resets in): {:.0} steps/s\n  env, resets left out:        {:.0} steps/s\n  bare mj_step x {}:            {:.0} steps/s\n  env overhead: {:.1}% per step (median over chunks; {:.1}% from totals, {:.1}% with resets){}",
-                    b.env,
-                    b.steps,
-                    b.episodes,
-                    b.frame_skip,
-                    b.clock,
-                    b.env_sps(),
-                    b.env_step_sps(),
-                    b.frame_skip,
-                    b.bare_sps(),
-                    b.overhead_pct,
-                    b.overhead_total_pct(),
-                    b.overhead_with_resets_pct(),
-                    if b.same_trajectory { "" } else { "\n  WARNING: the bare loop's trajectory diverged from the env's" }
-                );
-            }
-            Ok(())
-        }
+    match cli.command {
+        None => serve(cli.actor, shutdown),
+        Some(Command::Rollout(r)) => rollout_command(r),
+        Some(Command::Replay(r)) => replay_command(r),
+        Some(Command::BenchEnv(b)) => bench_env_command(b),
     }
+}
+
+/// The distributed actor's configuration from its flags.
+pub fn actor_config(a: ActorArgs) -> anyhow::Result<crate::actor::ActorConfig> {
+    // An actor is a zenoh client of its learner unless told otherwise: one
+    // session to the learner, no listening port, no mesh with other actors.
+    let args = maxent_net::ZenohArgs { mode: Some(a.zenoh.mode.unwrap_or(maxent_net::Mode::Client)), ..a.zenoh.clone() };
+    let mut zenoh = zenoh::Config::try_from(&args)?;
+    match &a.zenoh.tls {
+        Some(dir) => maxent_net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
+        None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),
+    }
+    // A client's open blocks until it connects: each try is bounded (10 s: TCP,
+    // TLS and zenoh's handshake over a long WAN), and the actor tries again.
+    zenoh
+        .insert_json5("connect/timeout_ms", "{ router: -1, peer: -1, client: 10000 }")
+        .map_err(|e| anyhow::anyhow!("zenoh configuration: {e}"))?;
+    Ok(crate::actor::ActorConfig {
+        zenoh,
+        run: a.run,
+        id: a.id,
+        envs: a.envs,
+        env_threads: a.env_threads,
+        seed: a.seed,
+        eval: a.eval,
+        batch_size: a.batch_size,
+        outbox_capacity: a.outbox,
+        max_unacked: a.max_unacked,
+        outbox_bytes: a.outbox_mib.saturating_mul(1 << 20),
+        relink_after: relink_after(a.relink_after_s)?,
+        model: model(a.xml),
+        status_file: a.status,
+    })
+}
+
+/// `actor --connect ...`: the distributed actor until `shutdown`.
+fn serve(a: ActorArgs, shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) -> anyhow::Result<()> {
+    let cfg = actor_config(a)?;
+    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+    rt.block_on(crate::actor::run(cfg, maxent_net::signals::until_set(shutdown, std::time::Duration::from_millis(200))))?;
+    Ok(())
+}
+
+/// `actor rollout`: episodes with random actions or a policy; recordings and videos.
+fn rollout_command(r: RolloutArgs) -> anyhow::Result<()> {
+    let RolloutArgs { env, episodes, seed, record, policy, xml, video, video_size, video_stride, camera } = r;
+    let video = video.map(|path| crate::video::VideoConfig {
+        path,
+        width: video_size.0,
+        height: video_size.1,
+        stride: video_stride,
+        camera,
+    });
+    let cfg = RolloutConfig { env, model: model(xml), episodes, seed, record, policy, video };
+    for (i, ep) in rollout(&cfg)?.iter().enumerate() {
+        println!(
+            "episode {i}: return {:.6} length {}{}{}",
+            ep.episode_return,
+            ep.length,
+            if ep.terminated { " terminated" } else { "" },
+            if ep.unstable { " unstable" } else { "" }
+        );
+    }
+    if let Some(p) = &cfg.record {
+        println!("recorded to {}", p.display());
+    }
+    if let Some(v) = &cfg.video {
+        println!("video written to {}", v.path.display());
+    }
+    Ok(())
+}
+
+/// `actor replay`: re-simulates a recording and prints the largest differences.
+fn replay_command(r: ReplayArgs) -> anyhow::Result<()> {
+    let ReplayArgs { input, output, xml, tolerance } = r;
+    let d = replay_file(&ReplayConfig { input, output, model: model(xml) })?;
+    println!(
+        "max |diff|: reset_obs {:e} obs {:e} reward {:e}; terminated mismatches {}, truncated mismatches {}",
+        d.reset_obs, d.obs, d.reward, d.terminated, d.truncated
+    );
+    if let Some(t) = tolerance {
+        anyhow::ensure!(d.max() <= t, "replay differs by more than {t:e}");
+    }
+    Ok(())
+}
+
+/// `actor bench-env`: one env's steps/s against bare `mj_step`.
+fn bench_env_command(b: BenchEnvArgs) -> anyhow::Result<()> {
+    let BenchEnvArgs { env, steps, seed, json } = b;
+    let b = bench_env(&BenchConfig { env, steps, seed })?;
+    if json {
+        println!("{}", b.to_json());
+    } else {
+        println!(
+            "{}: {} steps, {} episodes, frame_skip {}, rates in {} time\n  env (step + obs, resets in): {:.0} steps/s\n  env, resets left out:        {:.0} steps/s\n  bare mj_step x {}:            {:.0} steps/s\n  env overhead: {:.1}% per step (median over chunks; {:.1}% from totals, {:.1}% with resets){}",
+            b.env,
+            b.steps,
+            b.episodes,
+            b.frame_skip,
+            b.clock,
+            b.env_sps(),
+            b.env_step_sps(),
+            b.frame_skip,
+            b.bare_sps(),
+            b.overhead_pct,
+            b.overhead_total_pct(),
+            b.overhead_with_resets_pct(),
+            if b.same_trajectory { "" } else { "\n  WARNING: the bare loop's trajectory diverged from the env's" }
+        );
+    }
+    Ok(())
 }
 
 /// `WIDTHxHEIGHT`, e.g. `480x480`.

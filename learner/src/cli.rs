@@ -831,19 +831,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
         return Ok(());
     };
     match command {
-        Command::Certs(c) => {
-            let files = crate::certs::make(&crate::certs::CertsConfig {
-                out: c.out.clone(),
-                learner_names: c.san,
-                router_names: c.router_san,
-                actor_ids: c.actor_id,
-                days: c.days,
-                reuse_ca: c.reuse_ca,
-                force: c.force,
-            })?;
-            println!("wrote {} files to {} (the .key files are private: keep ca.key offline)", files.len(), c.out.display());
-            Ok(())
-        }
+        Command::Certs(c) => certs(c),
         Command::Router(r) => {
             let cfg = r.config()?;
             until_shutdown(shutdown, |stop| crate::router::run(cfg, stop))
@@ -854,83 +842,107 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             println!("rerun of {} into {}{note}", r.run.display(), args.out.display());
             train(args, shutdown)
         }
-        Command::Experiment(e) => {
-            let text = std::fs::read_to_string(&e.grid).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
-            let mut grid = crate::experiment::GridFile::parse(&text).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
-            if let Some(n) = e.parallel {
-                anyhow::ensure!(n >= 1, "--parallel must be at least 1");
-                grid.parallel = Some(n);
-            }
-            if let Some(o) = e.out {
-                grid.out = Some(o);
-            }
-            if let Some(n) = e.steps {
-                anyhow::ensure!(n >= 1, "--steps must be at least 1");
-                grid.steps = n;
-            }
-            let learner = std::env::current_exe()?;
-            let s = crate::experiment::run(&grid, &learner, shutdown)?;
-            println!(
-                "experiment {}: {} done before, {} finished now ({} resumed), {} failed, {} left",
-                grid.name,
-                s.skipped,
-                s.finished,
-                s.resumed,
-                s.failed.len(),
-                s.stopped
-            );
-            anyhow::ensure!(s.failed.is_empty(), "cells failed: {}", s.failed.join(" "));
-            Ok(())
-        }
-        Command::Plot(p) => {
-            anyhow::ensure!((64..=8192).contains(&p.width) && (64..=8192).contains(&p.height), "--width and --height must be 64..8192 pixels");
-            let references = match &p.reference {
-                Some(f) => crate::plot::read_references(f)?,
-                None => Vec::new(),
-            };
-            let cfg = crate::plot::PlotConfig { dirs: p.dirs, out: p.out.clone(), metric: p.metric.clone(), size: (p.width, p.height), title: p.title, at: p.at, bin: p.bin, every: p.every, max_step: p.max_step, references };
-            let runs = crate::plot::plot(&cfg)?;
-            let rows = crate::plot::table(&runs, &cfg.at);
-            let md = crate::plot::markdown(&rows, &cfg.metric);
-            if let Some(t) = &p.table {
-                let text = if t.extension().is_some_and(|e| e == "md") { md.clone() } else { crate::plot::csv(&rows) };
-                std::fs::write(t, text).map_err(|e| anyhow::anyhow!("{}: {e}", t.display()))?;
-            }
-            print!("{md}");
-            println!("wrote {} ({} runs)", p.out.display(), runs.len());
-            Ok(())
-        }
-        Command::Bench(b) => {
-            anyhow::ensure!(b.batch_size > 0 && b.obs_dim > 0 && b.act_dim > 0, "sizes must be positive");
-            b.engine.check()?;
-            let algo = b.algo.algo()?;
-            anyhow::ensure!(!algo.on_policy(), "learner bench times replay updates; --algo reinforce has none (time it with learner train)");
-            let cfg = crate::bench::BenchConfig {
-                algo,
-                obs_dim: b.obs_dim,
-                act_dim: b.act_dim,
-                batch_size: b.batch_size,
-                updates: b.updates,
-                warmup: 50,
-                threads: threads(b.threads),
-                matmul: b.engine.matmul()?,
-                denormals: b.engine.denormals,
-                seed: 0,
-                engine: b.engine.engine,
-                device: b.engine.device,
-            };
-            let r = crate::bench::run(&cfg)?;
-            if b.json {
-                println!("{}", serde_json::to_string(&r)?);
-            } else {
-                println!(
-                    "{} ({:?} engine): {} updates in {:.2} s = {:.1} updates/s (sample {:.0} us, update {:.0} us, threads {})",
-                    r.algo, b.engine.engine, r.updates, r.seconds, r.updates_per_s, r.sample_us, r.update_us, b.threads
-                );
-            }
-            Ok(())
-        }
+        Command::Experiment(e) => experiment(e, shutdown),
+        Command::Plot(p) => plot(p),
+        Command::Bench(b) => bench(b),
     }
+}
+
+/// `learner certs`: the run's CA, the learner's, the routers' and the actors' certificates.
+fn certs(c: CertsArgs) -> anyhow::Result<()> {
+    let files = crate::certs::make(&crate::certs::CertsConfig {
+        out: c.out.clone(),
+        learner_names: c.san,
+        router_names: c.router_san,
+        actor_ids: c.actor_id,
+        days: c.days,
+        reuse_ca: c.reuse_ca,
+        force: c.force,
+    })?;
+    println!("wrote {} files to {} (the .key files are private: keep ca.key offline)", files.len(), c.out.display());
+    Ok(())
+}
+
+/// `learner experiment`: a grid of train runs, resumable.
+fn experiment(e: ExperimentArgs, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&e.grid).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
+    let mut grid = crate::experiment::GridFile::parse(&text).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
+    if let Some(n) = e.parallel {
+        anyhow::ensure!(n >= 1, "--parallel must be at least 1");
+        grid.parallel = Some(n);
+    }
+    if let Some(o) = e.out {
+        grid.out = Some(o);
+    }
+    if let Some(n) = e.steps {
+        anyhow::ensure!(n >= 1, "--steps must be at least 1");
+        grid.steps = n;
+    }
+    let learner = std::env::current_exe()?;
+    let s = crate::experiment::run(&grid, &learner, shutdown)?;
+    println!(
+        "experiment {}: {} done before, {} finished now ({} resumed), {} failed, {} left",
+        grid.name,
+        s.skipped,
+        s.finished,
+        s.resumed,
+        s.failed.len(),
+        s.stopped
+    );
+    anyhow::ensure!(s.failed.is_empty(), "cells failed: {}", s.failed.join(" "));
+    Ok(())
+}
+
+/// `learner plot`: learning curves and the table at given steps.
+fn plot(p: PlotArgs) -> anyhow::Result<()> {
+    anyhow::ensure!((64..=8192).contains(&p.width) && (64..=8192).contains(&p.height), "--width and --height must be 64..8192 pixels");
+    let references = match &p.reference {
+        Some(f) => crate::plot::read_references(f)?,
+        None => Vec::new(),
+    };
+    let cfg = crate::plot::PlotConfig { dirs: p.dirs, out: p.out.clone(), metric: p.metric.clone(), size: (p.width, p.height), title: p.title, at: p.at, bin: p.bin, every: p.every, max_step: p.max_step, references };
+    let runs = crate::plot::plot(&cfg)?;
+    let rows = crate::plot::table(&runs, &cfg.at);
+    let md = crate::plot::markdown(&rows, &cfg.metric);
+    if let Some(t) = &p.table {
+        let text = if t.extension().is_some_and(|e| e == "md") { md.clone() } else { crate::plot::csv(&rows) };
+        std::fs::write(t, text).map_err(|e| anyhow::anyhow!("{}: {e}", t.display()))?;
+    }
+    print!("{md}");
+    println!("wrote {} ({} runs)", p.out.display(), runs.len());
+    Ok(())
+}
+
+/// `learner bench`: update throughput of one engine.
+fn bench(b: BenchArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(b.batch_size > 0 && b.obs_dim > 0 && b.act_dim > 0, "sizes must be positive");
+    b.engine.check()?;
+    let algo = b.algo.algo()?;
+    anyhow::ensure!(!algo.on_policy(), "learner bench times replay updates; --algo reinforce has none (time it with learner train)");
+    let cfg = crate::bench::BenchConfig {
+        algo,
+        obs_dim: b.obs_dim,
+        act_dim: b.act_dim,
+        batch_size: b.batch_size,
+        updates: b.updates,
+        warmup: 50,
+        threads: threads(b.threads),
+        matmul: b.engine.matmul()?,
+        denormals: b.engine.denormals,
+        seed: 0,
+        engine: b.engine.engine,
+        device: b.engine.device,
+    };
+    let r = crate::bench::run(&cfg)?;
+    if b.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        println!(
+            "{} ({:?} engine): {} updates in {:.2} s = {:.1} updates/s (sample {:.0} us, update {:.0} us, threads {})",
+            r.algo, b.engine.engine, r.updates, r.seconds, r.updates_per_s, r.sample_us, r.update_us, b.threads
+        );
+    }
+    Ok(())
 }
 
 /// `learner rerun`'s train flags: the recorded ones of `r.run`, into `r.out`,
