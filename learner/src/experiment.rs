@@ -242,11 +242,10 @@ fn reached(dir: &Path) -> u64 {
 pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Result<Summary> {
     let out = grid.out_dir();
     std::fs::create_dir_all(&out)?;
-    let cells = grid.cells().map_err(|e| anyhow::anyhow!("grid: {e}"))?;
     let parallel = grid.parallel.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
     let mut summary = Summary::default();
-    let mut queue: std::collections::VecDeque<Cell> = std::collections::VecDeque::new();
-    for c in cells {
+    let mut queue = std::collections::VecDeque::new();
+    for c in grid.cells().map_err(|e| anyhow::anyhow!("grid: {e}"))? {
         if out.join(c.name()).join("done").exists() {
             summary.skipped += 1;
         } else {
@@ -263,29 +262,7 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
     loop {
         while running.len() < parallel && !shutdown.load(Ordering::Relaxed) {
             let Some(cell) = queue.pop_front() else { break };
-            let dir = out.join(cell.name());
-            std::fs::create_dir_all(&dir)?;
-            let args = grid.train_args(&cell, &dir).map_err(|e| anyhow::anyhow!("grid: {e}"))?;
-            let resumed = args.iter().any(|a| a == "--resume");
-            summary.resumed += usize::from(resumed);
-            let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("train.log"))?;
-            let mut cmd = Command::new(learner);
-            // `--threads auto` in a cell counts the cells sharing the machine.
-            cmd.env("MAXENT_CELLS_PER_MACHINE", parallel.to_string());
-            cmd.args(&args).stdout(Stdio::from(log.try_clone()?)).stderr(Stdio::from(log)).stdin(Stdio::null());
-            // The cell stops (and checkpoints) if the experiment dies.
-            // SAFETY: prctl in the forked child before exec, async-signal-safe.
-            unsafe {
-                use std::os::unix::process::CommandExt;
-                cmd.pre_exec(|| {
-                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
-                    Ok(())
-                });
-            }
-            let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting {}: {e}", learner.display()))?;
-            out_lines.line(format!("start  {}{}", cell.name(), if resumed { " (resuming from its checkpoint)" } else { "" }));
-            let bar = out_lines.bar(&cell.name(), grid.steps, reached(&dir));
-            running.push(Running { cell: cell.name(), dir, child, started: Instant::now(), bar });
+            running.push(start_cell(grid, &cell, learner, parallel, &out_lines, &mut summary)?);
         }
         if running.is_empty() {
             break;
@@ -296,30 +273,7 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
                 unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
             }
         }
-        let mut k = 0;
-        while k < running.len() {
-            match running[k].child.try_wait()? {
-                None => k += 1,
-                Some(status) => {
-                    let r = running.swap_remove(k);
-                    if let Some(b) = &r.bar {
-                        b.finish_and_clear();
-                    }
-                    let secs = r.started.elapsed().as_secs_f64();
-                    if status.success() && reached(&r.dir) >= grid.steps {
-                        std::fs::write(r.dir.join("done"), format!("finished in {secs:.0} s\n"))?;
-                        summary.finished += 1;
-                        out_lines.line(format!("done   {} ({secs:.0} s)", r.cell));
-                    } else if shutdown.load(Ordering::Relaxed) {
-                        summary.stopped += 1;
-                        out_lines.line(format!("paused {} at {} env steps (resumes at the next start)", r.cell, reached(&r.dir)));
-                    } else {
-                        out_lines.line(format!("FAILED {} ({status}; see {})", r.cell, r.dir.join("train.log").display()));
-                        summary.failed.push(r.cell);
-                    }
-                }
-            }
-        }
+        reap(&mut running, grid, shutdown, &out_lines, &mut summary)?;
         for r in &running {
             if let Some(b) = &r.bar {
                 b.set_position(reached(&r.dir));
@@ -334,29 +288,90 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
     }
     summary.stopped += queue.len();
     if summary.stopped == 0 {
-        let cfg = crate::plot::PlotConfig {
-            dirs: vec![out.clone()],
-            out: out.join("curves.png"),
-            metric: "charts/eval_return".into(),
-            size: (1200, 800),
-            title: Some(format!("{}: deterministic evaluation return, mean and min-max over seeds", grid.name)),
-            at: vec![],
-            bin: 0,
-            every: 0,
-            max_step: 0,
-            references: vec![],
-        };
-        match crate::plot::plot(&cfg) {
-            Ok(runs) => {
-                let md = crate::plot::markdown(&crate::plot::table(&runs, &[]), &cfg.metric);
-                std::fs::write(out.join("summary.md"), &md)?;
-                print!("{md}");
-                println!("wrote {} and {}", out.join("summary.md").display(), cfg.out.display());
-            }
-            Err(e) => println!("no summary: {e}"),
-        }
+        write_summary(grid, &out)?;
     }
     Ok(summary)
+}
+
+/// Starts one cell's `learner train` (resuming from its checkpoint if it has one), logging to its `train.log`.
+fn start_cell(grid: &GridFile, cell: &Cell, learner: &Path, parallel: usize, out_lines: &Out, summary: &mut Summary) -> anyhow::Result<Running> {
+    let dir = grid.out_dir().join(cell.name());
+    std::fs::create_dir_all(&dir)?;
+    let args = grid.train_args(cell, &dir).map_err(|e| anyhow::anyhow!("grid: {e}"))?;
+    let resumed = args.iter().any(|a| a == "--resume");
+    summary.resumed += usize::from(resumed);
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(dir.join("train.log"))?;
+    let mut cmd = Command::new(learner);
+    // `--threads auto` in a cell counts the cells sharing the machine.
+    cmd.env("MAXENT_CELLS_PER_MACHINE", parallel.to_string());
+    cmd.args(&args).stdout(Stdio::from(log.try_clone()?)).stderr(Stdio::from(log)).stdin(Stdio::null());
+    // The cell stops (and checkpoints) if the experiment dies.
+    // SAFETY: prctl in the forked child before exec, async-signal-safe.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting {}: {e}", learner.display()))?;
+    out_lines.line(format!("start  {}{}", cell.name(), if resumed { " (resuming from its checkpoint)" } else { "" }));
+    let bar = out_lines.bar(&cell.name(), grid.steps, reached(&dir));
+    Ok(Running { cell: cell.name(), dir, child, started: Instant::now(), bar })
+}
+
+/// Collects the cells that ended: done (reached the grid's steps), paused (shutdown) or failed.
+fn reap(running: &mut Vec<Running>, grid: &GridFile, shutdown: &AtomicBool, out_lines: &Out, summary: &mut Summary) -> anyhow::Result<()> {
+    let mut k = 0;
+    while k < running.len() {
+        let Some(status) = running[k].child.try_wait()? else {
+            k += 1;
+            continue;
+        };
+        let r = running.swap_remove(k);
+        if let Some(b) = &r.bar {
+            b.finish_and_clear();
+        }
+        let secs = r.started.elapsed().as_secs_f64();
+        if status.success() && reached(&r.dir) >= grid.steps {
+            std::fs::write(r.dir.join("done"), format!("finished in {secs:.0} s\n"))?;
+            summary.finished += 1;
+            out_lines.line(format!("done   {} ({secs:.0} s)", r.cell));
+        } else if shutdown.load(Ordering::Relaxed) {
+            summary.stopped += 1;
+            out_lines.line(format!("paused {} at {} env steps (resumes at the next start)", r.cell, reached(&r.dir)));
+        } else {
+            out_lines.line(format!("FAILED {} ({status}; see {})", r.cell, r.dir.join("train.log").display()));
+            summary.failed.push(r.cell);
+        }
+    }
+    Ok(())
+}
+
+/// When every cell is done: `curves.png` and `summary.md` of the grid's evaluation returns.
+fn write_summary(grid: &GridFile, out: &Path) -> anyhow::Result<()> {
+    let cfg = crate::plot::PlotConfig {
+        dirs: vec![out.to_path_buf()],
+        out: out.join("curves.png"),
+        metric: "charts/eval_return".into(),
+        size: (1200, 800),
+        title: Some(format!("{}: deterministic evaluation return, mean and min-max over seeds", grid.name)),
+        at: vec![],
+        bin: 0,
+        every: 0,
+        max_step: 0,
+        references: vec![],
+    };
+    match crate::plot::plot(&cfg) {
+        Ok(runs) => {
+            let md = crate::plot::markdown(&crate::plot::table(&runs, &[]), &cfg.metric);
+            std::fs::write(out.join("summary.md"), &md)?;
+            print!("{md}");
+            println!("wrote {} and {}", out.join("summary.md").display(), cfg.out.display());
+        }
+        Err(e) => println!("no summary: {e}"),
+    }
+    Ok(())
 }
 
 #[cfg(test)]

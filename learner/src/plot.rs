@@ -373,40 +373,7 @@ pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
                 .label(format!("{setting} ({seeds} seed{})", if seeds == 1 { "" } else { "s" }))
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
         }
-        // One marker shape and dark colour per source, the same in every panel.
-        let mut all_labels: Vec<&str> = cfg.references.iter().map(|r| r.label.as_str()).collect();
-        all_labels.sort();
-        all_labels.dedup();
-        let mut labels: Vec<&str> = refs.iter().map(|r| r.label.as_str()).collect();
-        labels.sort();
-        labels.dedup();
-        const INKS: [(u8, u8, u8); 5] = [(0, 0, 0), (120, 40, 0), (80, 0, 120), (0, 90, 40), (90, 90, 90)];
-        for label in &labels {
-            let k = all_labels.iter().position(|l| l == label).unwrap_or(0);
-            let pts: Vec<(f64, f64)> = refs.iter().filter(|r| r.label == *label).map(|r| (r.step as f64, r.value)).collect();
-            let (r, gg, b) = INKS[k % INKS.len()];
-            let shade = RGBColor(r, gg, b).mix(1.0);
-            let series = pts.into_iter().map(move |p| -> DynElement<'static, BitMapBackend, (f64, f64)> {
-                match k % 4 {
-                    0 => Cross::new(p, 6, shade.stroke_width(2)).into_dyn(),
-                    1 => Circle::new(p, 5, shade.stroke_width(2)).into_dyn(),
-                    2 => TriangleMarker::new(p, 6, shade.stroke_width(2)).into_dyn(),
-                    _ => Rectangle::new([(p.0, p.1), (p.0, p.1)], shade.stroke_width(6)).into_dyn(),
-                }
-            });
-            chart
-                .draw_series(series)
-                .map_err(|e| draw(&e))?
-                .label(label.to_string())
-                .legend(move |(x, y)| -> DynElement<'static, BitMapBackend, (i32, i32)> {
-                    match k % 4 {
-                        0 => Cross::new((x + 10, y), 6, shade.stroke_width(2)).into_dyn(),
-                        1 => Circle::new((x + 10, y), 5, shade.stroke_width(2)).into_dyn(),
-                        2 => TriangleMarker::new((x + 10, y), 6, shade.stroke_width(2)).into_dyn(),
-                        _ => Rectangle::new([(x + 7, y - 3), (x + 13, y + 3)], shade.filled()).into_dyn(),
-                    }
-                });
-        }
+        draw_references(&mut chart, &refs, &cfg.references)?;
         chart
             .configure_series_labels()
             .position(SeriesLabelPosition::UpperLeft)
@@ -418,6 +385,46 @@ pub fn plot(cfg: &PlotConfig) -> Result<Vec<Run>, PlotError> {
     }
     root.present().map_err(|e| draw(&e))?;
     Ok(runs)
+}
+
+/// The published reference points on one panel: one marker shape and dark
+/// colour per source (`all`: every panel's references), the same in every panel.
+fn draw_references<'a>(chart: &mut ChartContext<'a, BitMapBackend<'a>, plotters::coord::cartesian::Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>, refs: &[&Reference], all: &[Reference]) -> Result<(), PlotError> {
+    let draw = |e: &dyn std::fmt::Display| PlotError::Draw(e.to_string());
+    let mut all_labels: Vec<&str> = all.iter().map(|r| r.label.as_str()).collect();
+    all_labels.sort();
+    all_labels.dedup();
+    let mut labels: Vec<&str> = refs.iter().map(|r| r.label.as_str()).collect();
+    labels.sort();
+    labels.dedup();
+    const INKS: [(u8, u8, u8); 5] = [(0, 0, 0), (120, 40, 0), (80, 0, 120), (0, 90, 40), (90, 90, 90)];
+    for label in &labels {
+        let k = all_labels.iter().position(|l| l == label).unwrap_or(0);
+        let pts: Vec<(f64, f64)> = refs.iter().filter(|r| r.label == *label).map(|r| (r.step as f64, r.value)).collect();
+        let (r, gg, b) = INKS[k % INKS.len()];
+        let shade = RGBColor(r, gg, b).mix(1.0);
+        let series = pts.into_iter().map(move |p| -> DynElement<'static, BitMapBackend, (f64, f64)> {
+            match k % 4 {
+                0 => Cross::new(p, 6, shade.stroke_width(2)).into_dyn(),
+                1 => Circle::new(p, 5, shade.stroke_width(2)).into_dyn(),
+                2 => TriangleMarker::new(p, 6, shade.stroke_width(2)).into_dyn(),
+                _ => Rectangle::new([(p.0, p.1), (p.0, p.1)], shade.stroke_width(6)).into_dyn(),
+            }
+        });
+        chart
+            .draw_series(series)
+            .map_err(|e| draw(&e))?
+            .label(label.to_string())
+            .legend(move |(x, y)| -> DynElement<'static, BitMapBackend, (i32, i32)> {
+                match k % 4 {
+                    0 => Cross::new((x + 10, y), 6, shade.stroke_width(2)).into_dyn(),
+                    1 => Circle::new((x + 10, y), 5, shade.stroke_width(2)).into_dyn(),
+                    2 => TriangleMarker::new((x + 10, y), 6, shade.stroke_width(2)).into_dyn(),
+                    _ => Rectangle::new([(x + 7, y - 3), (x + 13, y + 3)], shade.filled()).into_dyn(),
+                }
+            });
+    }
+    Ok(())
 }
 
 #[cfg(test)]
