@@ -43,6 +43,7 @@ pub mod sac_v2;
 pub mod tac;
 pub mod tsallis;
 pub mod variables;
+pub mod engine;
 pub mod agent;
 pub mod candle;
 pub mod checkpoint;

@@ -8,6 +8,8 @@
 use crate::common::{concat_rows, critic_input_grad, twin_critic_regression, half_mse, mean, rng, CriticScratch, LearnerRng, Metrics, Net};
 use crate::nn::{Cache, Mlp, Threads};
 use crate::policy::{GaussianPolicy, Sample};
+use crate::bf16::Matmul;
+use crate::engine::{CandleError, Engine, Learner};
 use crate::replay::Batch;
 use crate::variables::{put_net, take_net, take_scalar, take_tensor, StateError, Variable, Variables};
 pub use crate::entropy::EntropyTerm;
@@ -273,5 +275,46 @@ impl VSac {
         }
         *self = next;
         Ok(())
+    }
+}
+
+impl Learner for VSac {
+    fn step(&mut self, batch: &Batch) -> Result<Metrics, CandleError> {
+        Ok(self.update(batch))
+    }
+    fn set_matmul(&mut self, m: Matmul) {
+        self.policy.mlp.matmul = m;
+        self.critic.matmul = m;
+        self.value.matmul = m;
+    }
+    fn engine(&self) -> Engine {
+        Engine::Fast
+    }
+    fn variables(&self) -> Variables {
+        Self::variables(self)
+    }
+    fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
+        Self::load_variables(self, vars)
+    }
+    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
+        Ok((&self.policy, std::borrow::Cow::Borrowed(&self.pi.params)))
+    }
+    fn policy_arch(&self) -> &GaussianPolicy {
+        &self.policy
+    }
+    fn rng(&self) -> &LearnerRng {
+        &self.rng
+    }
+    fn rng_mut(&mut self) -> &mut LearnerRng {
+        &mut self.rng
+    }
+    fn set_threads(&mut self, threads: Threads) {
+        self.threads = threads;
+    }
+    fn boxed_clone(&self) -> Box<dyn Learner> {
+        Box::new(self.clone())
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
     }
 }

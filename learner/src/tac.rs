@@ -7,7 +7,14 @@
 //! [`crate::entropy`], below both algorithms.
 pub use crate::entropy::{LogQForm, TsallisTerm, DENSITY_CAP, DENSITY_FLOOR};
 use crate::entropy::EntropyTerm;
+use crate::bf16::Matmul;
+use crate::common::{LearnerRng, Metrics};
+use crate::engine::{CandleError, Engine, Learner};
+use crate::nn::Threads;
+use crate::policy::GaussianPolicy;
+use crate::replay::Batch;
 use crate::sac_v1::{PolicyQ, VSac, VSacConfig};
+use crate::variables::{StateError, Variables};
 
 /// The linear schedule of "TAC2": q ramps from 1 to the target between
 /// `start` and `end` (fractions of training).
@@ -65,6 +72,64 @@ pub fn new(obs_dim: usize, act_dim: usize, cfg: &TacConfig, seed: u64) -> VSac {
 pub fn set_q(learner: &mut VSac, q: f32) {
     if let EntropyTerm::Tsallis(t) = &mut learner.cfg.entropy {
         t.q = q;
+    }
+}
+
+/// The TAC learner: SAC v1's networks and update with the Tsallis entropy
+/// term, its entropic index following the schedule (if any) over training.
+#[derive(Debug, Clone)]
+pub struct Tac {
+    pub inner: VSac,
+    pub cfg: TacConfig,
+}
+
+impl Tac {
+    pub fn new(obs_dim: usize, act_dim: usize, cfg: &TacConfig, seed: u64) -> Tac {
+        Tac { inner: new(obs_dim, act_dim, cfg, seed), cfg: cfg.clone() }
+    }
+}
+
+impl Learner for Tac {
+    fn engine(&self) -> Engine {
+        Engine::Fast
+    }
+    fn step(&mut self, batch: &Batch) -> Result<Metrics, CandleError> {
+        Ok(self.inner.update(batch))
+    }
+    fn variables(&self) -> Variables {
+        self.inner.variables()
+    }
+    fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
+        self.inner.load_variables(vars)
+    }
+    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
+        Learner::policy(&self.inner)
+    }
+    fn policy_arch(&self) -> &GaussianPolicy {
+        &self.inner.policy
+    }
+    fn rng(&self) -> &LearnerRng {
+        &self.inner.rng
+    }
+    fn rng_mut(&mut self) -> &mut LearnerRng {
+        &mut self.inner.rng
+    }
+    fn set_progress(&mut self, progress: f32) {
+        if let Some(s) = self.cfg.schedule {
+            set_q(&mut self.inner, s.q_at(self.cfg.q, progress));
+        }
+    }
+    fn set_threads(&mut self, threads: Threads) {
+        self.inner.threads = threads;
+    }
+    fn set_matmul(&mut self, m: Matmul) {
+        Learner::set_matmul(&mut self.inner, m);
+    }
+    fn boxed_clone(&self) -> Box<dyn Learner> {
+        Box::new(self.clone())
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
     }
 }
 

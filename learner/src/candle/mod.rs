@@ -32,29 +32,7 @@ mod testing;
 
 use candle_core::Device;
 
-/// Which engine trains the networks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Engine {
-    /// The hand-written engine on `gemm` (`crate::nn`): the fastest on CPU.
-    #[default]
-    Fast,
-    /// candle tensors and autograd: extensible, any candle device.
-    Candle,
-}
-
-/// Errors of the candle engine.
-#[derive(Debug, thiserror::Error)]
-pub enum CandleError {
-    #[error("candle: {0}")]
-    Candle(#[from] candle_core::Error),
-    #[error("unknown device {0:?}: expected cpu, cuda:N or metal")]
-    UnknownDevice(String),
-    #[error("device {0:?} needs maxent built with the learner's `{1}` cargo feature")]
-    NotBuilt(String, &'static str),
-    #[error("{0}")]
-    Msg(String),
-}
+pub use crate::engine::{CandleError, Engine};
 
 /// The candle engine's device (`--device`): `cpu`, `cuda:N` (cargo feature
 /// `cuda`), `metal` (feature `metal`). Parsing checks the name and that this

@@ -8,6 +8,8 @@ use candle_nn::{VarBuilder, VarMap};
 
 use super::mlp::{fixed, flat_grads, flatten, forward_params, load_net, net_variables, polyak, scalar_var, split_flat, tensor_var, CandleMlp, VarAdam};
 use super::CandleError;
+use crate::engine::{Engine, Learner};
+use crate::variables::{StateError, Variables};
 use crate::variables::Variable;
 use crate::common::{LearnerRng, Metrics};
 use crate::nn::Mlp;
@@ -241,6 +243,49 @@ impl CandleSacV2 {
 }
 
 
+impl std::fmt::Debug for CandleSacV2 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "CandleSacV2 {{ obs_dim: {}, act_dim: {}, device: {:?} }}", self.obs_dim, self.act_dim, self.device)
+    }
+}
+
+impl Learner for CandleSacV2 {
+    fn step(&mut self, batch: &Batch) -> Result<Metrics, CandleError> {
+        self.update(batch)
+    }
+    fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
+        // Names and sizes checked on a fast-engine twin first: a bad checkpoint changes nothing.
+        SacV2::new(self.obs_dim, self.act_dim, self.cfg.clone(), 0).load_variables(vars)?;
+        Self::load_variables(self, vars).map_err(|e| StateError::Engine(e.to_string()))
+    }
+    fn engine(&self) -> Engine {
+        Engine::Candle
+    }
+    fn variables(&self) -> Variables {
+        // Reading tensors of known shapes: only a device failure can fail here.
+        Self::variables(self).expect("reading the candle learner's tensors")
+    }
+    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
+        Ok((&self.policy, std::borrow::Cow::Owned(self.policy_params()?)))
+    }
+    fn policy_arch(&self) -> &GaussianPolicy {
+        &self.policy
+    }
+    fn rng(&self) -> &LearnerRng {
+        &self.rng
+    }
+    fn rng_mut(&mut self) -> &mut LearnerRng {
+        &mut self.rng
+    }
+    fn boxed_clone(&self) -> Box<dyn Learner> {
+        // Reading and writing tensors of known shapes: only a device failure can fail here.
+        Box::new(self.deep_clone().expect("copying the candle learner's tensors"))
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+}
+
 #[cfg(test)]
 mod tests {
     //! The candle engine as the fast engine's oracle (SAC v2), and the
@@ -279,7 +324,7 @@ mod tests {
             for (name, g_fast) in [("qf1", &fast.qf1.grads), ("qf2", &fast.qf2.grads), ("pi", &fast.pi.grads)] {
                 assert_grads_close(name, &cand.grads[name], g_fast);
             }
-            let (vf, vc) = (Agent::SacV2(fast.clone()).variables(), cand.variables().unwrap());
+            let (vf, vc) = (fast.variables(), cand.variables().unwrap());
             assert_eq!(vf.keys().collect::<Vec<_>>(), vc.keys().collect::<Vec<_>>());
             for (name, grads) in [("qf1", &fast.qf1.grads), ("qf2", &fast.qf2.grads), ("pi", &fast.pi.grads)] {
                 assert_params_after_step(name, &tensor(&vc, name), &tensor(&vf, name), grads, 3e-4);
@@ -367,7 +412,7 @@ mod tests {
         for k in 0..3 {
             fast.update(&batch(32, 40 + k, false));
         }
-        let vars = Agent::SacV2(fast.clone()).variables();
+        let vars = fast.variables();
         let mut cand = CandleSacV2::new(OD, AD, cfg(), 999, &Device::Cpu).unwrap();
         cand.load_variables(&vars).unwrap();
         cand.rng = fast.rng.clone();

@@ -15,6 +15,9 @@ use candle_nn::{VarBuilder, VarMap};
 
 use super::mlp::{fixed, flat_grads, forward_params, load_net, net_variables, polyak, scalar_var, split_flat, tensor_var, CandleMlp, VarAdam};
 use super::CandleError;
+use crate::engine::{Engine, Learner};
+use crate::variables::{StateError, Variables};
+use crate::tac::TacConfig;
 use crate::variables::Variable;
 use crate::common::{LearnerRng, Metrics};
 use crate::entropy::{EntropyTerm, LogQForm, TsallisTerm, DENSITY_CAP, DENSITY_FLOOR};
@@ -263,6 +266,102 @@ impl CandleVSac {
     }
 }
 
+impl std::fmt::Debug for CandleVSac {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "CandleVSac {{ obs_dim: {}, act_dim: {}, entropy: {:?}, device: {:?} }}", self.obs_dim, self.act_dim, self.cfg.entropy, self.device)
+    }
+}
+
+impl Learner for CandleVSac {
+    fn step(&mut self, batch: &Batch) -> Result<Metrics, CandleError> {
+        self.update(batch)
+    }
+    fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
+        // Names and sizes checked on a fast-engine twin first: a bad checkpoint changes nothing.
+        VSac::new(self.obs_dim, self.act_dim, self.cfg.clone(), 0).load_variables(vars)?;
+        Self::load_variables(self, vars).map_err(|e| StateError::Engine(e.to_string()))
+    }
+    fn engine(&self) -> Engine {
+        Engine::Candle
+    }
+    fn variables(&self) -> Variables {
+        // Reading tensors of known shapes: only a device failure can fail here.
+        Self::variables(self).expect("reading the candle learner's tensors")
+    }
+    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
+        Ok((&self.policy, std::borrow::Cow::Owned(self.policy_params()?)))
+    }
+    fn policy_arch(&self) -> &GaussianPolicy {
+        &self.policy
+    }
+    fn rng(&self) -> &LearnerRng {
+        &self.rng
+    }
+    fn rng_mut(&mut self) -> &mut LearnerRng {
+        &mut self.rng
+    }
+    fn boxed_clone(&self) -> Box<dyn Learner> {
+        // Reading and writing tensors of known shapes: only a device failure can fail here.
+        Box::new(self.deep_clone().expect("copying the candle learner's tensors"))
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+}
+
+/// TAC on the candle engine: [`CandleVSac`] with the Tsallis entropy term,
+/// its entropic index following the schedule (if any) over training.
+#[derive(Debug)]
+pub struct CandleTac {
+    pub inner: CandleVSac,
+    pub cfg: TacConfig,
+}
+
+impl CandleTac {
+    /// The same initial values as the fast engine's TAC for the same seed.
+    pub fn new(obs_dim: usize, act_dim: usize, cfg: &TacConfig, seed: u64, device: &Device) -> Result<CandleTac, CandleError> {
+        Ok(CandleTac { inner: CandleVSac::from_fast(&crate::tac::new(obs_dim, act_dim, cfg, seed), device)?, cfg: cfg.clone() })
+    }
+}
+
+impl Learner for CandleTac {
+    fn engine(&self) -> Engine {
+        Engine::Candle
+    }
+    fn step(&mut self, batch: &Batch) -> Result<Metrics, CandleError> {
+        self.inner.update(batch)
+    }
+    fn variables(&self) -> Variables {
+        Learner::variables(&self.inner)
+    }
+    fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
+        Learner::load_variables(&mut self.inner, vars)
+    }
+    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
+        Learner::policy(&self.inner)
+    }
+    fn policy_arch(&self) -> &GaussianPolicy {
+        &self.inner.policy
+    }
+    fn rng(&self) -> &LearnerRng {
+        &self.inner.rng
+    }
+    fn rng_mut(&mut self) -> &mut LearnerRng {
+        &mut self.inner.rng
+    }
+    fn set_progress(&mut self, progress: f32) {
+        if let Some(s) = self.cfg.schedule {
+            self.inner.set_q(s.q_at(self.cfg.q, progress));
+        }
+    }
+    fn boxed_clone(&self) -> Box<dyn Learner> {
+        Box::new(CandleTac { inner: self.inner.deep_clone().expect("copying the candle learner's tensors"), cfg: self.cfg.clone() })
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+}
+
 #[cfg(test)]
 mod tests {
     //! The candle engine as the fast engine's oracle for SAC v1 and TAC
@@ -320,7 +419,7 @@ mod tests {
             for (name, g_fast) in fast_grads {
                 assert_grads_close(&format!("{what}: {name}"), &cand.grads[name], g_fast);
             }
-            let (vf, vc) = (Agent::VSac { inner: fast.clone(), tac: None }.variables(), cand.variables().unwrap());
+            let (vf, vc) = (fast.variables(), cand.variables().unwrap());
             assert_eq!(vf.keys().collect::<Vec<_>>(), vc.keys().collect::<Vec<_>>(), "{what}: the same variables");
             for (name, grads) in fast_grads {
                 assert_params_after_step(&format!("{what}: {name}"), &tensor(&vc, name), &tensor(&vf, name), grads, 3e-4);
@@ -449,7 +548,7 @@ mod tests {
             fast.update(&batch(32, 40 + k, false));
         }
         tac::set_q(&mut fast, 1.75);
-        let vars = Agent::VSac { inner: fast.clone(), tac: None }.variables();
+        let vars = fast.variables();
         let mut cand = CandleVSac::from_fast(&tac::new(OD, AD, &c, 999), &Device::Cpu).unwrap();
         cand.load_variables(&vars).unwrap();
         cand.rng = fast.rng.clone();

@@ -1,0 +1,70 @@
+//! The one seam between the training loop and an engine: the [`Learner`]
+//! trait that every engine's learner implements (Acme's learner: a step,
+//! and its variables by name), [`Engine`], and the engines' error type.
+//!
+//! The fast engine's learners ([`crate::sac_v2::SacV2`], [`crate::sac_v1::VSac`],
+//! [`crate::tac::Tac`]) and the candle engine's ([`crate::candle`]) implement
+//! it beside their update; [`crate::agent::Agent`] holds one, whichever.
+use std::borrow::Cow;
+
+use crate::bf16::Matmul;
+use crate::common::{LearnerRng, Metrics};
+use crate::nn::Threads;
+use crate::policy::GaussianPolicy;
+use crate::replay::Batch;
+use crate::variables::{StateError, Variables};
+
+/// Which engine trains the networks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Engine {
+    /// The hand-written engine on `gemm` (`crate::nn`): the fastest on CPU.
+    #[default]
+    Fast,
+    /// candle tensors and autograd: extensible, any candle device.
+    Candle,
+}
+
+/// Errors of the candle engine.
+#[derive(Debug, thiserror::Error)]
+pub enum CandleError {
+    #[error("candle: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("unknown device {0:?}: expected cpu, cuda:N or metal")]
+    UnknownDevice(String),
+    #[error("device {0:?} needs maxent built with the learner's `{1}` cargo feature")]
+    NotBuilt(String, &'static str),
+    #[error("{0}")]
+    Msg(String),
+}
+
+/// A learner of one algorithm on one engine.
+pub trait Learner: std::fmt::Debug + Send {
+    /// The engine it runs on.
+    fn engine(&self) -> Engine;
+    /// One gradient step on every loss from a replay minibatch.
+    fn step(&mut self, batch: &Batch) -> Result<Metrics, CandleError>;
+    /// Every variable by name: parameters, targets, Adam moments and step
+    /// counts, the temperature, the RNG position. A checkpoint is exactly this.
+    fn variables(&self) -> Variables;
+    /// Restores what [`Learner::variables`] gave (names and sizes checked; nothing changed on error).
+    fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError>;
+    /// The policy architecture and its parameters (copied out of a device).
+    fn policy(&self) -> Result<(&GaussianPolicy, Cow<'_, [f32]>), CandleError>;
+    /// The policy architecture.
+    fn policy_arch(&self) -> &GaussianPolicy;
+    /// The update RNG (noise of the losses).
+    fn rng(&self) -> &LearnerRng;
+    /// The update RNG, mutable (restored from checkpoints).
+    fn rng_mut(&mut self) -> &mut LearnerRng;
+    /// How far training is (0..1): TAC's q schedule; the others ignore it.
+    fn set_progress(&mut self, _progress: f32) {}
+    /// Matmul threads (the fast engine; candle's CPU matmuls use its own pool).
+    fn set_threads(&mut self, _threads: Threads) {}
+    /// How the fast engine's matmuls run (fp32, or bf16 operands); candle always runs fp32.
+    fn set_matmul(&mut self, _matmul: Matmul) {}
+    /// A deep copy (candle `Var`s share storage: their copy is of the tensors).
+    fn boxed_clone(&self) -> Box<dyn Learner>;
+    /// For the learners with more than this seam (REINFORCE's episode update).
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
+}
