@@ -118,6 +118,25 @@ impl TsallisTerm {
 mod tests {
     use super::*;
 
+    /// The engine's `log_q` (f32, log space, clamped) against the f64 oracle
+    /// of `crate::tsallis` (Lee et al.'s convention), inside the clamp.
+    #[test]
+    fn log_q_of_exp_matches_the_tsallis_oracle() {
+        for q in [0.5f32, 1.0, 1.5, 2.0, 3.0] {
+            let t = TsallisTerm { q, form: LogQForm::Factorised };
+            for k in 0..=40 {
+                let log_p = -13.0 + k as f32 * 0.6; // ln 1e-6 ~ -13.8 .. ln 1e6 ~ 13.8
+                let (v, d) = t.log_q_of_exp(log_p);
+                let want = crate::tsallis::log_q((log_p as f64).exp(), q as f64);
+                assert!((v as f64 - want).abs() <= 1e-4 * want.abs().max(1.0), "q {q} log p {log_p}: {v} vs {want}");
+                // d log_q(e^x)/dx = e^{(q-1)x}, by central differences of the oracle.
+                let (x, h) = (log_p as f64, 1e-4);
+                let num = (crate::tsallis::log_q((x + h).exp(), q as f64) - crate::tsallis::log_q((x - h).exp(), q as f64)) / (2.0 * h);
+                assert!((d as f64 - num).abs() <= 1e-3 * num.abs().max(1.0), "q {q} log p {log_p}: d {d} vs {num}");
+            }
+        }
+    }
+
     #[test]
     fn q_one_is_the_identity() {
         let t = TsallisTerm { q: 1.0, form: LogQForm::Factorised };

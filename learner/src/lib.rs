@@ -11,7 +11,7 @@
 //!   `sac_v2` and `v_sac` = SAC v1 and TAC), also the fast engine's oracle.
 //!
 //! Below both: [`entropy`] (the Shannon and Tsallis entropy terms of SAC v1
-//! and TAC), [`tsallis`] (the Tsallis maths), [`replay`], [`fpu`] (subnormal
+//! and TAC), `tsallis` (the Tsallis maths: the test oracle), [`replay`], [`fpu`] (subnormal
 //! floats flushed on the training threads, `--denormals`).
 //! - [`agent`], [`checkpoint`]: the seam over engines and algorithms; checkpoints and policy exports.
 //! - [`replay`], [`rate_limiter`]: the replay buffer and the samples-per-insert limiter.
@@ -41,6 +41,8 @@ pub mod entropy;
 pub mod sac_v1;
 pub mod sac_v2;
 pub mod tac;
+/// The f64 Tsallis maths and tabular solvers: the test oracle of [`entropy`] (not built into the library).
+#[cfg(test)]
 pub mod tsallis;
 pub mod variables;
 pub mod engine;
