@@ -204,7 +204,7 @@ pub fn actor_config(a: ActorArgs) -> anyhow::Result<crate::actor::ActorConfig> {
     let args = maxent_net::ZenohArgs { mode: Some(a.zenoh.mode.unwrap_or(maxent_net::Mode::Client)), ..a.zenoh.clone() };
     let mut zenoh = zenoh::Config::try_from(&args)?;
     match &a.zenoh.tls {
-        Some(dir) => maxent_net::secure_actor(&mut zenoh, dir, a.id.as_deref())?,
+        Some(dir) => maxent_net::secure_actor(&mut zenoh, dir, a.id.as_deref(), a.eval)?,
         None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),
     }
     // A client's open blocks until it connects: each try is bounded (10 s: TCP,

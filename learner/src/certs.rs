@@ -5,10 +5,11 @@
 //! | `ca.pem` | the run's certificate authority | everyone |
 //! | `ca.key` | its private key (only to issue more certificates: keep it offline) | `learner certs --reuse-ca` |
 //! | `learner.pem`, `learner.key` | the learner's certificate (CN `learner`, server and client auth, SANs from `--san`) | the learner host |
-//! | `actor.pem`, `actor.key` | the shared actor certificate (CN `actor`: any actor id) | actor hosts |
 //! | `actor-<id>.pem`, `actor-<id>.key` | per-actor certificates (CN `actor-<id>`: that id only) | the actor `--id <id>` |
+//! | `evaluator-<id>.pem`, `evaluator-<id>.key` | evaluator certificates (CN `evaluator-<id>`: the only ones that may report evaluations) | the actor `--eval --id <id>` |
+//! | `actor.pem`, `actor.key` | only with `--shared-actor-cert`: one certificate for any actor id (its holders can speak for each other; never evaluations) | actor hosts |
 //! | `router.pem`, `router.key` | with `--router-san`: a site router's certificate (CN `router`, server and client auth, SANs `router` and each `--router-san`): what the shared actor certificate may do, for the actors behind it | a `learner router` host |
-//! | `actor-ids.txt` | the ids with their own certificate (the learner's access control reads it) | the learner host |
+//! | `actor-ids.txt`, `evaluator-ids.txt` | the ids with their own certificate (the learner's access control reads them) | the learner host |
 //!
 //! Keys are ECDSA P-256 (rustls/ring verifies them), PKCS#8 PEM, written
 //! with mode 0600. Nothing here is ever committed or put in an image.
@@ -16,7 +17,7 @@ use std::path::{Path, PathBuf};
 
 use rcgen::{BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose as Eku, IsCa, Issuer, KeyPair, KeyUsagePurpose as Ku, PKCS_ECDSA_P256_SHA256};
 
-use maxent_net::{actor_cn, ACTOR_CN, ACTOR_IDS_FILE, LEARNER_CN, ROUTER_CN};
+use maxent_net::{actor_cn, evaluator_cn, ACTOR_CN, ACTOR_IDS_FILE, EVALUATOR_IDS_FILE, LEARNER_CN, ROUTER_CN};
 
 /// What to make.
 #[derive(Debug, Clone)]
@@ -29,6 +30,10 @@ pub struct CertsConfig {
     pub router_names: Vec<String>,
     /// Actor ids that get their own certificate.
     pub actor_ids: Vec<String>,
+    /// Evaluator ids that get their own certificate (the only ones that may report evaluations).
+    pub evaluator_ids: Vec<String>,
+    /// Also make the shared actor certificate (`actor.pem`, any actor id: an explicit opt-in).
+    pub shared_actor_cert: bool,
     /// Validity of every certificate, days.
     pub days: u32,
     /// Issue new leaf certificates with the CA already in `out` (`ca.pem` + `ca.key`) instead of a new CA.
@@ -74,8 +79,13 @@ pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
     if cfg.days == 0 {
         return Err(CertsError::Usage("--days must be at least 1".into()));
     }
-    for id in &cfg.actor_ids {
+    for id in cfg.actor_ids.iter().chain(&cfg.evaluator_ids) {
         maxent_proto::keys::check_actor_id(id).map_err(|e| CertsError::Usage(e.to_string()))?;
+    }
+    if cfg.actor_ids.is_empty() && !cfg.shared_actor_cert {
+        return Err(CertsError::Usage(
+            "name the actors: --actor-id ID for each (one certificate per actor process), or --shared-actor-cert for one certificate every actor shares (its holders can speak for each other: docs/security.md)".into(),
+        ));
     }
     std::fs::create_dir_all(&cfg.out).map_err(|source| CertsError::Io { path: cfg.out.clone(), source })?;
     let learner_pem = cfg.out.join("learner.pem");
@@ -120,7 +130,9 @@ pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
         }
     }
     leaf("learner", LEARNER_CN, names, vec![Eku::ServerAuth, Eku::ClientAuth])?;
-    leaf("actor", ACTOR_CN, vec![], vec![Eku::ClientAuth])?;
+    if cfg.shared_actor_cert {
+        leaf("actor", ACTOR_CN, vec![], vec![Eku::ClientAuth])?;
+    }
     // Only when asked for: a router certificate can serve actors that dial
     // one of its names, so it names the router hosts only.
     if !cfg.router_names.is_empty() {
@@ -136,13 +148,19 @@ pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
         let cn = actor_cn(id);
         leaf(&cn, &cn, vec![], vec![Eku::ClientAuth])?;
     }
-    let ids_path = cfg.out.join(ACTOR_IDS_FILE);
-    let mut ids = cfg.actor_ids.join("\n");
-    if !ids.is_empty() {
-        ids.push('\n');
+    for id in &cfg.evaluator_ids {
+        let cn = evaluator_cn(id);
+        leaf(&cn, &cn, vec![], vec![Eku::ClientAuth])?;
     }
-    write_file(&ids_path, &ids, false)?;
-    written.push(ids_path);
+    for (file, ids) in [(ACTOR_IDS_FILE, &cfg.actor_ids), (EVALUATOR_IDS_FILE, &cfg.evaluator_ids)] {
+        let path = cfg.out.join(file);
+        let mut text = ids.join("\n");
+        if !text.is_empty() {
+            text.push('\n');
+        }
+        write_file(&path, &text, false)?;
+        written.push(path);
+    }
     Ok(written)
 }
 
@@ -154,10 +172,20 @@ mod tests {
     fn makes_a_ca_and_leaves_and_refuses_to_overwrite() {
         let d = std::env::temp_dir().join(format!("maxent-certs-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
-        let cfg = CertsConfig { out: d.clone(), learner_names: vec!["10.0.0.1".into(), "learner.lan".into()], router_names: vec!["10.0.9.1".into()], actor_ids: vec!["a1".into()], days: 30, reuse_ca: false, force: false };
+        let cfg = CertsConfig {
+            out: d.clone(),
+            learner_names: vec!["10.0.0.1".into(), "learner.lan".into()],
+            router_names: vec!["10.0.9.1".into()],
+            actor_ids: vec!["a1".into()],
+            evaluator_ids: vec!["e1".into()],
+            shared_actor_cert: true,
+            days: 30,
+            reuse_ca: false,
+            force: false,
+        };
         let files = make(&cfg).unwrap();
-        assert_eq!(files.len(), 11);
-        for f in ["ca.pem", "learner.pem", "actor.pem", "actor-a1.pem", "router.pem"] {
+        assert_eq!(files.len(), 14);
+        for f in ["ca.pem", "learner.pem", "actor.pem", "actor-a1.pem", "evaluator-e1.pem", "router.pem"] {
             assert!(std::fs::read_to_string(d.join(f)).unwrap().starts_with("-----BEGIN CERTIFICATE-----"), "{f}");
         }
         #[cfg(unix)]
@@ -166,13 +194,20 @@ mod tests {
             assert_eq!(std::fs::metadata(d.join("learner.key")).unwrap().permissions().mode() & 0o777, 0o600);
         }
         assert_eq!(std::fs::read_to_string(d.join(ACTOR_IDS_FILE)).unwrap(), "a1\n");
+        assert_eq!(std::fs::read_to_string(d.join(EVALUATOR_IDS_FILE)).unwrap(), "e1\n");
         assert!(matches!(make(&cfg), Err(CertsError::Usage(_))), "no silent overwrite");
         let ca = std::fs::read_to_string(d.join("ca.pem")).unwrap();
         let old_actor = std::fs::read_to_string(d.join("actor.pem")).unwrap();
         make(&CertsConfig { reuse_ca: true, ..cfg.clone() }).unwrap();
         assert_eq!(std::fs::read_to_string(d.join("ca.pem")).unwrap(), ca, "--reuse-ca keeps the CA");
         assert_ne!(std::fs::read_to_string(d.join("actor.pem")).unwrap(), old_actor, "and re-issues the leaves");
-        assert!(make(&CertsConfig { actor_ids: vec!["a/b".into()], force: true, ..cfg }).is_err());
+        assert!(make(&CertsConfig { actor_ids: vec!["a/b".into()], force: true, ..cfg.clone() }).is_err());
+        // One identity per process by default: no actor named and no opt-in is refused, and no shared certificate is made unasked.
+        let e = make(&CertsConfig { actor_ids: vec![], shared_actor_cert: false, force: true, ..cfg.clone() }).unwrap_err();
+        assert!(e.to_string().contains("--actor-id") && e.to_string().contains("--shared-actor-cert"), "{e}");
+        std::fs::remove_dir_all(&d).unwrap();
+        make(&CertsConfig { shared_actor_cert: false, ..cfg }).unwrap();
+        assert!(!d.join("actor.pem").exists() && d.join("actor-a1.pem").exists());
         std::fs::remove_dir_all(&d).unwrap();
     }
 }

@@ -378,7 +378,7 @@ pub struct PlotArgs {
 /// `learner certs`.
 #[derive(Debug, Clone, Args)]
 pub struct CertsArgs {
-    /// Directory to write ca.pem, learner.pem/.key, actor.pem/.key (and actor-<id>.pem/.key).
+    /// Directory to write ca.pem, learner.pem/.key, actor-<id>.pem/.key, evaluator-<id>.pem/.key (and actor.pem/.key with --shared-actor-cert).
     #[arg(long)]
     pub out: PathBuf,
     /// A name or address the actors reach the learner by (repeatable; localhost, 127.0.0.1 and `learner` are always in).
@@ -390,6 +390,12 @@ pub struct CertsArgs {
     /// An actor id that gets its own certificate, allowed only its own keys (repeatable).
     #[arg(long = "actor-id")]
     pub actor_id: Vec<String>,
+    /// An evaluator id that gets its own certificate: only evaluators report evaluation returns (repeatable).
+    #[arg(long = "evaluator-id")]
+    pub evaluator_id: Vec<String>,
+    /// Also make one certificate every actor may share (actor.pem): its holders can speak for each other's ids; it never reports evaluations.
+    #[arg(long)]
+    pub shared_actor_cert: bool,
     /// Validity of the certificates, days.
     #[arg(long, default_value_t = 365)]
     pub days: u32,
@@ -855,6 +861,8 @@ fn certs(c: CertsArgs) -> anyhow::Result<()> {
         learner_names: c.san,
         router_names: c.router_san,
         actor_ids: c.actor_id,
+        evaluator_ids: c.evaluator_id,
+        shared_actor_cert: c.shared_actor_cert,
         days: c.days,
         reuse_ca: c.reuse_ca,
         force: c.force,

@@ -2,7 +2,8 @@
 //!
 //! Every payload that arrives on `maxent/<run>/transitions/<id>` passes
 //! [`TransitionGate::admit`] before the training thread sees it, and every
-//! payload on `maxent/<run>/episodes` passes [`admit_episode`]:
+//! payload on `maxent/<run>/episodes/<id>` or `evaluations/<id>` passes
+//! [`admit_episode`] (bound to the key's id; evaluations only from evaluators):
 //!
 //! ```text
 //!   zenoh sample ──▶ byte budget ──▶ decode ──▶ kind ──▶ validate ──▶ key id = payload id
@@ -121,8 +122,11 @@ struct SeqState {
 /// The largest gap accepted in an actor's sequence numbers, batches (far
 /// beyond what an outbox loses; a bigger one is a forged or corrupt number).
 pub const MAX_SEQ_JUMP: u64 = 1 << 24;
-/// How far ahead of the learner's clock an incarnation may be, microseconds (a day).
-pub const MAX_CLOCK_SKEW_US: u64 = 86_400_000_000;
+/// How far ahead of the learner's clock an incarnation may be, microseconds
+/// (10 minutes: hosts kept by NTP are within milliseconds; an incarnation
+/// further ahead would hold the id's real batches stale until the clocks
+/// passed it, so the lockout it buys is at most this long).
+pub const MAX_CLOCK_SKEW_US: u64 = 600_000_000;
 
 /// Per-actor sequence numbers, bounded to `max_actors` entries (the least
 /// recently seen is evicted). One entry per actor id: a newer incarnation
@@ -147,8 +151,7 @@ impl Sequences {
     /// an actor id out.
     pub fn check(&self, actor: &str, incarnation: u64, seq: u64) -> Result<u64, &'static str> {
         seq.checked_add(1).ok_or("seq/overflow")?;
-        let now_us = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_micros() as u64).unwrap_or(u64::MAX);
-        if incarnation > now_us.saturating_add(MAX_CLOCK_SKEW_US) {
+        if incarnation > maxent_proto::now_us().saturating_add(MAX_CLOCK_SKEW_US) {
             return Err("seq/future_incarnation");
         }
         let lost = match self.actors.get(actor) {
@@ -260,24 +263,45 @@ pub enum EpisodeMsg {
     Episode(EpisodeResult),
 }
 
-/// The largest payload accepted on `episodes` (a hello or an episode result is tens of bytes).
+/// The largest payload accepted on `episodes/<id>` or `evaluations/<id>` (a hello or an episode result is tens of bytes).
 pub const MAX_EPISODE_PAYLOAD: usize = 4096;
 
-/// Admits one payload of the `episodes` key, or says why not.
-pub fn admit_episode(bytes: &[u8], spec: &EnvSpec, max_abs_value: f32) -> Result<EpisodeMsg, (&'static str, String)> {
+/// Admits one payload of `episodes/<id>` or `evaluations/<id>` (`key`), or
+/// says why not. The id in the key must be the payload's (with `--tls`, the
+/// access control lets each certificate put on its own id's keys only), and
+/// evaluations come only on `evaluations/<id>`, which only evaluator
+/// certificates may put on: a training actor cannot report an evaluation.
+pub fn admit_episode(keys: &Keys, key: &str, bytes: &[u8], spec: &EnvSpec, max_abs_value: f32) -> Result<EpisodeMsg, (&'static str, String)> {
     if bytes.len() > MAX_EPISODE_PAYLOAD {
-        return Err(("decode/too_large", format!("{} bytes on the episodes key", bytes.len())));
+        return Err(("decode/too_large", format!("{} bytes on an episodes key", bytes.len())));
     }
+    let (key_id, on_evaluations) = match (keys.id_in(key, "episodes"), keys.id_in(key, "evaluations")) {
+        (Some(id), _) => (id, false),
+        (None, Some(id)) => (id, true),
+        (None, None) => return Err(("key/unknown", format!("{:?} is not an episodes or evaluations key", short(key, 64)))),
+    };
     let msg = codec::decode(bytes).map_err(|e| (e.code(), e.to_string()))?;
     codec::validate(&msg, spec, max_abs_value).map_err(|e| (e.code(), e.to_string()))?;
-    match msg {
-        Message::Hello(h) => Ok(EpisodeMsg::Hello(h)),
-        Message::Episode(e) => Ok(EpisodeMsg::Episode(e)),
+    let (actor_id, eval) = match &msg {
+        Message::Hello(h) => (h.actor_id.as_str(), h.eval),
+        Message::Episode(e) => (e.actor_id.as_str(), e.eval),
         other => {
             let e = Invalid::Kind { got: other.kind(), expected: "hello or episode" };
-            Err((e.code(), e.to_string()))
+            return Err((e.code(), e.to_string()));
         }
+    };
+    if actor_id != key_id {
+        return Err(("key/actor_mismatch", format!("payload says actor {:?}", short(actor_id, 32))));
     }
+    if eval != on_evaluations {
+        let why = if eval { "an evaluation on episodes/<id>: only evaluators report evaluations, on evaluations/<id>" } else { "a training episode on evaluations/<id>" };
+        return Err(("key/eval_mismatch", why.into()));
+    }
+    Ok(match msg {
+        Message::Hello(h) => EpisodeMsg::Hello(h),
+        Message::Episode(e) => EpisodeMsg::Episode(e),
+        _ => unreachable!("matched above"),
+    })
 }
 
 #[cfg(test)]
@@ -334,6 +358,8 @@ mod tests {
         assert_eq!(put(&mut g, "a", &batch("a", 6, 0, 4)), Ok(0), "a restarted actor starts over");
         assert_eq!(put(&mut g, "a", &batch("a", 6, 1 << 30, 4)), Err("seq/jump"), "no lock-out by one huge sequence number");
         assert_eq!(put(&mut g, "a", &batch("a", u64::MAX, 0, 4)), Err("seq/future_incarnation"), "nor by an incarnation from the future");
+        let ahead = maxent_proto::now_us() + 11 * 60 * 1_000_000;
+        assert_eq!(put(&mut g, "a", &batch("a", ahead, 0, 4)), Err("seq/future_incarnation"), "11 minutes ahead is the future (issue 26 measured a lockout at 23 h)");
         assert_eq!(put(&mut g, "a", &batch("a", 6, 1, 4)), Ok(0), "the real actor goes on");
         assert_eq!(put(&mut g, "a", &batch("a", 7, 3, 4)), Ok(3), "a restart's missing first batches are lost");
     }
@@ -415,11 +441,24 @@ mod tests {
 
     #[test]
     fn episodes_gate() {
-        let e = |m: Message| admit_episode(&codec::encode(&m), &spec(), 1e6).map_err(|e| e.0);
+        let keys = Keys::new("t").unwrap();
+        let on = |key: String, m: Message| admit_episode(&keys, &key, &codec::encode(&m), &spec(), 1e6).map_err(|e| e.0);
+        let e = |m: Message| on(keys.evaluations("a"), m);
         let ok = EpisodeResult { actor_id: "a".into(), episode_return: 1000.0, length: 1000, eval: true, policy_version: 3 };
         assert!(e(Message::Episode(ok.clone())).is_ok());
         assert_eq!(e(Message::Episode(EpisodeResult { length: 5000, ..ok.clone() })), Err("invalid/episode_length"));
+        assert_eq!(e(Message::Episode(EpisodeResult { episode_return: 999_999.0, ..ok.clone() })), Err("invalid/return_above_env_max"));
         assert_eq!(e(Message::Transitions(batch("a", 1, 0, 1))), Err("invalid/kind"));
-        assert_eq!(admit_episode(&vec![0u8; 10_000], &spec(), 1e6).map_err(|e| e.0), Err("decode/too_large"));
+        assert_eq!(admit_episode(&keys, &keys.evaluations("a"), &vec![0u8; 10_000], &spec(), 1e6).map_err(|e| e.0), Err("decode/too_large"));
+        // Bound to the key: the id, and evaluations only on evaluations/<id>.
+        assert_eq!(on(keys.evaluations("b"), Message::Episode(ok.clone())), Err("key/actor_mismatch"));
+        assert_eq!(on(keys.episodes("a"), Message::Episode(ok.clone())), Err("key/eval_mismatch"), "a training actor cannot report an evaluation");
+        let train = EpisodeResult { eval: false, ..ok.clone() };
+        assert!(on(keys.episodes("a"), Message::Episode(train.clone())).is_ok());
+        assert_eq!(on(keys.evaluations("a"), Message::Episode(train)), Err("key/eval_mismatch"));
+        let hello = Hello { actor_id: "a".into(), n_envs: 1, eval: false };
+        assert!(on(keys.episodes("a"), Message::Hello(hello.clone())).is_ok());
+        assert_eq!(on(keys.episodes("b"), Message::Hello(hello)), Err("key/actor_mismatch"));
+        assert_eq!(on("maxent/t/episodes".into(), Message::Episode(ok)), Err("key/unknown"));
     }
 }

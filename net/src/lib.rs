@@ -134,6 +134,24 @@ pub fn actor_cn(id: &str) -> String {
 /// The list of per-actor certificates a credentials directory holds (one id per line).
 pub const ACTOR_IDS_FILE: &str = "actor-ids.txt";
 
+/// The common name of the certificate made for evaluator `id` (`learner certs --evaluator-id ID`).
+pub fn evaluator_cn(id: &str) -> String {
+    format!("evaluator-{id}")
+}
+
+/// The list of evaluator certificates a credentials directory holds (one id per line).
+pub const EVALUATOR_IDS_FILE: &str = "evaluator-ids.txt";
+
+/// The ids listed in `file` of `dir` (none if the file is absent), each checked.
+fn read_ids(dir: &std::path::Path, file: &str) -> Result<Vec<String>, ZenohConfigError> {
+    let text = std::fs::read_to_string(dir.join(file)).unwrap_or_default();
+    let ids: Vec<String> = text.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_string).collect();
+    for id in &ids {
+        maxent_proto::keys::check_actor_id(id).map_err(|e| ZenohConfigError(format!("{file}: {e}")))?;
+    }
+    Ok(ids)
+}
+
 fn need(dir: &std::path::Path, name: &str) -> Result<String, ZenohConfigError> {
     let p = dir.join(name);
     if !p.is_file() {
@@ -188,29 +206,26 @@ pub fn secure_router(c: &mut zenoh::Config, dir: &std::path::Path, run: &str) ->
     secure_node(c, dir, run, &tls)
 }
 
-/// TLS settings `tls`, TLS endpoints only, and [`learner_acl`] for run `run` with the ids in `actor-ids.txt`.
+/// TLS settings `tls`, TLS endpoints only, and [`learner_acl`] for run `run` with the ids in `actor-ids.txt` and `evaluator-ids.txt`.
 fn secure_node(c: &mut zenoh::Config, dir: &std::path::Path, run: &str, tls: &str) -> Result<(), ZenohConfigError> {
     let err = |e: zenoh::Error| ZenohConfigError(e.to_string());
     c.insert_json5("transport/link/tls", tls).map_err(err)?;
     c.insert_json5("transport/link/protocols", "[\"tls\"]").map_err(err)?;
     only_tls_endpoints(c, "listen")?;
     only_tls_endpoints(c, "connect")?;
-    let ids = std::fs::read_to_string(dir.join(ACTOR_IDS_FILE)).unwrap_or_default();
-    let ids: Vec<&str> = ids.lines().map(str::trim).filter(|l| !l.is_empty()).collect();
-    for id in &ids {
-        maxent_proto::keys::check_actor_id(id).map_err(|e| ZenohConfigError(format!("{ACTOR_IDS_FILE}: {e}")))?;
-    }
+    let (actors, evaluators) = (read_ids(dir, ACTOR_IDS_FILE)?, read_ids(dir, EVALUATOR_IDS_FILE)?);
+    let (actors, evaluators): (Vec<&str>, Vec<&str>) = (actors.iter().map(String::as_str).collect(), evaluators.iter().map(String::as_str).collect());
     let keys = Keys::new(run).map_err(|e| ZenohConfigError(format!("--run: {e}")))?;
-    c.insert_json5("access_control", &learner_acl(&keys, &ids)).map_err(err)?;
+    c.insert_json5("access_control", &learner_acl(&keys, &actors, &evaluators)).map_err(err)?;
     Ok(())
 }
 
-/// The actor's side of `--tls DIR`: a zenoh client presenting
-/// `actor-<id>.pem` if the directory has one for `id`, else `actor.pem`,
-/// trusting only the learner certificates `ca.pem` signed.
-pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&str>) -> Result<(), ZenohConfigError> {
+/// The actor's side of `--tls DIR`: a zenoh client presenting its own
+/// certificate ([`actor_certificate`]), trusting only the learner
+/// certificates `ca.pem` signed.
+pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&str>, eval: bool) -> Result<(), ZenohConfigError> {
     let err = |e: zenoh::Error| ZenohConfigError(e.to_string());
-    let own = id.map(actor_cn).filter(|cn| dir.join(format!("{cn}.pem")).is_file()).unwrap_or_else(|| ACTOR_CN.to_string());
+    let own = actor_certificate(dir, id, eval)?;
     let tls = format!(
         "{{ root_ca_certificate: {}, connect_certificate: {}, connect_private_key: {}, enable_mtls: true, verify_name_on_connect: true }}",
         need(dir, "ca.pem")?,
@@ -225,25 +240,56 @@ pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&st
     Ok(())
 }
 
+/// Which certificate of `dir` an actor (`eval`: an evaluator) with `id`
+/// presents: its own (`actor-<id>` / `evaluator-<id>`), else the shared
+/// `actor` certificate if the directory has one (never for an evaluator:
+/// the shared certificate may not report evaluations); a clear error otherwise.
+pub fn actor_certificate(dir: &std::path::Path, id: Option<&str>, eval: bool) -> Result<String, ZenohConfigError> {
+    let has = |cn: &str| dir.join(format!("{cn}.pem")).is_file();
+    let (role, own) = if eval { ("--evaluator-id", id.map(evaluator_cn)) } else { ("--actor-id", id.map(actor_cn)) };
+    if let Some(cn) = own.filter(|cn| has(cn)) {
+        return Ok(cn);
+    }
+    if !eval && has(ACTOR_CN) {
+        return Ok(ACTOR_CN.to_string());
+    }
+    let who = id.map(|i| format!("id {i:?}")).unwrap_or_else(|| "this process (no --id)".into());
+    Err(ZenohConfigError(format!(
+        "--tls {}: no certificate for {} {who}: make one with `learner certs --out {} --reuse-ca {role} ID` and start with --id ID{}",
+        dir.display(),
+        if eval { "evaluator" } else { "actor" },
+        dir.display(),
+        if eval { "" } else { " (or opt in to one shared actor certificate with --shared-actor-cert: see docs/security.md)" }
+    )))
+}
+
 /// The learner's zenoh access control for the run of `keys`, by certificate
 /// common name; everything not listed is denied. Every key expression comes
 /// from [`Keys`], the one place the run's keys are spelled.
 ///
 /// - `learner` (another learner process of the run, e.g. a standby): everything under `maxent/<run>/**`.
-/// - `actor` (the shared actor certificate): put on `transitions/*` and
-///   `episodes`, a liveliness token on `alive/*`, subscribe to `policy` and
-///   `control`, query `info` and `policy/latest`, watch `alive/learner`.
-/// - `actor-<id>` (one per id in `actor-ids.txt`): the same, but
-///   `transitions/<id>` and `alive/<id>` only.
-/// - `router` (a site router, `learner router`): what `actor` may do, for
-///   every actor behind it (the router holds each of them to its own
-///   certificate's rules with this same access control).
+/// - `actor-<id>` (one per id in `actor-ids.txt`): put on `transitions/<id>`
+///   and `episodes/<id>`, a liveliness token on `alive/<id>`; subscribe to
+///   `policy` and `control`, query `info` and `policy/latest`, watch
+///   `alive/learner`. Its own keys only: it cannot speak for another id.
+/// - `evaluator-<id>` (one per id in `evaluator-ids.txt`): put on
+///   `evaluations/<id>` (the only way an evaluation return reaches the
+///   learner), a token on `alive/<id>`, and the same subscriptions and queries.
+/// - `actor` (the shared actor certificate, only made on an explicit
+///   `learner certs --shared-actor-cert`): put on `transitions/*` and
+///   `episodes/*` and a token on `alive/*` for any id, but never on
+///   `evaluations/*`. Its holders can speak for each other (the ids are
+///   checked against the key, not against a certificate).
+/// - `router` (a site router, `learner router`): what the actors and
+///   evaluators behind it may do, for any id (the router holds each of them
+///   to its own certificate's rules with this same access control: the
+///   learner trusts the router to).
 ///
-/// Actors never get `put` on `policy`/`control`, `declare_queryable` or
-/// `reply`: their weights, control and query answers never reach anyone.
+/// No actor or evaluator gets `put` on `policy`/`control`, `declare_queryable`
+/// or `reply`: their weights, control and query answers never reach anyone.
 /// The egress rules let the learner's own messages and declarations reach
 /// the actors (zenoh clients only send to declared subscribers and queryables).
-pub fn learner_acl(keys: &Keys, actor_ids: &[&str]) -> String {
+pub fn learner_acl(keys: &Keys, actor_ids: &[&str], evaluator_ids: &[&str]) -> String {
     let k = |key: String| format!("\"{key}\"");
     let rule = |id: &str, msgs: &[&str], flow: &str, keys: &[String]| {
         let msgs: Vec<String> = msgs.iter().map(|m| format!("\"{m}\"")).collect();
@@ -257,8 +303,7 @@ pub fn learner_acl(keys: &Keys, actor_ids: &[&str]) -> String {
     let mut rules = vec![
         rule("learner_in", &all, "ingress", &[k(keys.everything())]),
         rule("learner_out", &all, "egress", &[k(keys.everything())]),
-        // What every actor may send.
-        rule("actor_episodes", &["put"], "ingress", &[k(keys.episodes())]),
+        // What every actor and evaluator may ask for.
         rule("actor_subscribe", &["declare_subscriber"], "ingress", &[k(keys.policy()), k(keys.control())]),
         rule("actor_query", &["query"], "ingress", &[k(keys.info()), k(keys.policy_latest())]),
         rule("actor_watch_learner", &["declare_liveliness_subscriber", "liveliness_query"], "ingress", &[k(keys.alive_learner())]),
@@ -266,33 +311,44 @@ pub fn learner_acl(keys: &Keys, actor_ids: &[&str]) -> String {
         rule("to_actor_put", &["put"], "egress", &[k(keys.policy()), k(keys.control())]),
         rule("to_actor_reply", &["reply"], "egress", &[k(keys.info()), k(keys.policy_latest()), k(keys.alive_learner())]),
         rule("to_actor_token", &["liveliness_token"], "egress", &[k(keys.alive_learner())]),
-        rule("to_actor_decl_sub", &["declare_subscriber"], "egress", &[k(keys.transitions_all()), k(keys.episodes())]),
+        rule("to_actor_decl_sub", &["declare_subscriber"], "egress", &[k(keys.transitions_all()), k(keys.episodes_all()), k(keys.evaluations_all())]),
         rule("to_actor_decl_qabl", &["declare_queryable"], "egress", &[k(keys.info()), k(keys.policy_latest())]),
         rule("to_actor_decl_live", &["declare_liveliness_subscriber"], "egress", &[k(keys.alive_all())]),
-        // The shared actor certificate: any id (the learner checks that key and payload agree).
-        rule("any_actor_put", &["put"], "ingress", &[k(keys.transitions_all())]),
+        // Any id: the shared actor certificate and routers (the learner checks that key and payload agree).
+        rule("any_actor_put", &["put"], "ingress", &[k(keys.transitions_all()), k(keys.episodes_all())]),
         rule("any_actor_token", &["liveliness_token"], "ingress", &[k(keys.alive_all())]),
+        // Routers only: the evaluators behind them.
+        rule("any_evaluation_put", &["put"], "ingress", &[k(keys.evaluations_all())]),
     ];
-    let common = ["actor_episodes", "actor_subscribe", "actor_query", "actor_watch_learner", "to_actor_put", "to_actor_reply", "to_actor_token", "to_actor_decl_sub", "to_actor_decl_qabl", "to_actor_decl_live"];
+    let common = ["actor_subscribe", "actor_query", "actor_watch_learner", "to_actor_put", "to_actor_reply", "to_actor_token", "to_actor_decl_sub", "to_actor_decl_qabl", "to_actor_decl_live"];
     let quote = |v: &[String]| v.iter().map(|r| format!("\"{r}\"")).collect::<Vec<_>>().join(", ");
+    let with = |extra: &[String]| -> String {
+        let mut v: Vec<String> = common.iter().map(|s| s.to_string()).collect();
+        v.extend(extra.iter().cloned());
+        quote(&v)
+    };
     let mut subjects = vec![
         format!("{{ id: \"learner\", cert_common_names: [\"{LEARNER_CN}\"] }}"),
         format!("{{ id: \"actor\", cert_common_names: [\"{ACTOR_CN}\"] }}"),
         format!("{{ id: \"router\", cert_common_names: [\"{ROUTER_CN}\"] }}"),
     ];
-    let mut shared: Vec<String> = common.iter().map(|s| s.to_string()).collect();
-    shared.extend(["any_actor_put".to_string(), "any_actor_token".to_string()]);
+    let any = ["any_actor_put".to_string(), "any_actor_token".to_string()];
     let mut policies = vec![
         format!("{{ id: \"p_learner\", rules: [\"learner_in\", \"learner_out\"], subjects: [\"learner\"] }}"),
-        format!("{{ id: \"p_actor\", rules: [{}], subjects: [\"actor\", \"router\"] }}", quote(&shared)),
+        format!("{{ id: \"p_actor\", rules: [{}], subjects: [\"actor\"] }}", with(&any)),
+        format!("{{ id: \"p_router\", rules: [{}], subjects: [\"router\"] }}", with(&[any[0].clone(), any[1].clone(), "any_evaluation_put".into()])),
     ];
     for (i, id) in actor_ids.iter().enumerate() {
-        rules.push(rule(&format!("own_put_{i}"), &["put"], "ingress", &[k(keys.transitions(id))]));
+        rules.push(rule(&format!("own_put_{i}"), &["put"], "ingress", &[k(keys.transitions(id)), k(keys.episodes(id))]));
         rules.push(rule(&format!("own_token_{i}"), &["liveliness_token"], "ingress", &[k(keys.alive(id))]));
         subjects.push(format!("{{ id: \"actor_{i}\", cert_common_names: [\"{}\"] }}", actor_cn(id)));
-        let mut own: Vec<String> = common.iter().map(|s| s.to_string()).collect();
-        own.extend([format!("own_put_{i}"), format!("own_token_{i}")]);
-        policies.push(format!("{{ id: \"p_actor_{i}\", rules: [{}], subjects: [\"actor_{i}\"] }}", quote(&own)));
+        policies.push(format!("{{ id: \"p_actor_{i}\", rules: [{}], subjects: [\"actor_{i}\"] }}", with(&[format!("own_put_{i}"), format!("own_token_{i}")])));
+    }
+    for (i, id) in evaluator_ids.iter().enumerate() {
+        rules.push(rule(&format!("eval_put_{i}"), &["put"], "ingress", &[k(keys.evaluations(id))]));
+        rules.push(rule(&format!("eval_token_{i}"), &["liveliness_token"], "ingress", &[k(keys.alive(id))]));
+        subjects.push(format!("{{ id: \"evaluator_{i}\", cert_common_names: [\"{}\"] }}", evaluator_cn(id)));
+        policies.push(format!("{{ id: \"p_evaluator_{i}\", rules: [{}], subjects: [\"evaluator_{i}\"] }}", with(&[format!("eval_put_{i}"), format!("eval_token_{i}")])));
     }
     format!(
         "{{ enabled: true, default_permission: \"deny\", rules: [{}], subjects: [{}], policies: [{}] }}",
@@ -309,7 +365,7 @@ mod tests {
     #[test]
     fn the_acl_parses_as_zenoh_config() {
         let mut c = zenoh::Config::default();
-        c.insert_json5("access_control", &learner_acl(&Keys::new("run-1").unwrap(), &["a1", "b.2"])).unwrap();
+        c.insert_json5("access_control", &learner_acl(&Keys::new("run-1").unwrap(), &["a1", "b.2"], &["e1"])).unwrap();
         let acl = c.get_json("access_control").unwrap();
         assert!(acl.contains("actor-a1") && acl.contains("maxent/run-1/transitions/b.2"), "{acl}");
         assert!(!acl.contains("\"maxent/run-1/policy\"],\"messages\":[\"put\"],\"flows\":[\"ingress\"]"));

@@ -156,6 +156,8 @@ pub fn validate(msg: &Message, spec: &EnvSpec, max_abs: f32) -> Result<(), Inval
                 Err(Invalid::NotFinite("episode_return"))
             } else if e.episode_return.abs() > bound {
                 Err(Invalid::OutOfBounds { field: "episode_return", bound: bound as f32 })
+            } else if let Some(most) = spec.max_reward_per_step().map(|r| r * e.length as f64).filter(|&m| e.episode_return > m) {
+                Err(Invalid::AboveEnvMax { got: e.episode_return, most, length: e.length })
             } else {
                 Ok(())
             }
@@ -318,6 +320,16 @@ mod tests {
         assert_eq!(validate(&e(1.0, 51), &spec, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/episode_length"));
         assert_eq!(validate(&e(1e300, 10), &spec, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/out_of_bounds"));
         assert_eq!(validate(&e(f64::NAN, 10), &spec, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/not_finite"));
+        // Reacher's every reward term is a cost: no episode returns more than 0.
+        assert_eq!(validate(&e(1.0, 10), &spec, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/return_above_env_max"));
+        // InvertedPendulum gives at most 1 a step: the forged 999999 of issue 26, and one step too many.
+        let ip = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
+        assert!(validate(&e(1000.0, 1000), &ip, DEFAULT_MAX_ABS_VALUE).is_ok());
+        assert_eq!(validate(&e(999_999.0, 1000), &ip, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/return_above_env_max"));
+        assert_eq!(validate(&e(11.0, 10), &ip, DEFAULT_MAX_ABS_VALUE).map_err(|e| e.code()), Err("invalid/return_above_env_max"));
+        for id in crate::ENV_SPECS {
+            assert!(EnvSpec::lookup(id).unwrap().max_reward_per_step().is_some_and(|r| r >= 0.0), "{id}");
+        }
     }
 
     #[test]

@@ -30,6 +30,8 @@ pub enum Invalid {
     Length { got: u32, limit: u32 },
     #[error("run info's env spec differs from the spec table's row for {0}")]
     Spec(String),
+    #[error("episode return {got} is more than the env can give in {length} steps ({most})")]
+    AboveEnvMax { got: f64, most: f64, length: u32 },
 }
 
 impl Invalid {
@@ -47,6 +49,7 @@ impl Invalid {
             Invalid::Version => "invalid/policy_version",
             Invalid::Length { .. } => "invalid/episode_length",
             Invalid::Spec(_) => "invalid/spec",
+            Invalid::AboveEnvMax { .. } => "invalid/return_above_env_max",
         }
     }
 }

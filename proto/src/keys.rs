@@ -40,9 +40,22 @@ impl Keys {
     pub fn info(&self) -> String {
         format!("maxent/{}/info", self.run)
     }
-    /// Actor -> learner: [`crate::msg::Hello`] and [`crate::msg::EpisodeResult`].
-    pub fn episodes(&self) -> String {
-        format!("maxent/{}/episodes", self.run)
+    /// Actor `id` -> learner: its [`crate::msg::Hello`] and training [`crate::msg::EpisodeResult`]s.
+    pub fn episodes(&self, id: &str) -> String {
+        format!("maxent/{}/episodes/{id}", self.run)
+    }
+    /// What the learner subscribes to for training episodes.
+    pub fn episodes_all(&self) -> String {
+        format!("maxent/{}/episodes/*", self.run)
+    }
+    /// Evaluator `id` -> learner: its [`crate::msg::Hello`] and evaluation
+    /// [`crate::msg::EpisodeResult`]s (only evaluator certificates may put here).
+    pub fn evaluations(&self, id: &str) -> String {
+        format!("maxent/{}/evaluations/{id}", self.run)
+    }
+    /// What the learner subscribes to for evaluations.
+    pub fn evaluations_all(&self) -> String {
+        format!("maxent/{}/evaluations/*", self.run)
     }
     /// Learner -> actors: [`crate::msg::Control`] (warm-up, flow control).
     pub fn control(&self) -> String {
@@ -54,7 +67,13 @@ impl Keys {
     }
     /// The actor id a `transitions/<id>` key names (None for any other key).
     pub fn actor_of_transitions_key<'a>(&self, key: &'a str) -> Option<&'a str> {
-        key.strip_prefix("maxent/")?.strip_prefix(self.run.as_str())?.strip_prefix("/transitions/")
+        self.id_in(key, "transitions")
+    }
+    /// The id a per-actor key `maxent/<run>/<family>/<id>` names (`family`:
+    /// `transitions`, `episodes`, `evaluations`, `alive`); None for any other key.
+    pub fn id_in<'a>(&self, key: &'a str, family: &str) -> Option<&'a str> {
+        let id = key.strip_prefix("maxent/")?.strip_prefix(self.run.as_str())?.strip_prefix('/')?.strip_prefix(family)?.strip_prefix('/')?;
+        (!id.is_empty() && !id.contains('/')).then_some(id)
     }
     /// The learner's liveliness token (actors watch it).
     pub fn alive_learner(&self) -> String {
@@ -99,6 +118,11 @@ mod tests {
         assert_eq!(k.alive_all(), "maxent/exp-1/alive/*");
         assert_eq!(k.alive_learner(), "maxent/exp-1/alive/learner");
         assert_eq!(k.everything(), "maxent/exp-1/**");
+        assert_eq!(k.id_in(&k.episodes("a1"), "episodes"), Some("a1"));
+        assert_eq!(k.id_in(&k.evaluations("e.1"), "evaluations"), Some("e.1"));
+        assert_eq!(k.id_in(&k.episodes("a1"), "evaluations"), None, "the family is part of the key");
+        assert_eq!(k.id_in("maxent/exp-1/episodes/a/b", "episodes"), None);
+        assert_eq!(k.id_in("maxent/exp-2/episodes/a1", "episodes"), None, "another run");
         assert!(check_actor_id("learner").is_err(), "the learner's liveliness id is not an actor's");
     }
 }

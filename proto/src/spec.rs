@@ -27,25 +27,27 @@ struct Row {
     act_dim: usize,
     bound: f32,
     max_episode_steps: u32,
+    /// The most reward one step can give (see [`EnvSpec::max_reward_per_step`]).
+    max_reward: f64,
 }
 
-const fn row(id: &'static str, obs_dim: usize, act_dim: usize, bound: f32, max_episode_steps: u32) -> Row {
-    Row { id, obs_dim, act_dim, bound, max_episode_steps }
+const fn row(id: &'static str, obs_dim: usize, act_dim: usize, bound: f32, max_episode_steps: u32, max_reward: f64) -> Row {
+    Row { id, obs_dim, act_dim, bound, max_episode_steps, max_reward }
 }
 
 /// Every task maxent knows, with gymnasium 1.4.0's default options.
 const ROWS: &[Row] = &[
-    row("Hopper-v5", 11, 3, 1.0, 1000),
-    row("Walker2d-v5", 17, 6, 1.0, 1000),
-    row("HalfCheetah-v5", 17, 6, 1.0, 1000),
-    row("Ant-v5", 105, 8, 1.0, 1000),
-    row("Humanoid-v5", 348, 17, 0.4, 1000),
-    row("Swimmer-v5", 8, 2, 1.0, 1000),
-    row("Pusher-v5", 23, 7, 2.0, 100),
-    row("InvertedPendulum-v5", 4, 1, 3.0, 1000),
-    row("InvertedDoublePendulum-v5", 9, 1, 1.0, 1000),
-    row("Reacher-v5", 10, 2, 1.0, 50),
-    row("HumanoidStandup-v5", 348, 17, 0.4, 1000),
+    row("Hopper-v5", 11, 3, 1.0, 1000, 51.0),
+    row("Walker2d-v5", 17, 6, 1.0, 1000, 51.0),
+    row("HalfCheetah-v5", 17, 6, 1.0, 1000, 50.0),
+    row("Ant-v5", 105, 8, 1.0, 1000, 51.0),
+    row("Humanoid-v5", 348, 17, 0.4, 1000, 67.5),
+    row("Swimmer-v5", 8, 2, 1.0, 1000, 50.0),
+    row("Pusher-v5", 23, 7, 2.0, 100, 0.0),
+    row("InvertedPendulum-v5", 4, 1, 3.0, 1000, 1.0),
+    row("InvertedDoublePendulum-v5", 9, 1, 1.0, 1000, 10.0),
+    row("Reacher-v5", 10, 2, 1.0, 50, 0.0),
+    row("HumanoidStandup-v5", 348, 17, 0.4, 1000, 2001.0),
 ];
 
 /// The ids of [`ROWS`], in table order.
@@ -83,6 +85,19 @@ impl EnvSpec {
             act_high: vec![r.bound; r.act_dim],
             max_episode_steps: r.max_episode_steps,
         })
+    }
+
+    /// The most reward one step of this env can give, from gymnasium's v5
+    /// reward with its default weights: exact where the reward is bounded
+    /// (InvertedPendulum 1, InvertedDoublePendulum's alive bonus 10,
+    /// Reacher and Pusher 0: every term is a cost); where it grows with the
+    /// robot's speed, at a forward speed of 50 m/s (about three times the
+    /// fastest published HalfCheetah, ~17 m/s at a return of 17k) plus the
+    /// healthy bonus; HumanoidStandup at a torso 6 m up (`z / 0.003 + 1`).
+    /// An episode claiming more than this times its length is refused.
+    /// `None` for an id not in the table.
+    pub fn max_reward_per_step(&self) -> Option<f64> {
+        ROWS.iter().find(|r| r.id == self.id).map(|r| r.max_reward)
     }
 }
 

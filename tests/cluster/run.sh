@@ -130,7 +130,7 @@ fake=$(mktemp -d)
 # what refuses it). And a zenoh config that trusts the real CA but has no
 # client certificate.
 docker cp "$(learner_id):/pki/ca.pem" "$fake/real-ca.pem"
-"${MAXENT_BIN_DIR:-target/release}/learner" certs --out "$fake/pki" >/dev/null
+"${MAXENT_BIN_DIR:-target/release}/learner" certs --out "$fake/pki" --shared-actor-cert >/dev/null
 cp "$fake/real-ca.pem" "$fake/pki/ca.pem"
 printf '{ transport: { link: { tls: { root_ca_certificate: "/fake/real-ca.pem" } } } }\n' > "$fake/nocert.json5"
 chmod -R a+rX "$fake"; chmod a+r "$fake"/pki/*.key

@@ -191,7 +191,7 @@ fn bad_payloads_are_rejected_counted_and_never_enter_the_buffer() {
     };
     let mut bad: Vec<(String, Vec<u8>)> = Vec::new();
     let tk = keys.transitions("probe");
-    let ek = keys.episodes();
+    let ek = keys.episodes("probe");
     for key in [&tk, &ek] {
         bad.push((key.clone(), b"garbage".to_vec()));
         let v = codec::encode(&Message::Transitions(good(0)));

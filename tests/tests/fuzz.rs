@@ -96,7 +96,8 @@ fn a_million_random_and_mutated_messages_never_panic_the_gates() {
             let _ = codec::validate(&m, &spec, codec::DEFAULT_MAX_ABS_VALUE);
         }
         admitted += u64::from(gate.admit(&key, &bytes).is_ok());
-        let _ = admit_episode(&bytes, &spec, codec::DEFAULT_MAX_ABS_VALUE);
+        let keys = maxent_proto::Keys::new("fuzz").unwrap();
+        let _ = admit_episode(&keys, &keys.episodes("a"), &bytes, &spec, codec::DEFAULT_MAX_ABS_VALUE);
         let _ = accept_info(&bytes, "fuzz");
         let _ = accept_control(&bytes, epoch);
         if let Ok(w) = accept_weights(&bytes, epoch) {

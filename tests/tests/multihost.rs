@@ -111,7 +111,7 @@ fn direct_actors_across_a_lossy_wan_survive_a_30s_link_cut_and_the_run_learns() 
     let _g = serial();
     let dir = temp_dir("multihost-direct");
     let pki: PathBuf = dir.join("pki");
-    certs(&pki, &[]);
+    certs(&pki, &["--actor-id", "b1", "--actor-id", "c1", "--evaluator-id", "eval"]);
     let tls = pki.display().to_string();
     let mut lab = Lab::new();
     let (a, b, c, w) = wan_lab(&mut lab);
@@ -214,7 +214,7 @@ fn actors_behind_a_site_router_reach_the_learner_only_through_it_and_learn() {
     let dir = temp_dir("multihost-router");
     let pki: PathBuf = dir.join("pki");
     // c1 has its own certificate (held to its own keys by the router), c2 the shared one.
-    certs(&pki, &["--actor-id", "c1"]);
+    certs(&pki, &["--actor-id", "c1", "--evaluator-id", "eval", "--shared-actor-cert"]);
     let tls = pki.display().to_string();
     let mut lab = Lab::new();
     let (a, b, c, w) = (lab.host("a"), lab.host("b"), lab.host("c"), lab.host("w"));

@@ -4,15 +4,20 @@
 //! A client without a certificate, or with one from another CA, cannot open
 //! a session; a client holding the actor certificate cannot put on `policy`
 //! or `control` nor answer `info` / `policy/latest` (nothing it sends there
-//! reaches the actors); the run learns as before.
+//! reaches the actors). Insiders (issue 26): the shared actor certificate
+//! cannot report an evaluation (not on `evaluations/*`, which its access
+//! control denies, nor on `episodes/<id>`, which the learner refuses), and a
+//! per-actor certificate cannot speak for another id (another actor's
+//! transitions with a future incarnation, the lockout measured before, never
+//! arrive); the run learns as before.
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use maxent_proto::msg::RunInfo;
-use maxent_proto::{EnvSpec, Keys};
+use maxent_proto::msg::{EpisodeResult, RunInfo};
+use maxent_proto::{codec, EnvSpec, Keys, Message};
 use maxent_tests::cluster::{actor_at, actor_status, bin_dir, free_port, learner_at, learner_status, wait_for};
-use maxent_tests::hostile::{control_msg, info_msg, policy_file, policy_msg};
+use maxent_tests::hostile::{batch, control_msg, info_msg, policy_file, policy_msg, transitions_msg};
 use maxent_tests::temp_dir;
 
 fn certs(out: &Path, extra: &[&str]) {
@@ -47,9 +52,9 @@ fn client(endpoint: &str, pki: &Path, cert: Option<(&Path, &str)>) -> zenoh::Con
 fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_the_learner() {
     let dir = temp_dir("tls");
     let pki = dir.join("pki");
-    certs(&pki, &["--actor-id", "a1"]);
+    certs(&pki, &["--actor-id", "a1", "--evaluator-id", "eval", "--shared-actor-cert"]);
     let other = dir.join("other-pki");
-    certs(&other, &[]);
+    certs(&other, &["--shared-actor-cert"]);
     let port = free_port();
     let ep = format!("tls/127.0.0.1:{port}");
     let run = "tls";
@@ -60,7 +65,7 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
         &dir,
         &["--tls", &tls, "--env", "InvertedPendulum-v5", "--seed", "3", "--start-steps", "5000", "--weight-sync-period", "50", "--checkpoint-every", "0"],
     );
-    // a1 has its own certificate (CN actor-a1: its own keys only); a2 and the evaluator share `actor`.
+    // a1 has its own certificate (CN actor-a1: its own keys only), the evaluator its own (CN evaluator-eval); a2 shares `actor`.
     let _a1 = actor_at(&ep, run, "a1", &dir, &["--tls", &tls, "--envs", "1"]);
     let _a2 = actor_at(&ep, run, "a2", &dir, &["--tls", &tls, "--envs", "1"]);
     let _ev = actor_at(&ep, run, "eval", &dir, &["--tls", &tls, "--eval"]);
@@ -105,6 +110,22 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
             let _ = z.put(keys.control(), control_msg(epoch, true)).await;
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
+        // Insiders. The shared actor certificate reports a forged evaluation
+        // (999999 on a task whose maximum is 1000), on the evaluator's key and
+        // on a training key; a1's own certificate puts a batch for a2 with an
+        // incarnation 23 h ahead (which, had it arrived, would refuse a2's
+        // real batches as stale) and an evaluation of its own.
+        let forged_eval = |id: &str| codec::encode(&Message::Episode(EpisodeResult { actor_id: id.into(), episode_return: 999_999.0, length: 1000, eval: true, policy_version: 1 }));
+        let mine = zenoh::open(client(&ep, &pki, Some((&pki, "actor-a1")))).await.expect("a1's certificate opens a session");
+        let ahead = maxent_proto::now_us() + 23 * 3600 * 1_000_000;
+        for seq in 0..5 {
+            let _ = z.put(keys.evaluations("eval"), forged_eval("eval")).await;
+            let _ = z.put(keys.episodes("a2"), forged_eval("a2")).await;
+            let _ = mine.put(keys.evaluations("a1"), forged_eval("a1")).await;
+            let _ = mine.put(keys.transitions("a2"), transitions_msg(batch(&spec, "a2", ahead, seq, 8))).await;
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let _ = mine.close().await;
         // Keep the intruder's queryables up while an actor joins late.
         let late = actor_at(&ep, run, "late", &dir, &["--tls", &tls, "--envs", "1"]);
         wait_for("a late actor joins through the real info reply", Duration::from_secs(60), &dir, || {
@@ -126,7 +147,16 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
         assert!(!a.refused.contains_key("info/conflicting"), "{id} heard the intruder's info reply: {:?}", a.refused);
     }
     assert!(s.actors_alive.contains(&"a1".to_string()), "the per-actor certificate works: {:?}", s.actors_alive);
-    wait_for("deterministic evaluation return >= 950 over TLS", Duration::from_secs(600), &dir, || {
-        actor_status(&dir, "eval").filter(|a| a.last_episode_return.is_some_and(|r| r >= 950.0))
+    let reason = |s: &maxent_learner::server::Status, r: &str| s.rejections.get(r).copied().unwrap_or(0);
+    assert!(reason(&s, "key/eval_mismatch") >= 1, "the shared certificate's evaluation on episodes/a2 arrived and was refused: {:?}", s.rejections);
+    for r in ["seq/stale_incarnation", "seq/future_incarnation", "key/actor_mismatch"] {
+        assert_eq!(reason(&s, r), 0, "{r}: a1's batch for a2 never arrives (access control), nor is a2 locked out: {:?}", s.rejections);
+    }
+    let s = wait_for("deterministic evaluation return >= 950 over TLS", Duration::from_secs(600), &dir, || {
+        let s = learner_status(&dir)?;
+        actor_status(&dir, "eval").filter(|a| a.last_episode_return.is_some_and(|r| r >= 950.0))?;
+        Some(s)
     });
+    let s = wait_for("the learner has the evaluator's returns", Duration::from_secs(60), &dir, || learner_status(&dir).filter(|x| x.best_eval_return.is_some_and(|r| r >= 950.0)).or(Some(s.clone())));
+    assert!(s.best_eval_return.is_some_and(|r| r <= 1000.0), "only the evaluator's returns count: best {:?}", s.best_eval_return);
 }

@@ -159,7 +159,9 @@ impl Link {
         let mut tasks = vec![watch_learner(&session, &keys, token, sh.clone(), back_tx.clone()).await?];
         let info = wait_for_info(&session, &keys, &sh, env_id.as_deref(), &cfg.run).await;
         let env_id = env_id.unwrap_or_else(|| info.spec.id.clone());
-        let episodes_pub = session.declare_publisher(keys.episodes()).await.map_err(zerr)?;
+        // Evaluators report on evaluations/<id> (only their certificates may), the others on episodes/<id>.
+        let episodes_key = if cfg.eval { keys.evaluations(&id) } else { keys.episodes(&id) };
+        let episodes_pub = session.declare_publisher(episodes_key).await.map_err(zerr)?;
         episodes_pub
             .put(codec::encode(&Message::Hello(Hello { actor_id: id.clone(), n_envs: cfg.envs as u32, eval: cfg.eval })))
             .await

@@ -10,18 +10,33 @@ use maxent_proto::{codec, Keys, Message};
 use tokio::sync::watch;
 
 use super::tasks::zerr;
-use super::Stats;
 
 /// The flow-control acknowledgements the control message carries
 /// ([`Control::acks`]): per actor id, its newest incarnation and the next
 /// sequence number the ingest gate expects from it.
 #[derive(Debug, Default)]
 pub struct Acks {
-    map: Mutex<HashMap<String, (u64, u64, u64)>>,
+    map: Mutex<HashMap<String, Ack>>,
     /// Set when an entry moved since the last control message.
     dirty: AtomicBool,
     clock: AtomicU64,
 }
+
+/// One actor's acknowledgement.
+#[derive(Debug, Clone, Copy)]
+struct Ack {
+    incarnation: u64,
+    next_seq: u64,
+    /// Order of the last admission (the least recent is evicted first).
+    order: u64,
+    /// When its last batch was admitted.
+    at: Instant,
+}
+
+/// An actor counts in the flow-control window's share while it has
+/// delivered a batch this recently (a liveliness token alone does not count:
+/// a thousand tokens would leave each real actor one transition in flight).
+pub const DELIVERING_WITHIN: Duration = Duration::from_secs(10);
 
 /// At most this many actors are acknowledged (the least recently heard are
 /// forgotten; an actor whose liveliness goes is forgotten at once). As the
@@ -36,16 +51,17 @@ impl Acks {
     pub fn record(&self, actor: &str, incarnation: u64, seq: u64) {
         let t = self.clock.fetch_add(1, Ordering::Relaxed);
         let mut m = self.map.lock().unwrap_or_else(|e| e.into_inner());
+        let entry = Ack { incarnation, next_seq: seq.saturating_add(1), order: t, at: Instant::now() };
         match m.get_mut(actor) {
-            Some(e) if e.0 > incarnation => return,
-            Some(e) => *e = (incarnation, seq.saturating_add(1), t),
+            Some(e) if e.incarnation > incarnation => return,
+            Some(e) => *e = entry,
             None => {
                 if m.len() >= MAX_ACKS {
-                    if let Some(oldest) = m.iter().min_by_key(|(_, v)| v.2).map(|(k, _)| k.clone()) {
+                    if let Some(oldest) = m.iter().min_by_key(|(_, v)| v.order).map(|(k, _)| k.clone()) {
                         m.remove(&oldest);
                     }
                 }
-                m.insert(actor.to_string(), (incarnation, seq.saturating_add(1), t));
+                m.insert(actor.to_string(), entry);
             }
         }
         self.dirty.store(true, Ordering::Relaxed);
@@ -61,9 +77,14 @@ impl Acks {
     /// Every entry, by actor id.
     pub fn snapshot(&self) -> Vec<maxent_proto::msg::Ack> {
         let m = self.map.lock().unwrap_or_else(|e| e.into_inner());
-        let mut v: Vec<_> = m.iter().map(|(id, &(incarnation, next_seq, _))| maxent_proto::msg::Ack { actor_id: id.clone(), incarnation, next_seq }).collect();
+        let mut v: Vec<_> = m.iter().map(|(id, a)| maxent_proto::msg::Ack { actor_id: id.clone(), incarnation: a.incarnation, next_seq: a.next_seq }).collect();
         v.sort_by(|a, b| a.actor_id.cmp(&b.actor_id));
         v
+    }
+
+    /// Actors whose last batch was admitted within `within`: the ones the window is shared among.
+    pub fn delivering(&self, within: Duration) -> usize {
+        self.map.lock().unwrap_or_else(|e| e.into_inner()).values().filter(|a| a.at.elapsed() <= within).count()
     }
 }
 
@@ -78,7 +99,7 @@ pub struct Window {
 
 impl Window {
     /// The error buffer (updates) in transitions, shared among the `alive`
-    /// actors; no advice in the warm-up (the rate limiter does not pause
+    /// actors (those delivering: [`Acks::delivering`]); no advice in the warm-up (the rate limiter does not pause
     /// then, and random transitions beyond it are discarded anyway).
     pub fn per_actor(&self, warmup: bool, alive: usize) -> u64 {
         if warmup {
@@ -90,15 +111,14 @@ impl Window {
 
 /// The control publisher: on change, every [`ACK_PERIOD`] while
 /// acknowledgements move, and every 200 ms (so late joiners learn the state).
-pub(super) async fn control(session: &zenoh::Session, keys: &Keys, mut crx: watch::Receiver<Control>, acks: Arc<Acks>, stats: Arc<Stats>, window: Window) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+pub(super) async fn control(session: &zenoh::Session, keys: &Keys, mut crx: watch::Receiver<Control>, acks: Arc<Acks>, window: Window) -> anyhow::Result<tokio::task::JoinHandle<()>> {
     let control_pub = session.declare_publisher(keys.control()).await.map_err(zerr)?;
     Ok(tokio::spawn(async move {
         'publish: loop {
             let mut c = crx.borrow_and_update().clone();
             acks.dirty.store(false, Ordering::Relaxed);
             c.acks = acks.snapshot();
-            let alive = stats.alive.lock().unwrap_or_else(|e| e.into_inner()).len();
-            c.window = window.per_actor(c.warmup, alive);
+            c.window = window.per_actor(c.warmup, acks.delivering(DELIVERING_WITHIN));
             let _ = control_pub.put(codec::encode(&Message::Control(c))).await;
             let sent = Instant::now();
             loop {
@@ -126,6 +146,9 @@ mod tests {
         a.record("a1", 10, 4);
         a.record("a2", 7, 2);
         assert!(a.dirty.load(Ordering::Relaxed));
+        assert_eq!(a.delivering(DELIVERING_WITHIN), 2, "two actors delivered just now");
+        std::thread::sleep(Duration::from_millis(20));
+        assert_eq!(a.delivering(Duration::from_millis(10)), 0, "nobody delivered in the last 10 ms");
         let v = a.snapshot();
         assert_eq!(v.len(), 2);
         assert_eq!((v[0].actor_id.as_str(), v[0].incarnation, v[0].next_seq), ("a1", 10, 5));

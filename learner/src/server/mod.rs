@@ -5,7 +5,8 @@
 //! ```text
 //!  actors ── transitions/<id> ──> tasks::transitions (zenoh callback: byte budget)
 //!                                   └─> tasks::ingest (crate::ingest gate) ──mpsc──> trainer (its own thread)
-//!  actors ── episodes ──────────> tasks::episodes ──> stats (returns)                  │
+//!  actors ── episodes/<id> ─────> tasks::episodes ──> stats (returns)                  │
+//!  evaluators ── evaluations/<id> ─> tasks::episodes ─> stats (evaluation returns)    │
 //!  actors ── alive/<id> ────────> tasks::alive ─────> stats (live ids), flow::Acks      │
 //!  actors <── policy, policy/latest ─ tasks::policy <──watch── trainer::publish ───────┤
 //!  actors <── control ────────────── flow::control  <──watch── trainer::control ───────┘
@@ -185,12 +186,13 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch };
     let spawned = [
         tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()), batch_tx, stats.clone(), budget.clone(), acks.clone()),
-        tasks::episodes(&session, &keys, spec.clone(), cfg.ingest.max_abs_value, stats.clone()).await?,
+        tasks::episodes(&session, &keys, keys.episodes_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone()).await?,
+        tasks::episodes(&session, &keys, keys.evaluations_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone()).await?,
         tasks::alive(&session, &keys, cfg.ingest.max_actors, stats.clone(), acks.clone()).await?,
         tasks::info(&session, &keys, info).await?,
         tasks::policy_broadcast(&session, &keys, weights_rx.clone()).await?,
         tasks::policy_latest(&session, &keys, weights_rx).await?,
-        flow::control(&session, &keys, control_rx, acks, stats.clone(), flow::Window { error_buffer: cfg.error_buffer, updates_per_insert: cfg.updates_per_insert }).await?,
+        flow::control(&session, &keys, control_rx, acks, flow::Window { error_buffer: cfg.error_buffer, updates_per_insert: cfg.updates_per_insert }).await?,
     ];
 
     // The training thread.

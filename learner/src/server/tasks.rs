@@ -71,10 +71,13 @@ pub(super) fn ingest(raw: flume::Receiver<Sample>, mut gate: TransitionGate, bat
     })
 }
 
-/// The episodes task: hellos are logged, episode returns counted.
-pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, spec: EnvSpec, max_abs_value: f32, stats: Arc<Stats>) -> anyhow::Result<JoinHandle<()>> {
-    let episodes = session.declare_subscriber(keys.episodes()).with(flume::bounded(1024)).await.map_err(zerr)?;
+/// The episodes task (`key_expr`: training episodes or evaluations): hellos
+/// are logged (at most one line a second), episode returns counted.
+pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, key_expr: String, spec: EnvSpec, max_abs_value: f32, stats: Arc<Stats>) -> anyhow::Result<JoinHandle<()>> {
+    let episodes = session.declare_subscriber(key_expr).with(flume::bounded(1024)).await.map_err(zerr)?;
+    let keys = keys.clone();
     Ok(tokio::spawn(async move {
+        let mut hellos = LogThrottle::new(std::time::Duration::from_secs(1));
         while let Ok(sample) = episodes.recv_async().await {
             stats.received.fetch_add(1, Ordering::Relaxed);
             let key = sample.key_expr().as_str();
@@ -82,15 +85,41 @@ pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, spec: EnvSpe
             let admitted = if sample.payload().len() > MAX_EPISODE_PAYLOAD {
                 Err(("decode/too_large", format!("{} bytes", sample.payload().len())))
             } else {
-                admit_episode(&sample.payload().to_bytes(), &spec, max_abs_value)
+                admit_episode(&keys, key, &sample.payload().to_bytes(), &spec, max_abs_value)
             };
             match admitted {
-                Ok(EpisodeMsg::Hello(h)) => tracing::info!(actor = %h.actor_id, envs = h.n_envs, eval = h.eval, "actor said hello"),
+                Ok(EpisodeMsg::Hello(h)) => {
+                    if let Some(more) = hellos.allow() {
+                        tracing::info!(actor = %h.actor_id, envs = h.n_envs, eval = h.eval, unlogged = more, "actor said hello");
+                    }
+                }
                 Ok(EpisodeMsg::Episode(e)) => record_episode(&stats, &e),
                 Err((code, detail)) => stats.rejections.count(code, key, &detail),
             }
         }
     }))
+}
+
+/// At most one log line per `period` for events a peer drives; counts the rest.
+struct LogThrottle {
+    period: std::time::Duration,
+    last: Option<std::time::Instant>,
+    suppressed: u64,
+}
+
+impl LogThrottle {
+    fn new(period: std::time::Duration) -> LogThrottle {
+        LogThrottle { period, last: None, suppressed: 0 }
+    }
+    /// `Some(events not logged since the last line)` when a line may be logged.
+    fn allow(&mut self) -> Option<u64> {
+        if self.last.is_some_and(|t| t.elapsed() < self.period) {
+            self.suppressed += 1;
+            return None;
+        }
+        self.last = Some(std::time::Instant::now());
+        Some(std::mem::take(&mut self.suppressed))
+    }
 }
 
 /// The liveliness task: which actor ids are alive (at most `max_actors`

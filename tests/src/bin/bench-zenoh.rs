@@ -49,7 +49,7 @@ fn config(listen: Option<u16>, connect: Option<u16>) -> zenoh::Config {
         if listen.is_some() {
             maxent_net::secure_learner(&mut c, dir, "bench").expect("tls learner");
         } else {
-            maxent_net::secure_actor(&mut c, dir, None).expect("tls actor");
+            maxent_net::secure_actor(&mut c, dir, None, false).expect("tls actor");
         }
     }
     c
@@ -239,6 +239,8 @@ fn main() -> anyhow::Result<()> {
         learner_names: vec![],
         router_names: vec![],
         actor_ids: vec![],
+        evaluator_ids: vec![],
+        shared_actor_cert: true,
         days: 1,
         reuse_ca: false,
         force: true,
