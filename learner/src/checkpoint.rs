@@ -130,7 +130,12 @@ fn raw_tensors_to_bytes(dtype: Dtype, raw: &[(String, Vec<usize>, Vec<u8>)], met
 }
 
 /// Reads every f32 tensor and the metadata of a safetensors file.
-pub fn read_tensors(path: &Path) -> Result<(BTreeMap<String, (Vec<usize>, Vec<f32>)>, HashMap<String, String>), CheckpointError> {
+pub fn read_tensors(path: &Path, max_bytes: u64) -> Result<(BTreeMap<String, (Vec<usize>, Vec<f32>)>, HashMap<String, String>), CheckpointError> {
+    // The size first: a huge (or growing) file is never read into memory.
+    let size = std::fs::metadata(path).map_err(io(path))?.len();
+    if size > max_bytes {
+        return Err(CheckpointError::Meta(format!("{} is {size} bytes, more than a checkpoint of this run can be ({max_bytes})", path.display())));
+    }
     let bytes = std::fs::read(path).map_err(io(path))?;
     let st = safetensors::SafeTensors::deserialize(&bytes)?;
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
@@ -224,7 +229,11 @@ pub fn save(dir: &Path, agent: &Agent, replay: Option<&ReplayBuffer>, meta: &Che
 /// loaded. On any error `agent` and `replay` are unchanged.
 pub fn load(dir: &Path, asked: Option<&RunIdentity>, agent: &mut Agent, replay: Option<&mut ReplayBuffer>) -> Result<CheckpointMeta, CheckpointError> {
     let path = dir.join("learner.safetensors");
-    let (tensors, meta) = read_tensors(&path)?;
+    // The networks with their Adam moments and targets (a few times the
+    // parameters), the replay buffer this run could hold, and room for metadata.
+    let nets = agent.variables().values().map(|v| match v { Variable::Tensor(t) => t.len() as u64 * 4, Variable::Scalar(_) => 8 }).sum::<u64>();
+    let buffer = replay.as_ref().map_or(0, |r| r.capacity() as u64 * (ReplayBuffer::bytes_per_transition(r.obs_dim(), r.act_dim()) as u64 + 4));
+    let (tensors, meta) = read_tensors(&path, 2 * nets + buffer + (64 << 20))?;
     if meta.get("format").map(String::as_str) != Some("maxent-checkpoint-v1") {
         return Err(CheckpointError::Meta(format!("{} is not a maxent checkpoint", path.display())));
     }

@@ -13,7 +13,7 @@ use crate::tac::{LogQForm, QSchedule, TacConfig};
 /// maxent learner: SAC v1, SAC v2 and TAC.
 ///
 /// With no subcommand it is the distributed learner:
-/// `learner --listen tcp/0.0.0.0:7447 --env Hopper-v5 --algo sac`.
+/// `learner --listen tls/0.0.0.0:7447 --tls pki --env Hopper-v5 --algo sac`.
 #[derive(Debug, Parser)]
 #[command(name = "learner", version, about, args_conflicts_with_subcommands = true)]
 pub struct Cli {
@@ -196,7 +196,10 @@ impl ServeArgs {
                 maxent_net::secure_learner(&mut zenoh, dir, &self.run)?;
                 tracing::info!(dir = %dir.display(), "mutual TLS with access control by certificate");
             }
-            None => tracing::warn!("plain zenoh (no --tls): anyone who reaches the endpoints can join the run; see README, Security"),
+            None => {
+                maxent_net::check_plain_listen(&zenoh, &self.zenoh)?;
+                tracing::warn!("plain zenoh (no --tls): anyone who reaches the endpoints can join the run; see README, Security")
+            }
         }
         self.engine.check()?;
         let algo = self.algo.algo()?;
@@ -299,6 +302,8 @@ impl RouterArgs {
             let run = self.run.as_deref().ok_or_else(|| anyhow::anyhow!("learner router --tls needs --run NAME: its access control is the run's"))?;
             maxent_proto::Keys::new(run)?;
             maxent_net::secure_router(&mut zenoh, dir, run)?;
+        } else {
+            maxent_net::check_plain_listen(&zenoh, &self.zenoh)?;
         }
         Ok(crate::router::RouterConfig { zenoh, log_every: std::time::Duration::from_secs_f64(self.log_every), status: self.status.clone() })
     }

@@ -54,6 +54,8 @@ pub enum ReplayError {
     Shape { what: &'static str, got: usize, expected: usize },
     #[error("transition holds a non-finite {0}")]
     NotFinite(&'static str),
+    #[error("replay buffer holds {0}")]
+    Invalid(&'static str),
     #[error("return-prioritised replay: {0}")]
     Sampler(String),
 }
@@ -577,6 +579,21 @@ impl ReplayBuffer {
         if actions.len() != n * self.act_dim || terminated.len() != n {
             return Err(bad("action", actions.len(), n * self.act_dim));
         }
+        // Validated like wire data: what a poisoned file could hold never enters the buffer.
+        if inserted < len as u64 {
+            return Err(bad("inserted", inserted as usize, len));
+        }
+        for (what, v) in [("obs", &obs), ("next_obs", &next_obs), ("reward", &rewards), ("action", &actions)] {
+            if !v.iter().all(|x| x.is_finite()) {
+                return Err(ReplayError::NotFinite(what));
+            }
+        }
+        if !actions.iter().all(|a| (-1.0..=1.0).contains(a)) {
+            return Err(ReplayError::Invalid("an action outside [-1, 1]"));
+        }
+        if !terminated.iter().all(|&t| t == 0.0 || t == 1.0) {
+            return Err(ReplayError::Invalid("a terminated flag that is not 0 or 1"));
+        }
         (self.obs, self.actions, self.rewards, self.next_obs, self.terminated) = (obs, actions, rewards, next_obs, terminated);
         (self.head, self.len, self.inserted) = (head, len, inserted);
         // Episode returns unknown until restore_returns says otherwise.
@@ -598,6 +615,17 @@ mod tests {
         assert!(b.restore(arrays(), 2, 2, 2).is_ok());
         let full = || [vec![0.0; 4], vec![0.0; 4], vec![0.0; 4], vec![0.0; 4], vec![0.0; 4]];
         assert!(b.restore(full(), 3, 4, 9).is_ok(), "full: any head");
+        // Poison is refused, and leaves the buffer as it was.
+        let with = |k: usize, x: f32| {
+            let mut a = full();
+            a[k][1] = x;
+            a
+        };
+        for (k, x, why) in [(0, f32::NAN, "obs"), (2, f32::INFINITY, "reward"), (1, 1.5, "action"), (4, 0.5, "terminated")] {
+            assert!(b.restore(with(k, x), 3, 4, 9).is_err(), "{why} {x}");
+        }
+        assert!(b.restore(full(), 3, 4, 2).is_err(), "fewer inserted than stored");
+        assert_eq!(b.position(), (3, 4, 9));
     }
 
     #[test]

@@ -159,6 +159,51 @@ fn a_bad_checkpoint_is_an_error_and_changes_nothing() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// Rewrites `learner.safetensors` in `dir` with `f` applied to its tensors (an attacker's edit: through the safetensors crate, not the project's writer).
+fn tamper(dir: &std::path::Path, f: impl Fn(&str, &mut Vec<f32>)) {
+    let path = dir.join("learner.safetensors");
+    let bytes = std::fs::read(&path).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+    for (name, view) in st.tensors() {
+        let mut v: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        f(&name, &mut v);
+        owned.push((name, view.shape().to_vec(), v.iter().flat_map(|x| x.to_le_bytes()).collect()));
+    }
+    let views: Vec<(String, safetensors::tensor::TensorView)> =
+        owned.iter().map(|(n, sh, b)| (n.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, sh.clone(), b).unwrap())).collect();
+    std::fs::write(&path, safetensors::serialize(views, meta.metadata().clone()).unwrap()).unwrap();
+}
+
+#[test]
+fn a_poisoned_checkpoint_is_refused_on_resume_with_a_message() {
+    let dir = std::env::temp_dir().join(format!("maxent-poisoned-{}", std::process::id()));
+    let algo = Algo::Sac(SacV2Config { hidden: small(), ..SacV2Config::default() });
+    let agent = Agent::new(&algo, OBS, ACT, 1);
+    let replay = buffer(3);
+    for (tensor, value, says) in [
+        ("replay.rewards", f32::NAN, "non-finite reward"),
+        ("replay.obs", f32::INFINITY, "non-finite obs"),
+        ("replay.actions", 7.0, "an action outside [-1, 1]"),
+        ("replay.terminated", 0.5, "terminated flag"),
+    ] {
+        checkpoint::save(&dir, &agent, Some(&replay), &Default::default()).unwrap();
+        tamper(&dir, |name, v| {
+            if name == tensor {
+                v[17] = value;
+            }
+        });
+        let mut into = Agent::new(&algo, OBS, ACT, 2);
+        let mut buf = ReplayBuffer::new(2_000, OBS, ACT).unwrap();
+        let before = (into.variables(), buf.clone());
+        let err = checkpoint::load(&dir, None, &mut into, Some(&mut buf)).expect_err(tensor);
+        assert!(err.to_string().contains(says), "{tensor}: {err}");
+        assert_eq!((into.variables(), buf), before, "{tensor}: nothing loaded");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn exported_policy_runs_the_same_in_candle() {
     use maxent_proto::policy::PolicyNet;

@@ -62,6 +62,45 @@ pub struct ZenohArgs {
     /// endpoints must be tls/..., and the learner enforces access control by certificate.
     #[arg(long, env = "MAXENT_TLS")]
     pub tls: Option<PathBuf>,
+    /// Allow listening with plain zenoh (no --tls) on an endpoint beyond
+    /// loopback: anyone who reaches it can join the run and steer its actors.
+    #[arg(long)]
+    pub insecure: bool,
+}
+
+/// Whether a zenoh locator (`tcp/127.0.0.1:7447`, `tcp/[::1]:7447`,
+/// `unixsock-stream/path`, ...) only accepts connections from this host.
+pub fn is_local_endpoint(e: &str) -> bool {
+    let e = e.split(['#', '?']).next().unwrap_or(e);
+    let Some((proto, addr)) = e.split_once('/') else { return false };
+    if proto.starts_with("unixsock") || proto == "unixpipe" {
+        return true;
+    }
+    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h).trim_start_matches('[').trim_end_matches(']');
+    host.eq_ignore_ascii_case("localhost") || host.parse::<std::net::IpAddr>().is_ok_and(|ip| ip.is_loopback())
+}
+
+/// The safe default of a listening process without `--tls`: every listen
+/// endpoint of `c` (the flags', a `--config` file's, or zenoh's default,
+/// which listens on every interface) must be local, unless `--insecure`.
+pub fn check_plain_listen(c: &zenoh::Config, a: &ZenohArgs) -> Result<(), ZenohConfigError> {
+    if a.tls.is_some() || a.insecure {
+        return Ok(());
+    }
+    let mode = c.get_json("mode").unwrap_or_default().trim_matches('"').to_string();
+    let v: serde_json::Value = serde_json::from_str(&c.get_json("listen/endpoints").unwrap_or_default()).unwrap_or(serde_json::Value::Null);
+    let list: Vec<String> = match &v {
+        serde_json::Value::Array(a) => a.iter().filter_map(|x| x.as_str().map(str::to_string)).collect(),
+        // zenoh's per-mode default: the list of this process's mode.
+        serde_json::Value::Object(m) => m.get(&mode).and_then(|x| x.as_array()).into_iter().flatten().filter_map(|x| x.as_str().map(str::to_string)).collect(),
+        _ => vec![],
+    };
+    match list.iter().find(|e| !is_local_endpoint(e)) {
+        Some(e) => Err(ZenohConfigError(format!(
+            "listening on {e:?} with plain zenoh: anyone who reaches it can join the run and steer its actors. Use --tls DIR (credentials from `learner certs`), listen on loopback (tcp/127.0.0.1:PORT), or pass --insecure on a network you trust"
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// zenoh's transmit queue of data messages, in batches.
@@ -361,6 +400,27 @@ pub fn learner_acl(keys: &Keys, actor_ids: &[&str], evaluator_ids: &[&str]) -> S
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn plain_zenoh_listens_beyond_loopback_only_when_asked() {
+        for local in ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tcp/localhost:7447", "unixsock-stream//tmp/z.sock", "tcp/127.0.0.1:7447#iface=lo"] {
+            assert!(is_local_endpoint(local), "{local}");
+        }
+        for remote in ["tcp/0.0.0.0:7447", "tcp/[::]:0", "tcp/10.0.0.1:7447", "udp/192.168.1.2:7447", "tls/example.org:7447"] {
+            assert!(!is_local_endpoint(remote), "{remote}");
+        }
+        let cfg = |a: &ZenohArgs| zenoh::Config::try_from(a).unwrap();
+        let lo = ZenohArgs { listen: vec!["tcp/127.0.0.1:7447".into()], ..ZenohArgs::default() };
+        assert!(check_plain_listen(&cfg(&lo), &lo).is_ok());
+        let all = ZenohArgs { listen: vec!["tcp/0.0.0.0:7447".into()], ..ZenohArgs::default() };
+        let e = check_plain_listen(&cfg(&all), &all).unwrap_err().to_string();
+        assert!(e.contains("--tls") && e.contains("--insecure"), "{e}");
+        let asked = ZenohArgs { insecure: true, ..all.clone() };
+        assert!(check_plain_listen(&cfg(&asked), &asked).is_ok());
+        // No --listen: zenoh's default listens on every interface.
+        let none = ZenohArgs::default();
+        assert!(check_plain_listen(&cfg(&none), &none).is_err(), "{:?}", cfg(&none).get_json("listen/endpoints"));
+    }
 
     #[test]
     fn the_acl_parses_as_zenoh_config() {

@@ -117,6 +117,26 @@ pub struct ServeSummary {
     pub status: Status,
 }
 
+/// The largest counter (updates, transitions, policy versions) a checkpoint
+/// may hold: 2^53, beyond any run (a billion updates a day for 25 years).
+const MAX_COUNTER: u64 = 1 << 53;
+
+/// A checkpoint's counters (updates, inserted, policy version), checked like
+/// wire data: present, numbers, at most [`MAX_COUNTER`] (a poisoned
+/// `u64::MAX` would overflow the run's arithmetic), and no fewer inserted
+/// transitions than the buffer holds.
+fn resume_counters(meta: &checkpoint::CheckpointMeta, buffered: usize) -> anyhow::Result<(u64, u64, u64)> {
+    let get = |k: &str| -> anyhow::Result<u64> {
+        let text = meta.entries.get(k).ok_or_else(|| anyhow::anyhow!("the checkpoint lacks {k}"))?;
+        let v: u64 = text.parse().map_err(|e| anyhow::anyhow!("checkpoint counter {k} = {:?}: {e}", maxent_proto::codec::short(text, 32)))?;
+        anyhow::ensure!(v <= MAX_COUNTER, "checkpoint counter {k} = {v} is beyond {MAX_COUNTER}: not a checkpoint this learner wrote");
+        Ok(v)
+    };
+    let (updates, inserted, version) = (get("updates")?, get("inserted")?, get("policy_version")?);
+    anyhow::ensure!(inserted >= buffered as u64, "the checkpoint's buffer holds {buffered} transitions but says {inserted} were inserted");
+    Ok((updates, inserted, version))
+}
+
 /// What a run starts from: the agent, its replay buffer and counters, fresh or from `--resume`.
 struct Start {
     spec: EnvSpec,
@@ -147,13 +167,11 @@ fn start(cfg: &ServeConfig) -> anyhow::Result<Start> {
     if let Some(dir) = &cfg.resume {
         let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
         let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
-        let get = |k: &str| -> anyhow::Result<u64> {
-            Ok(meta.entries.get(k).ok_or_else(|| anyhow::anyhow!("checkpoint lacks {k}"))?.parse()?)
-        };
-        stats.updates.store(get("updates")?, Ordering::Relaxed);
-        stats.inserted.store(get("inserted")?, Ordering::Relaxed);
-        version = get("policy_version")?;
-        resumed_from = get("updates")?;
+        let (updates, inserted, policy_version) = resume_counters(&meta, replay.len()).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        stats.updates.store(updates, Ordering::Relaxed);
+        stats.inserted.store(inserted, Ordering::Relaxed);
+        version = policy_version;
+        resumed_from = updates;
         if let Some(r) = meta.entries.get("rng.replay") {
             replay_rng = checkpoint::rng_from_state(r)?;
         }
@@ -236,4 +254,28 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     drop(transitions);
     let _ = session.close().await;
     Ok(ServeSummary { status })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn poisoned_checkpoint_counters_are_refused_with_a_message() {
+        let meta = |u: &str, i: &str, v: &str| {
+            let mut m = checkpoint::CheckpointMeta::default();
+            for (k, x) in [("updates", u), ("inserted", i), ("policy_version", v)] {
+                m.entries.insert(k.into(), x.into());
+            }
+            m
+        };
+        assert_eq!(resume_counters(&meta("10", "500", "3"), 500).unwrap(), (10, 500, 3));
+        let err = |m, n| resume_counters(&m, n).unwrap_err().to_string();
+        assert!(err(meta("10", "500", &u64::MAX.to_string()), 0).contains("policy_version"), "a version that would overflow");
+        assert!(err(meta("-1", "500", "3"), 0).contains("updates"));
+        assert!(err(meta("10", "5", "3"), 500).contains("holds 500"));
+        let mut missing = meta("1", "1", "1");
+        missing.entries.remove("inserted");
+        assert!(err(missing, 0).contains("lacks inserted"));
+    }
 }

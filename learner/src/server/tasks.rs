@@ -166,6 +166,25 @@ pub(super) struct RunInfoFor<'a> {
     pub epoch: u64,
 }
 
+/// Replies in progress at most (each on a blocking-pool thread); a query
+/// beyond them is left unanswered (the asker asks again).
+const MAX_REPLIES_IN_FLIGHT: usize = 16;
+
+/// Answers `q` off the async runtime: zenoh sends a reply with the query's
+/// congestion control, which the asker chooses, and a blocking send waits
+/// on its reader in the sending thread itself. On the blocking pool, a peer
+/// that stops reading holds one of [`MAX_REPLIES_IN_FLIGHT`] threads, never
+/// a runtime worker that ingest and control need.
+fn reply(q: zenoh::query::Query, payload: Vec<u8>, in_flight: &Arc<tokio::sync::Semaphore>) {
+    let Ok(permit) = in_flight.clone().try_acquire_owned() else {
+        return;
+    };
+    tokio::task::spawn_blocking(move || {
+        let _ = zenoh::Wait::wait(q.reply(q.key_expr().clone(), payload));
+        drop(permit);
+    });
+}
+
 /// The info queryable: run name, env spec, algorithm, hidden sizes, seed, epoch.
 pub(super) async fn info(session: &zenoh::Session, keys: &Keys, i: RunInfoFor<'_>) -> anyhow::Result<JoinHandle<()>> {
     let info = codec::encode(&Message::RunInfo(RunInfo {
@@ -178,8 +197,9 @@ pub(super) async fn info(session: &zenoh::Session, keys: &Keys, i: RunInfoFor<'_
     }));
     let info_q = session.declare_queryable(keys.info()).await.map_err(zerr)?;
     Ok(tokio::spawn(async move {
+        let in_flight = Arc::new(tokio::sync::Semaphore::new(MAX_REPLIES_IN_FLIGHT));
         while let Ok(q) = info_q.recv_async().await {
-            let _ = q.reply(q.key_expr().clone(), info.clone()).await;
+            reply(q, info.clone(), &in_flight);
         }
     }))
 }
@@ -201,10 +221,11 @@ pub(super) async fn policy_broadcast(session: &zenoh::Session, keys: &Keys, mut 
 pub(super) async fn policy_latest(session: &zenoh::Session, keys: &Keys, weights: watch::Receiver<Option<Arc<Vec<u8>>>>) -> anyhow::Result<JoinHandle<()>> {
     let latest_q = session.declare_queryable(keys.policy_latest()).await.map_err(zerr)?;
     Ok(tokio::spawn(async move {
+        let in_flight = Arc::new(tokio::sync::Semaphore::new(MAX_REPLIES_IN_FLIGHT));
         while let Ok(q) = latest_q.recv_async().await {
             let w = weights.borrow().clone();
             if let Some(w) = w {
-                let _ = q.reply(q.key_expr().clone(), w.as_slice().to_vec()).await;
+                reply(q, w.as_slice().to_vec(), &in_flight);
             }
         }
     }))
