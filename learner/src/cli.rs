@@ -164,11 +164,11 @@ pub struct ServeArgs {
     /// Refuse transitions holding an observation or reward with |value| above this.
     #[arg(long, default_value_t = maxent_proto::codec::DEFAULT_MAX_ABS_VALUE)]
     pub max_abs_value: f32,
-    /// Transitions each actor may insert while the rate limiter pauses the actors, per pause, after --pause-grace.
+    /// Transitions each actor may insert while the rate limiter pauses the actors, per pause, counted from the pause's first transition (after --pause-grace, if given).
     #[arg(long, default_value_t = 4096)]
     pub pause_quota: u64,
-    /// Seconds after a pause begins during which batches are still admitted (in flight).
-    #[arg(long, default_value_t = 2.0)]
+    /// Seconds after a pause begins during which batches are admitted without counting against the quota (0: the quota counts from the first transition).
+    #[arg(long, default_value_t = 0.0)]
     pub pause_grace: f64,
     /// Actors tracked at once (sequence numbers, quotas, liveliness).
     #[arg(long, default_value_t = 1024)]

@@ -30,11 +30,13 @@ use maxent_proto::{EnvSpec, Keys, Message};
 pub struct IngestConfig {
     /// Largest |value| of an observation or reward accepted (rewards, obs, next_obs).
     pub max_abs_value: f32,
-    /// Transitions each actor may still insert once the rate limiter has
-    /// paused the actors for longer than `pause_grace`, per pause.
+    /// Transitions each actor may still insert while the rate limiter
+    /// pauses the actors, per pause, counted from the pause's first
+    /// transition (what was in flight when the pause came fits in it).
     pub pause_quota: u64,
-    /// How long after a pause begins batches are still admitted freely
-    /// (those in flight, and actors that have not heard of the pause yet).
+    /// How long after a pause begins batches are admitted without counting
+    /// against the quota (default 0: a free grace let any sender insert
+    /// without limit for its length, every pause).
     pub pause_grace: std::time::Duration,
     /// Actors tracked at once (sequence numbers, pause quotas, liveliness);
     /// the least recently seen is forgotten beyond this.
@@ -49,7 +51,7 @@ impl Default for IngestConfig {
         IngestConfig {
             max_abs_value: codec::DEFAULT_MAX_ABS_VALUE,
             pause_quota: 4096,
-            pause_grace: std::time::Duration::from_secs(2),
+            pause_grace: std::time::Duration::ZERO,
             max_actors: 1024,
             queue_bytes: 256 << 20,
         }
