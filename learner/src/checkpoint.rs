@@ -302,67 +302,38 @@ pub fn policy_to_bytes(agent: &Agent, env_id: &str, act_low: &[f32], act_high: &
     policy_to_bytes_as(agent, env_id, act_low, act_high, WireDtype::F32)
 }
 
-/// How a policy's tensors are stored in a policy file or broadcast.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum WireDtype {
-    /// The learner's f32 weights, exactly.
-    #[default]
-    F32,
-    /// IEEE half precision: half the bytes; each weight rounded to the
-    /// nearest f16 (relative error at most 2^-11 for |w| >= 6.1e-5, absolute
-    /// at most 3e-8 below). Actors widen it back to f32 and act in f32.
-    F16,
-}
+pub use maxent_proto::policy::WireDtype;
 
-/// [`policy_to_bytes`] with the tensors in `dtype`. A weight that f16
-/// cannot hold (|w| > 65504) is refused, never stored as an infinity.
+/// [`policy_to_bytes`] with the tensors in `dtype`, written by the policy
+/// format's own writer ([`maxent_proto::policy::to_safetensors`], beside its
+/// reader). A weight that f16 cannot hold (|w| > 65504) is refused, never
+/// stored as an infinity.
 pub fn policy_to_bytes_as(agent: &Agent, env_id: &str, act_low: &[f32], act_high: &[f32], dtype: WireDtype) -> Result<Vec<u8>, CheckpointError> {
     let (policy, params) = agent.policy().map_err(|e| CheckpointError::NotFinite(format!("pi ({e})")))?;
     if !params.iter().all(|x| x.is_finite()) {
         return Err(CheckpointError::NotFinite("pi".into()));
     }
     let mlp = &policy.mlp;
-    let mut tensors: Vec<(String, Vec<usize>, &[f32])> = Vec::new();
-    for l in 0..mlp.n_layers() {
-        let (i, o) = (mlp.sizes()[l], mlp.sizes()[l + 1]);
-        let (w, b) = mlp.layer_ranges(l);
-        tensors.push((format!("l{l}.weight"), vec![o, i], &params[w]));
-        tensors.push((format!("l{l}.bias"), vec![o], &params[b]));
-    }
     let sizes = mlp.sizes();
-    let hidden: Vec<String> = sizes[1..sizes.len() - 1].iter().map(|h| h.to_string()).collect();
-    let json = |v: &[f32]| serde_json::to_string(v).unwrap_or_default();
-    let meta: HashMap<String, String> = [
-        ("format", "maxent-policy-v1".to_string()),
-        ("env_id", env_id.to_string()),
-        ("obs_dim", sizes[0].to_string()),
-        ("act_dim", policy.act_dim.to_string()),
-        ("hidden", hidden.join(",")),
-        ("log_std_min", LOG_STD_MIN.to_string()),
-        ("log_std_max", LOG_STD_MAX.to_string()),
-        ("act_low", json(act_low)),
-        ("act_high", json(act_high)),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_string(), v))
-    .collect();
-    match dtype {
-        WireDtype::F32 => tensors_to_bytes(&tensors, meta),
-        WireDtype::F16 => {
-            let mut raw = Vec::with_capacity(tensors.len());
-            for (n, s, v) in &tensors {
-                let mut b = Vec::with_capacity(2 * v.len());
-                for &x in v.iter() {
-                    let h = half::f16::from_f32(x);
-                    if !h.is_finite() {
-                        return Err(CheckpointError::NotFinite(format!("pi in f16 ({n} holds {x:e}, beyond f16's 65504)")));
-                    }
-                    b.extend_from_slice(&h.to_le_bytes());
-                }
-                raw.push((n.clone(), s.clone(), b));
-            }
-            raw_tensors_to_bytes(Dtype::F16, &raw, meta)
-        }
-    }
+    let cfg = maxent_proto::policy::PolicyConfig {
+        env_id: env_id.to_string(),
+        obs_dim: sizes[0],
+        act_dim: policy.act_dim,
+        hidden: sizes[1..sizes.len() - 1].to_vec(),
+        log_std_min: LOG_STD_MIN,
+        log_std_max: LOG_STD_MAX,
+        act_low: act_low.to_vec(),
+        act_high: act_high.to_vec(),
+    };
+    let layers: Vec<(&[f32], &[f32])> = (0..mlp.n_layers())
+        .map(|l| {
+            let (w, b) = mlp.layer_ranges(l);
+            (&params[w], &params[b])
+        })
+        .collect();
+    maxent_proto::policy::to_safetensors(&cfg, &layers, dtype).map_err(|e| match e {
+        maxent_proto::policy::PolicyError::Format(m) if m.contains("f16") || m.contains("NaN") => CheckpointError::NotFinite(format!("pi: {m}")),
+        other => CheckpointError::Meta(format!("policy file: {other}")),
+    })
 }
 

@@ -136,7 +136,7 @@ pub struct ServeArgs {
     /// bytes: 138 KB instead of 275 KB for Hopper; each weight rounded to
     /// 11 significant bits, the actors act in f32 on the rounded weights).
     /// Checkpoints and policy.safetensors stay f32.
-    #[arg(long, value_enum, default_value_t = crate::checkpoint::WireDtype::F32)]
+    #[arg(long, default_value = "f32", value_parser = { use clap::builder::TypedValueParser; clap::builder::PossibleValuesParser::new(["f32", "f16"]).map(|s| s.parse::<crate::checkpoint::WireDtype>().unwrap_or_default()) })]
     pub broadcast_dtype: crate::checkpoint::WireDtype,
     /// Stop after this many updates (default: run until Ctrl-C / SIGTERM).
     #[arg(long)]

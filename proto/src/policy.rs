@@ -6,8 +6,10 @@
 //! File format (`policy.safetensors`): tensors `l{i}.weight` `[out, in]` and
 //! `l{i}.bias` `[out]`; metadata `format = maxent-policy-v1`, `env_id`,
 //! `obs_dim`, `act_dim`, `hidden` (comma-separated widths), `log_std_min`,
-//! `log_std_max`, `act_low`, `act_high` (JSON arrays of f32). The learner
-//! writes it (`maxent_learner::checkpoint::export_policy`).
+//! `log_std_max`, `act_low`, `act_high` (JSON arrays of f32). Tensors are
+//! f32, or f16 in a broadcast that asks for half the bytes ([`WireDtype`]).
+//! [`to_safetensors`] writes it (the learner's policy export and broadcast),
+//! [`PolicyNet::from_safetensors`] reads it.
 use candle_core::{DType, Device, Module, Tensor};
 use candle_nn::{Linear, VarBuilder};
 
@@ -24,6 +26,95 @@ pub enum PolicyError {
     Obs { got: usize, expected: usize },
     #[error("the policy's output holds a NaN or an infinity")]
     NotFinite,
+}
+
+/// How a policy file's tensors are stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum WireDtype {
+    /// The learner's f32 weights, exactly.
+    #[default]
+    F32,
+    /// IEEE half precision: half the bytes; each weight rounded to the
+    /// nearest f16 (relative error at most 2^-11 for |w| >= 6.1e-5, absolute
+    /// at most 3e-8 below). Actors widen it back to f32 and act in f32.
+    F16,
+}
+
+impl std::str::FromStr for WireDtype {
+    type Err = String;
+    fn from_str(s: &str) -> Result<WireDtype, String> {
+        match s {
+            "f32" => Ok(WireDtype::F32),
+            "f16" => Ok(WireDtype::F16),
+            other => Err(format!("{other:?}: expected f32 or f16")),
+        }
+    }
+}
+
+/// Writes a policy file: `cfg` and, per layer `l0, l1, ...`, its weight
+/// (`[out, in]` row-major) and bias, stored as `dtype`. Refused: layers
+/// whose sizes are not `cfg`'s, a non-finite weight, and in f16 a weight
+/// beyond f16's range (never stored as an infinity).
+pub fn to_safetensors(cfg: &PolicyConfig, layers: &[(&[f32], &[f32])], dtype: WireDtype) -> Result<Vec<u8>, PolicyError> {
+    check_config(cfg)?;
+    let mut sizes = vec![cfg.obs_dim];
+    sizes.extend_from_slice(&cfg.hidden);
+    sizes.push(2 * cfg.act_dim);
+    if layers.len() + 1 != sizes.len() {
+        return Err(PolicyError::Format(format!("{} layers for sizes {sizes:?}", layers.len())));
+    }
+    let mut raw: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(2 * layers.len());
+    for (l, (&(w, b), io)) in layers.iter().zip(sizes.windows(2)).enumerate() {
+        let (i, o) = (io[0], io[1]);
+        if w.len() != o * i || b.len() != o {
+            return Err(PolicyError::Format(format!("layer {l}: {} weights and {} biases for {i} -> {o}", w.len(), b.len())));
+        }
+        for (name, shape, v) in [(format!("l{l}.weight"), vec![o, i], w), (format!("l{l}.bias"), vec![o], b)] {
+            let mut bytes = Vec::with_capacity(4 * v.len());
+            for &x in v {
+                if !x.is_finite() {
+                    return Err(PolicyError::Format(format!("{name} holds a NaN or an infinity")));
+                }
+                match dtype {
+                    WireDtype::F32 => bytes.extend_from_slice(&x.to_le_bytes()),
+                    WireDtype::F16 => {
+                        let h = half::f16::from_f32(x);
+                        if !h.is_finite() {
+                            return Err(PolicyError::Format(format!("{name} holds {x:e}, beyond f16's 65504")));
+                        }
+                        bytes.extend_from_slice(&h.to_le_bytes());
+                    }
+                }
+            }
+            raw.push((name, shape, bytes));
+        }
+    }
+    let json = |v: &[f32]| serde_json::to_string(v).unwrap_or_default();
+    let hidden: Vec<String> = cfg.hidden.iter().map(|h| h.to_string()).collect();
+    let meta: std::collections::HashMap<String, String> = [
+        ("format", "maxent-policy-v1".to_string()),
+        ("env_id", cfg.env_id.clone()),
+        ("obs_dim", cfg.obs_dim.to_string()),
+        ("act_dim", cfg.act_dim.to_string()),
+        ("hidden", hidden.join(",")),
+        ("log_std_min", cfg.log_std_min.to_string()),
+        ("log_std_max", cfg.log_std_max.to_string()),
+        ("act_low", json(&cfg.act_low)),
+        ("act_high", json(&cfg.act_high)),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    let st_dtype = match dtype {
+        WireDtype::F32 => safetensors::Dtype::F32,
+        WireDtype::F16 => safetensors::Dtype::F16,
+    };
+    let views = raw
+        .iter()
+        .map(|(n, s, b)| safetensors::tensor::TensorView::new(st_dtype, s.clone(), b).map(|v| (n.clone(), v)))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| PolicyError::Format(e.to_string()))?;
+    safetensors::serialize(views, Some(meta)).map_err(|e| PolicyError::Format(e.to_string()))
 }
 
 /// The policy's shape and action space.
@@ -248,6 +339,30 @@ impl Module for PolicyNet {
 mod tests {
     use super::*;
     use std::collections::HashMap;
+
+    #[test]
+    fn the_writer_round_trips_through_the_reader_and_refuses_what_it_cannot_hold() {
+        let spec = crate::EnvSpec::lookup("InvertedPendulum-v5").unwrap();
+        let cfg = PolicyConfig { env_id: spec.id.clone(), obs_dim: 4, act_dim: 1, hidden: vec![3], log_std_min: -5.0, log_std_max: 2.0, act_low: spec.act_low.clone(), act_high: spec.act_high.clone() };
+        let (w0, b0, w1, b1): (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) = ((0..12).map(|k| k as f32 * 0.1 - 0.5).collect(), vec![0.1, -0.2, 0.3], (0..6).map(|k| 0.25 - k as f32 * 0.1).collect(), vec![0.05, -1.0]);
+        let layers = [(&w0[..], &b0[..]), (&w1[..], &b1[..])];
+        let obs = [0.1f32, -0.2, 0.3, 0.05];
+        let act = |bytes: &[u8]| PolicyNet::for_env(bytes, &spec).unwrap().act(&obs, 1, None).unwrap().0;
+        let f32_file = to_safetensors(&cfg, &layers, WireDtype::F32).unwrap();
+        assert_eq!(PolicyNet::from_safetensors(&f32_file).unwrap().cfg, cfg);
+        let f16_file = to_safetensors(&cfg, &layers, WireDtype::F16).unwrap();
+        assert!(f16_file.len() < f32_file.len());
+        let (a32, a16) = (act(&f32_file), act(&f16_file));
+        assert!((a32[0] - a16[0]).abs() < 1e-2, "{a32:?} {a16:?}");
+        assert!(to_safetensors(&cfg, &layers[..1], WireDtype::F32).is_err(), "a layer short");
+        let nan = [f32::NAN, 0.0, 0.0];
+        assert!(to_safetensors(&cfg, &[(&w0[..], &nan[..]), layers[1]], WireDtype::F32).is_err());
+        let big = [7e4f32, 0.0, 0.0];
+        assert!(to_safetensors(&cfg, &[(&w0[..], &big[..]), layers[1]], WireDtype::F32).is_ok());
+        assert!(to_safetensors(&cfg, &[(&w0[..], &big[..]), layers[1]], WireDtype::F16).is_err(), "beyond f16's range");
+        assert_eq!("f16".parse::<WireDtype>(), Ok(WireDtype::F16));
+        assert!("bf16".parse::<WireDtype>().is_err());
+    }
 
     /// A policy file for InvertedPendulum-v5 (obs 4, act 1, hidden [3]), weights `w`, metadata overridden.
     fn file(w: f32, overrides: &[(&str, &str)]) -> Vec<u8> {
