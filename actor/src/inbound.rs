@@ -14,35 +14,13 @@
 //! - [`accept_control`]: control of the learner's current epoch.
 //!
 //! Refusals are counted by fixed reason code ([`Refusals`]).
-use std::collections::BTreeMap;
-use std::sync::Mutex;
 
 use maxent_proto::codec::{self, Invalid};
 use maxent_proto::msg::{Control, PolicyWeights, RunInfo};
 use maxent_proto::policy::PolicyNet;
 use maxent_proto::{EnvSpec, Message};
 
-/// Refusals by fixed reason code.
-#[derive(Debug, Default)]
-pub struct Refusals(Mutex<BTreeMap<&'static str, u64>>);
-
-impl Refusals {
-    /// Counts one refusal; logs the first of each reason and every 1000th.
-    pub fn count(&self, code: &'static str, what: &str, detail: &dyn std::fmt::Display) {
-        let mut m = self.0.lock().unwrap_or_else(|e| e.into_inner());
-        let n = m.entry(code).or_insert(0);
-        *n += 1;
-        if *n == 1 || *n % 1000 == 0 {
-            tracing::warn!(what, reason = code, detail = %codec::short(&detail.to_string(), 160), count = *n, "refused a message");
-        }
-    }
-    pub fn snapshot(&self) -> BTreeMap<String, u64> {
-        self.0.lock().unwrap_or_else(|e| e.into_inner()).iter().map(|(k, v)| (k.to_string(), *v)).collect()
-    }
-    pub fn total(&self) -> u64 {
-        self.0.lock().unwrap_or_else(|e| e.into_inner()).values().sum()
-    }
-}
+pub use maxent_net::Refusals;
 
 /// A refusal: a fixed code and a detail for the log.
 pub type Refusal = (&'static str, String);

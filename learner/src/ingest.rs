@@ -17,9 +17,9 @@
 //! sequence table and the pause quotas are bounded by [`IngestConfig::max_actors`],
 //! the queue between zenoh and the training thread by
 //! [`IngestConfig::queue_bytes`].
-use std::collections::{BTreeMap, HashMap};
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Arc;
 
 use maxent_proto::codec::{self, short, Invalid};
 use maxent_proto::msg::{EpisodeResult, Hello, TransitionBatch};
@@ -58,34 +58,8 @@ impl Default for IngestConfig {
     }
 }
 
-/// Refusals counted by fixed reason code (`decode/*`, `invalid/*`, `key/*`, `seq/*`, `rate/*`, `queue/*`).
-#[derive(Debug, Default)]
-pub struct Rejections {
-    total: AtomicU64,
-    by_reason: Mutex<BTreeMap<&'static str, u64>>,
-}
-
-impl Rejections {
-    /// Counts one refusal; logs the first of each reason and every 1000th
-    /// (the key and the detail shortened: a sender's text never floods the log).
-    pub fn count(&self, code: &'static str, key: &str, detail: &dyn std::fmt::Display) {
-        self.total.fetch_add(1, Ordering::Relaxed);
-        let mut m = self.by_reason.lock().unwrap_or_else(|e| e.into_inner());
-        let n = m.entry(code).or_insert(0);
-        *n += 1;
-        if *n == 1 || *n % 1000 == 0 {
-            tracing::warn!(key = %short(key, 96), reason = code, detail = %short(&detail.to_string(), 160), count = *n, "rejected a payload");
-        }
-    }
-    /// Refusals in all.
-    pub fn total(&self) -> u64 {
-        self.total.load(Ordering::Relaxed)
-    }
-    /// Refusals by reason code.
-    pub fn by_reason(&self) -> BTreeMap<String, u64> {
-        self.by_reason.lock().unwrap_or_else(|e| e.into_inner()).iter().map(|(k, v)| (k.to_string(), *v)).collect()
-    }
-}
+/// Refusals counted by fixed reason code: [`maxent_net::Refusals`], the same counter the actor keeps.
+pub use maxent_net::Refusals as Rejections;
 
 /// Bytes in flight between zenoh and the replay buffer, with a cap.
 #[derive(Debug)]

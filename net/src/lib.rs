@@ -24,7 +24,10 @@
 //! actors and the learner presents `router.pem` on both sides and applies
 //! the learner's access control to the actors behind it.
 pub mod logging;
+pub mod refusals;
 pub mod signals;
+
+pub use refusals::Refusals;
 
 use std::path::PathBuf;
 

@@ -117,7 +117,7 @@ impl ActorStatus {
             episodes: stats.episodes.load(Ordering::Relaxed),
             learner_alive: sh.learner_alive.load(Ordering::Relaxed),
             learner_epoch: stats.learner_epoch.load(Ordering::Relaxed),
-            refused: stats.refused.snapshot(),
+            refused: stats.refused.by_reason(),
             last_episode_return: Some(f64::from_bits(stats.last_episode_return.load(Ordering::Relaxed))).filter(|r| r.is_finite()),
             outbox_bytes: sh.outbox.bytes(),
             links,
