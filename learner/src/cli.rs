@@ -243,6 +243,7 @@ impl ServeArgs {
                 pause_grace: std::time::Duration::try_from_secs_f64(self.pause_grace).map_err(|e| anyhow::anyhow!("--pause-grace: {e}"))?,
                 max_actors: self.max_actors,
                 queue_bytes: self.ingest_queue_mib.saturating_mul(1 << 20),
+                revoked: self.zenoh.tls.as_ref().map(|d| d.join(crate::revoked::REVOKED_FILE)),
             },
         })
     }

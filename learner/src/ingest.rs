@@ -44,6 +44,8 @@ pub struct IngestConfig {
     /// Bytes of payloads in flight between zenoh and the replay buffer; a
     /// payload that does not fit is dropped and counted (`queue/full`).
     pub queue_bytes: usize,
+    /// The revocation list ([`crate::revoked`]; `--tls DIR` gives `DIR/revoked.txt`), read again when it changes.
+    pub revoked: Option<std::path::PathBuf>,
 }
 
 impl Default for IngestConfig {
@@ -54,6 +56,7 @@ impl Default for IngestConfig {
             pause_grace: std::time::Duration::ZERO,
             max_actors: 1024,
             queue_bytes: 256 << 20,
+            revoked: None,
         }
     }
 }
@@ -190,12 +193,19 @@ pub struct TransitionGate {
     /// When the current pause was first seen (None: not paused).
     pause_began: Option<std::time::Instant>,
     quota_used: HashMap<String, u64>,
+    revoked: Arc<crate::revoked::Revoked>,
 }
 
 impl TransitionGate {
     pub fn new(keys: Keys, spec: EnvSpec, cfg: IngestConfig, paused: Arc<AtomicBool>) -> TransitionGate {
         let seqs = Sequences::new(cfg.max_actors);
-        TransitionGate { keys, spec, cfg, seqs, paused, pause_began: None, quota_used: HashMap::new() }
+        TransitionGate { keys, spec, cfg, seqs, paused, pause_began: None, quota_used: HashMap::new(), revoked: Arc::default() }
+    }
+
+    /// Refuses the ids that `revoked` lists (`key/revoked`).
+    pub fn with_revoked(mut self, revoked: Arc<crate::revoked::Revoked>) -> TransitionGate {
+        self.revoked = revoked;
+        self
     }
 
     /// Admits one payload that arrived on `key`, or says why not (a reason code).
@@ -208,6 +218,9 @@ impl TransitionGate {
         codec::validate_transitions(&b, &self.spec, self.cfg.max_abs_value).map_err(|e| (e.code(), e.to_string()))?;
         if self.keys.actor_of_transitions_key(key) != Some(b.actor_id.as_str()) {
             return Err(("key/actor_mismatch", format!("payload says actor {:?}", short(&b.actor_id, 32))));
+        }
+        if self.revoked.contains(&b.actor_id) {
+            return Err(("key/revoked", format!("actor {:?} is revoked", short(&b.actor_id, 32))));
         }
         let lost = self.seqs.check(&b.actor_id, b.incarnation, b.seq).map_err(|c| (c, format!("seq {} incarnation {}", b.seq, b.incarnation)))?;
         self.seqs.record(&b.actor_id, b.incarnation, b.seq);

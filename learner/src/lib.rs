@@ -60,6 +60,7 @@ pub mod cli;
 pub mod rate_limiter;
 pub mod server;
 pub mod ingest;
+pub mod revoked;
 pub mod durable;
 pub mod certs;
 pub mod router;

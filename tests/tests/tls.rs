@@ -9,7 +9,8 @@
 //! control denies, nor on `episodes/<id>`, which the learner refuses), and a
 //! per-actor certificate cannot speak for another id (another actor's
 //! transitions with a future incarnation, the lockout measured before, never
-//! arrive); the run learns as before.
+//! arrive); the run learns as before. A revoked actor is cut off within
+//! seconds, without a restart.
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -159,4 +160,17 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
     });
     let s = wait_for("the learner has the evaluator's returns", Duration::from_secs(60), &dir, || learner_status(&dir).filter(|x| x.best_eval_return.is_some_and(|r| r >= 950.0)).or(Some(s.clone())));
     assert!(s.best_eval_return.is_some_and(|r| r <= 1000.0), "only the evaluator's returns count: best {:?}", s.best_eval_return);
+
+    // Revocation without a restart: a1 is listed in revoked.txt; within
+    // seconds everything it sends is refused and it leaves the live actors,
+    // while a2 goes on inserting.
+    std::fs::write(pki.join("revoked.txt"), "a1 # revoked by the test\n").unwrap();
+    let cut = wait_for("a1 is cut off", Duration::from_secs(15), &dir, || {
+        learner_status(&dir).filter(|x| reason(x, "key/revoked") >= 1 && !x.actors_alive.iter().any(|i| i == "a1"))
+    });
+    wait_for("a2 goes on inserting after a1's revocation", Duration::from_secs(60), &dir, || {
+        let a2 = actor_status(&dir, "a2")?;
+        let x = learner_status(&dir)?;
+        (x.inserted > cut.inserted + 1000 && a2.batches_sent > 0).then_some(x)
+    });
 }

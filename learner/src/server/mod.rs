@@ -199,14 +199,16 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let first_control = Control { epoch, warmup: true, paused: false, policy_version: version, inserted: 0, updates: 0, acks: vec![], window: 0 };
     let (control_tx, control_rx) = watch::channel(first_control);
     let acks = Arc::new(Acks::default());
+    let revoked = Arc::new(cfg.ingest.revoked.clone().map(crate::revoked::Revoked::from_file).unwrap_or_default());
 
     let (transitions, raw) = tasks::transitions(&session, &keys, stats.clone(), budget.clone()).await?;
     let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch };
     let spawned = [
-        tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()), batch_tx, stats.clone(), budget.clone(), acks.clone()),
-        tasks::episodes(&session, &keys, keys.episodes_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone()).await?,
-        tasks::episodes(&session, &keys, keys.evaluations_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone()).await?,
-        tasks::alive(&session, &keys, cfg.ingest.max_actors, stats.clone(), acks.clone()).await?,
+        tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()).with_revoked(revoked.clone()), batch_tx, stats.clone(), budget.clone(), acks.clone()),
+        tasks::episodes(&session, &keys, keys.episodes_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone(), revoked.clone()).await?,
+        tasks::episodes(&session, &keys, keys.evaluations_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone(), revoked.clone()).await?,
+        tasks::alive(&session, &keys, cfg.ingest.max_actors, stats.clone(), acks.clone(), revoked.clone()).await?,
+        tasks::revocations(revoked, stats.clone(), acks.clone()),
         tasks::info(&session, &keys, info).await?,
         tasks::policy_broadcast(&session, &keys, weights_rx.clone()).await?,
         tasks::policy_latest(&session, &keys, weights_rx).await?,

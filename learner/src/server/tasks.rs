@@ -13,6 +13,7 @@ use zenoh::sample::{Sample, SampleKind};
 use super::flow::Acks;
 use super::stats::{record_episode, Stats};
 use crate::agent::Algo;
+use crate::revoked::Revoked;
 use crate::ingest::{admit_episode, EpisodeMsg, QueueBudget, TransitionGate, MAX_EPISODE_PAYLOAD};
 
 /// Bytes charged to the ingest budget per queued sample on top of its payload.
@@ -73,7 +74,7 @@ pub(super) fn ingest(raw: flume::Receiver<Sample>, mut gate: TransitionGate, bat
 
 /// The episodes task (`key_expr`: training episodes or evaluations): hellos
 /// are logged (at most one line a second), episode returns counted.
-pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, key_expr: String, spec: EnvSpec, max_abs_value: f32, stats: Arc<Stats>) -> anyhow::Result<JoinHandle<()>> {
+pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, key_expr: String, spec: EnvSpec, max_abs_value: f32, stats: Arc<Stats>, revoked: Arc<Revoked>) -> anyhow::Result<JoinHandle<()>> {
     let episodes = session.declare_subscriber(key_expr).with(flume::bounded(1024)).await.map_err(zerr)?;
     let keys = keys.clone();
     Ok(tokio::spawn(async move {
@@ -81,8 +82,11 @@ pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, key_expr: St
         while let Ok(sample) = episodes.recv_async().await {
             stats.received.fetch_add(1, Ordering::Relaxed);
             let key = sample.key_expr().as_str();
+            let of_revoked = [keys.id_in(key, "episodes"), keys.id_in(key, "evaluations")].into_iter().flatten().any(|id| revoked.contains(id));
             // Size first: a huge payload is never copied out of zenoh's buffers.
-            let admitted = if sample.payload().len() > MAX_EPISODE_PAYLOAD {
+            let admitted = if of_revoked {
+                Err(("key/revoked", "a revoked id".to_string()))
+            } else if sample.payload().len() > MAX_EPISODE_PAYLOAD {
                 Err(("decode/too_large", format!("{} bytes", sample.payload().len())))
             } else {
                 admit_episode(&keys, key, &sample.payload().to_bytes(), &spec, max_abs_value)
@@ -124,13 +128,13 @@ impl LogThrottle {
 
 /// The liveliness task: which actor ids are alive (at most `max_actors`
 /// are tracked); an actor that goes is forgotten by the acknowledgements.
-pub(super) async fn alive(session: &zenoh::Session, keys: &Keys, max_actors: usize, stats: Arc<Stats>, acks: Arc<Acks>) -> anyhow::Result<JoinHandle<()>> {
+pub(super) async fn alive(session: &zenoh::Session, keys: &Keys, max_actors: usize, stats: Arc<Stats>, acks: Arc<Acks>, revoked: Arc<Revoked>) -> anyhow::Result<JoinHandle<()>> {
     let alive_sub = session.liveliness().declare_subscriber(keys.alive_all()).history(true).await.map_err(zerr)?;
     Ok(tokio::spawn(async move {
         let mut warned = false;
         while let Ok(sample) = alive_sub.recv_async().await {
             let id = sample.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
-            if id == "learner" {
+            if id == "learner" || (sample.kind() == SampleKind::Put && revoked.contains(&id)) {
                 continue;
             }
             let mut a = stats.alive.lock().unwrap_or_else(|e| e.into_inner());
@@ -153,6 +157,27 @@ pub(super) async fn alive(session: &zenoh::Session, keys: &Keys, max_actors: usi
             }
         }
     }))
+}
+
+/// Reads the revocation list again every second; a newly revoked id is
+/// dropped from the live actors and the acknowledgements at once.
+pub(super) fn revocations(revoked: Arc<Revoked>, stats: Arc<Stats>, acks: Arc<Acks>) -> JoinHandle<()> {
+    tokio::spawn(async move {
+        loop {
+            tokio::time::sleep(std::time::Duration::from_secs(1)).await;
+            if let Some(n) = revoked.reload() {
+                tracing::warn!(revoked = n, "revocation list changed");
+                let mut alive = stats.alive.lock().unwrap_or_else(|e| e.into_inner());
+                alive.retain(|id| {
+                    let keep = !revoked.contains(id);
+                    if !keep {
+                        acks.forget(id);
+                    }
+                    keep
+                });
+            }
+        }
+    })
 }
 
 /// What the info queryable answers: the run's identity.
