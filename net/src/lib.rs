@@ -43,7 +43,7 @@ pub enum Mode {
 }
 
 /// The zenoh options of a maxent process.
-#[derive(Debug, Clone, Default, Args)]
+#[derive(Debug, Clone, Args)]
 pub struct ZenohArgs {
     /// Session mode (default: peer for the learner, client for an actor and
     /// router for `learner router`; with --tls an actor is always a client).
@@ -69,7 +69,27 @@ pub struct ZenohArgs {
     /// loopback: anyone who reaches it can join the run and steer its actors.
     #[arg(long)]
     pub insecure: bool,
+    /// Most zenoh sessions at once (actors, routers, tools), sessions; beyond
+    /// it a new session is refused. Handshakes in progress are bounded too
+    /// ([`MAX_PENDING_HANDSHAKES`]). A `--config` file's own values are kept.
+    #[arg(long, default_value_t = DEFAULT_MAX_SESSIONS)]
+    pub max_sessions: usize,
 }
+
+/// `--max-sessions`' default (zenoh's own is 1000).
+pub const DEFAULT_MAX_SESSIONS: usize = 256;
+
+/// The flags' defaults (as when none is given).
+impl Default for ZenohArgs {
+    fn default() -> ZenohArgs {
+        ZenohArgs { mode: None, listen: vec![], connect: vec![], config: None, multicast_scouting: false, tls: None, insecure: false, max_sessions: DEFAULT_MAX_SESSIONS }
+    }
+}
+
+/// Links in their (TLS) handshake at once, at most (zenoh's default: 100,
+/// each held up to its 10 s accept timeout): a peer opening connections it
+/// never finishes holds at most this many.
+pub const MAX_PENDING_HANDSHAKES: usize = 16;
 
 /// Whether a zenoh locator (`tcp/127.0.0.1:7447`, `tcp/[::1]:7447`,
 /// `unixsock-stream/path`, ...) only accepts connections from this host.
@@ -157,6 +177,13 @@ impl TryFrom<&ZenohArgs> for zenoh::Config {
         // allocated lazily. A --config file's own size is kept.
         if c.get_json(DATA_QUEUE).ok().is_none_or(|v| v == DEFAULT_DATA_QUEUE) {
             c.insert_json5(DATA_QUEUE, &DATA_QUEUE_BATCHES.to_string()).map_err(err)?;
+        }
+        // Sessions and pending handshakes bounded by configuration, not by zenoh's defaults.
+        if c.get_json("transport/unicast/max_sessions").ok().is_none_or(|v| v == "1000") {
+            c.insert_json5("transport/unicast/max_sessions", &a.max_sessions.max(1).to_string()).map_err(err)?;
+        }
+        if c.get_json("transport/unicast/accept_pending").ok().is_none_or(|v| v == "100") {
+            c.insert_json5("transport/unicast/accept_pending", &MAX_PENDING_HANDSHAKES.to_string()).map_err(err)?;
         }
         Ok(c)
     }
@@ -420,6 +447,8 @@ mod tests {
         assert!(e.contains("--tls") && e.contains("--insecure"), "{e}");
         let asked = ZenohArgs { insecure: true, ..all.clone() };
         assert!(check_plain_listen(&cfg(&asked), &asked).is_ok());
+        assert_eq!(cfg(&lo).get_json("transport/unicast/max_sessions").unwrap(), DEFAULT_MAX_SESSIONS.to_string());
+        assert_eq!(cfg(&lo).get_json("transport/unicast/accept_pending").unwrap(), MAX_PENDING_HANDSHAKES.to_string());
         // No --listen: zenoh's default listens on every interface.
         let none = ZenohArgs::default();
         assert!(check_plain_listen(&cfg(&none), &none).is_err(), "{:?}", cfg(&none).get_json("listen/endpoints"));
