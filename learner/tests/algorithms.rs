@@ -185,7 +185,7 @@ fn a_poisoned_checkpoint_is_refused_on_resume_with_a_message() {
     for (tensor, value, says) in [
         ("replay.rewards", f32::NAN, "non-finite reward"),
         ("replay.obs", f32::INFINITY, "non-finite obs"),
-        ("replay.actions", 7.0, "an action outside [-1, 1]"),
+        ("replay.actions", f32::NEG_INFINITY, "non-finite action"),
         ("replay.terminated", 0.5, "terminated flag"),
     ] {
         checkpoint::save(&dir, &agent, Some(&replay), &Default::default()).unwrap();

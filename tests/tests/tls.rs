@@ -111,18 +111,19 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
             let _ = z.put(keys.control(), control_msg(epoch, true)).await;
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
-        // Insiders. The shared actor certificate reports a forged evaluation
-        // (999999 on a task whose maximum is 1000), on the evaluator's key and
-        // on a training key; a1's own certificate puts a batch for a2 with an
-        // incarnation 23 h ahead (which, had it arrived, would refuse a2's
-        // real batches as stale) and an evaluation of its own.
-        let forged_eval = |id: &str| codec::encode(&Message::Episode(EpisodeResult { actor_id: id.into(), episode_return: 999_999.0, length: 1000, eval: true, policy_version: 1 }));
+        // Insiders. The shared actor certificate reports forged evaluations
+        // on the evaluator's key (999999, which the learner would refuse as
+        // more than the task can give, had it arrived) and on a training key
+        // (1000, the task's maximum); a1's own certificate puts a batch for
+        // a2 with an incarnation 23 h ahead (which, had it arrived, would
+        // refuse a2's real batches as stale) and an evaluation of its own.
+        let forged_eval = |id: &str, r: f64| codec::encode(&Message::Episode(EpisodeResult { actor_id: id.into(), episode_return: r, length: 1000, eval: true, policy_version: 1 }));
         let mine = zenoh::open(client(&ep, &pki, Some((&pki, "actor-a1")))).await.expect("a1's certificate opens a session");
         let ahead = maxent_proto::now_us() + 23 * 3600 * 1_000_000;
         for seq in 0..5 {
-            let _ = z.put(keys.evaluations("eval"), forged_eval("eval")).await;
-            let _ = z.put(keys.episodes("a2"), forged_eval("a2")).await;
-            let _ = mine.put(keys.evaluations("a1"), forged_eval("a1")).await;
+            let _ = z.put(keys.evaluations("eval"), forged_eval("eval", 999_999.0)).await;
+            let _ = z.put(keys.episodes("a2"), forged_eval("a2", 1000.0)).await;
+            let _ = mine.put(keys.evaluations("a1"), forged_eval("a1", 999_999.0)).await;
             let _ = mine.put(keys.transitions("a2"), transitions_msg(batch(&spec, "a2", ahead, seq, 8))).await;
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
@@ -153,6 +154,7 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
     for r in ["seq/stale_incarnation", "seq/future_incarnation", "key/actor_mismatch"] {
         assert_eq!(reason(&s, r), 0, "{r}: a1's batch for a2 never arrives (access control), nor is a2 locked out: {:?}", s.rejections);
     }
+    assert_eq!(reason(&s, "invalid/return_above_env_max"), 0, "no put on evaluations/* but the evaluator's arrives (access control): {:?}", s.rejections);
     let s = wait_for("deterministic evaluation return >= 950 over TLS", Duration::from_secs(600), &dir, || {
         let s = learner_status(&dir)?;
         actor_status(&dir, "eval").filter(|a| a.last_episode_return.is_some_and(|r| r >= 950.0))?;
