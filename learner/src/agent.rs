@@ -93,6 +93,14 @@ impl Agent {
         }))
     }
 
+    /// Fresh networks as `compute` says: its engine and device, matmuls and threads.
+    pub fn for_compute(compute: &crate::engine::Compute, algo: &Algo, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Agent, CandleError> {
+        let mut agent = Agent::with_engine(compute.engine, compute.device, algo, obs_dim, act_dim, seed)?;
+        agent.set_matmul(compute.matmul);
+        agent.set_threads(compute.threads);
+        Ok(agent)
+    }
+
     /// The learner behind the seam.
     pub fn learner(&self) -> &dyn Learner {
         self.0.as_ref()

@@ -6,7 +6,6 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 
 use crate::agent::{Agent, Algo};
-use crate::nn::Threads;
 use crate::replay::ReplayBuffer;
 
 /// What to measure.
@@ -22,16 +21,9 @@ pub struct BenchConfig {
     /// Timed updates (after `warmup` untimed ones).
     pub updates: u64,
     pub warmup: u64,
-    pub threads: Threads,
-    /// fp32 or bf16 matmuls (the fast engine).
-    pub matmul: crate::bf16::Matmul,
-    /// Subnormal floats on the benchmark's thread: flushed to zero or kept ([`crate::fpu`]).
-    pub denormals: crate::fpu::Denormals,
     pub seed: u64,
-    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
-    pub engine: crate::candle::Engine,
-    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
-    pub device: crate::candle::DeviceSpec,
+    /// How the update computes: engine, device, matmuls, subnormals, threads.
+    pub compute: crate::engine::Compute,
 
 }
 
@@ -54,7 +46,7 @@ pub struct BenchResult {
 
 /// Runs the benchmark.
 pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
-    let _fp = crate::fpu::scoped(cfg.denormals);
+    let _fp = crate::fpu::scoped(cfg.compute.denormals);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(cfg.seed);
     let (o, a) = (cfg.obs_dim, cfg.act_dim);
     let mut replay = ReplayBuffer::new(10_000, o, a)?;
@@ -64,9 +56,7 @@ pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
         let act: Vec<f32> = (0..a).map(|_| rng.random_range(-1.0..1.0)).collect();
         replay.push(&obs, &act, rng.random_range(-1.0..1.0), &next, rng.random_bool(0.01))?;
     }
-    let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, o, a, cfg.seed)?;
-    agent.set_threads(cfg.threads);
-    agent.set_matmul(cfg.matmul);
+    let mut agent = Agent::for_compute(&cfg.compute, &cfg.algo, o, a, cfg.seed)?;
     let mut batch = Default::default();
     for _ in 0..cfg.warmup {
         replay.sample_into(cfg.batch_size, &mut rng, &mut batch);
@@ -87,7 +77,7 @@ pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
     let n = cfg.updates.max(1) as f64;
     Ok(BenchResult {
         algo: cfg.algo.name().to_string(),
-        matmul: format!("{:?}", cfg.matmul),
+        matmul: format!("{:?}", cfg.compute.matmul),
         denormals_flushed,
         updates: cfg.updates,
         seconds: secs,
@@ -116,12 +106,8 @@ mod tests {
                 batch_size: 8,
                 updates: 2,
                 warmup: 1,
-                threads: Threads::One,
-                matmul: crate::bf16::Matmul::F32,
-                denormals: mode,
                 seed: 0,
-                engine: crate::candle::Engine::Fast,
-                device: crate::candle::DeviceSpec::Cpu,
+                compute: crate::engine::Compute { denormals: mode, ..Default::default() },
             };
             let r = run(&cfg).unwrap();
             assert_eq!(r.denormals_flushed, flushed, "{mode:?}");

@@ -231,11 +231,7 @@ impl ServeArgs {
             checkpoint_buffer: self.checkpoint_buffer,
             resume: self.resume.clone(),
             log_every: std::time::Duration::try_from_secs_f64(self.log_every).map_err(|e| anyhow::anyhow!("--log-every: {e}"))?,
-            threads: threads(self.threads),
-            engine: self.engine.engine,
-            device: self.engine.device,
-            matmul: self.engine.matmul()?,
-            denormals: self.engine.denormals,
+            compute: self.engine.compute(threads(self.threads))?,
             verbose: true,
             ingest: crate::ingest::IngestConfig {
                 max_abs_value: self.max_abs_value,
@@ -661,12 +657,8 @@ pub fn choose_threads(count: ThreadCount, algo: &Algo, dims: (usize, usize), bat
             batch_size,
             updates: 40,
             warmup: 10,
-            threads: t,
-            matmul: engine.matmul.resolve().unwrap_or(crate::bf16::Matmul::F32),
-            denormals: engine.denormals,
             seed: 0,
-            engine: engine.engine,
-            device: engine.device,
+            compute: crate::engine::Compute { engine: engine.engine, device: engine.device, matmul: engine.matmul.resolve().unwrap_or(crate::bf16::Matmul::F32), denormals: engine.denormals, threads: t },
         })
         .map(|r| r.updates_per_s)
     };
@@ -788,6 +780,11 @@ impl EngineArgs {
             tracing::info!(matmul = ?m, "bf16 matmul operands, fp32 accumulation and weights");
         }
         Ok(m)
+    }
+
+    /// The compute settings with `threads` (the matmul resolved on this machine).
+    fn compute(&self, threads: Threads) -> anyhow::Result<crate::engine::Compute> {
+        Ok(crate::engine::Compute { engine: self.engine, device: self.device, matmul: self.matmul()?, denormals: self.denormals, threads })
     }
 }
 
@@ -940,12 +937,8 @@ fn bench(b: BenchArgs) -> anyhow::Result<()> {
         batch_size: b.batch_size,
         updates: b.updates,
         warmup: 50,
-        threads: threads(b.threads),
-        matmul: b.engine.matmul()?,
-        denormals: b.engine.denormals,
         seed: 0,
-        engine: b.engine.engine,
-        device: b.engine.device,
+        compute: b.engine.compute(threads(b.threads))?,
     };
     let r = crate::bench::run(&cfg)?;
     if b.json {
@@ -1019,12 +1012,8 @@ fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
     let spec = maxent_proto::EnvSpec::lookup(&t.env)?;
     let (chosen, why) = choose_threads(t.threads, &cfg.algo, (spec.obs_dim, spec.act_dim), t.data.batch_size, &t.engine)?;
     println!("threads: {why}");
-    cfg.threads = chosen;
     t.engine.check()?;
-    cfg.engine = t.engine.engine;
-    cfg.device = t.engine.device;
-    cfg.matmul = t.engine.matmul()?;
-    cfg.denormals = t.engine.denormals;
+    cfg.compute = t.engine.compute(chosen)?;
     let mut trainer = crate::train::Trainer::new(cfg)?;
     let evals = trainer.run(shutdown)?;
     if let Some(e) = evals.last() {

@@ -38,6 +38,43 @@ pub enum CandleError {
     Msg(String),
 }
 
+/// How a learner computes (`--engine`, `--device`, `--matmul`, `--denormals`,
+/// `--threads`): one struct for `learner train`, the distributed learner and
+/// `learner bench`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Compute {
+    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
+    pub engine: Engine,
+    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
+    pub device: crate::candle::DeviceSpec,
+    /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
+    pub matmul: Matmul,
+    /// Subnormal floats on the threads that run the updates: flushed to zero or kept ([`crate::fpu`]).
+    pub denormals: crate::fpu::Denormals,
+    /// Matmul threads of the update.
+    pub threads: Threads,
+}
+
+impl Default for Compute {
+    /// The fast engine, fp32, subnormals flushed, one thread.
+    fn default() -> Compute {
+        Compute { engine: Engine::Fast, device: crate::candle::DeviceSpec::Cpu, matmul: Matmul::F32, denormals: crate::fpu::Denormals::Flush, threads: Threads::One }
+    }
+}
+
+impl Compute {
+    /// The settings as this machine resolved them (what `--matmul bf16` became, threads, ...), for a run's meta.json.
+    pub fn resolved(&self) -> serde_json::Value {
+        serde_json::json!({
+            "engine": self.engine,
+            "device": self.device.to_string(),
+            "matmul": format!("{:?}", self.matmul),
+            "threads": format!("{:?}", self.threads),
+            "denormals": self.denormals,
+        })
+    }
+}
+
 /// A learner of one algorithm on one engine.
 pub trait Learner: std::fmt::Debug + Send {
     /// The engine it runs on.

@@ -54,16 +54,8 @@ pub struct TrainConfig {
     pub checkpoint_buffer: bool,
     /// Resume from the checkpoint in this directory.
     pub resume: Option<PathBuf>,
-    /// Matmul threads of the update.
-    pub threads: Threads,
-    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
-    pub engine: crate::candle::Engine,
-    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
-    pub device: crate::candle::DeviceSpec,
-    /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
-    pub matmul: crate::bf16::Matmul,
-    /// Subnormal floats on the threads that run the updates: flushed to zero or kept ([`crate::fpu`]).
-    pub denormals: crate::fpu::Denormals,
+    /// How the update computes: engine, device, matmuls, subnormals, threads.
+    pub compute: crate::engine::Compute,
     /// Print the progress line to stdout.
     pub verbose: bool,
     /// The flags this config was made from (`learner train`'s, every one
@@ -92,25 +84,10 @@ impl TrainConfig {
             checkpoint_every: 0,
             checkpoint_buffer: false,
             resume: None,
-            threads: Threads::One,
-            engine: crate::candle::Engine::Fast,
-            matmul: crate::bf16::Matmul::F32,
-            denormals: crate::fpu::Denormals::Flush,
-            device: crate::candle::DeviceSpec::Cpu,
+            compute: crate::engine::Compute::default(),
             verbose: true,
             recorded_args: None,
         }
-    }
-
-    /// The settings as this machine resolved them (what `--matmul bf16` became, threads, ...).
-    fn resolved(&self) -> serde_json::Value {
-        serde_json::json!({
-            "engine": self.engine,
-            "device": self.device.to_string(),
-            "matmul": format!("{:?}", self.matmul),
-            "threads": format!("{:?}", self.threads),
-            "denormals": self.denormals,
-        })
     }
 }
 
@@ -207,9 +184,7 @@ impl Trainer {
         let mut env = Env::make_with(&opts)?;
         let eval_env = Env::make_with(&opts)?;
         let spec = env.spec().clone();
-        let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
-        agent.set_matmul(cfg.matmul);
-        agent.set_threads(cfg.threads);
+        let mut agent = Agent::for_compute(&cfg.compute, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
         if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
             p.check(cfg.batch_size)?;
         }
@@ -253,7 +228,7 @@ impl Trainer {
                 "global_step": global_step,
                 "build": crate::provenance::build(),
                 "cpu": crate::provenance::cpu(),
-                "resolved": cfg.resolved(),
+                "resolved": cfg.compute.resolved(),
                 "args": cfg.recorded_args,
             }),
         )?;
@@ -391,7 +366,7 @@ impl Trainer {
         e.insert("wall_s".into(), format!("{:.1}", self.wall_s()));
         e.insert("provenance.build".into(), serde_json::to_string(&crate::provenance::build())?);
         e.insert("provenance.cpu".into(), serde_json::to_string(&crate::provenance::cpu())?);
-        e.insert("provenance.resolved".into(), self.cfg.resolved().to_string());
+        e.insert("provenance.resolved".into(), self.cfg.compute.resolved().to_string());
         if let Some(args) = &self.cfg.recorded_args {
             e.insert("train.args".into(), args.get().to_string());
         }
@@ -479,7 +454,7 @@ impl Trainer {
     pub fn run(&mut self, shutdown: &AtomicBool) -> anyhow::Result<Vec<EvalPoint>> {
         use std::io::IsTerminal;
         // This thread runs the updates: its subnormal mode, restored on return.
-        let _fp = crate::fpu::scoped(self.cfg.denormals);
+        let _fp = crate::fpu::scoped(self.cfg.compute.denormals);
         if self.cfg.verbose && std::io::stdout().is_terminal() {
             self.bar = Some(progress_bar(self.cfg.total_steps, self.global_step));
         }

@@ -29,7 +29,7 @@ fn config(algo: &Algo, engine: Engine, steps: u64, out: &Path, resume: Option<Pa
     c.checkpoint_buffer = true;
     c.out_dir = out.to_path_buf();
     c.resume = resume;
-    c.engine = engine;
+    c.compute.engine = engine;
     c.verbose = false;
     c
 }

@@ -18,8 +18,8 @@ fn learns_inverted_pendulum(name: &str, engine: Engine, matmul: Matmul, hidden: 
     cfg.seed = 1;
     cfg.out_dir = out.clone();
     cfg.verbose = false;
-    cfg.engine = engine;
-    cfg.matmul = matmul;
+    cfg.compute.engine = engine;
+    cfg.compute.matmul = matmul;
     let mut t = Trainer::new(cfg).unwrap();
     assert_eq!(t.agent.engine(), engine);
     let mut eval_env = Env::make("InvertedPendulum-v5").unwrap();

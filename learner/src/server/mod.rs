@@ -40,7 +40,6 @@ use tokio::sync::watch;
 use crate::agent::{Agent, Algo};
 use crate::checkpoint;
 use crate::ingest::{IngestConfig, QueueBudget};
-use crate::nn::Threads;
 use crate::replay::ReplayBuffer;
 
 pub mod flow;
@@ -95,16 +94,8 @@ pub struct ServeConfig {
     pub resume: Option<PathBuf>,
     /// Progress line, metrics row and status.json every this many seconds.
     pub log_every: Duration,
-    /// Matmul threads of the update.
-    pub threads: Threads,
-    /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
-    pub engine: crate::candle::Engine,
-    /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
-    pub device: crate::candle::DeviceSpec,
-    /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
-    pub matmul: crate::bf16::Matmul,
-    /// Subnormal floats on the threads that run the updates: flushed to zero or kept ([`crate::fpu`]).
-    pub denormals: crate::fpu::Denormals,
+    /// How the update computes: engine, device, matmuls, subnormals, threads.
+    pub compute: crate::engine::Compute,
     /// Print the progress line.
     pub verbose: bool,
     /// Limits of what may enter the replay buffer.
@@ -154,9 +145,7 @@ fn start(cfg: &ServeConfig) -> anyhow::Result<Start> {
     let spec = EnvSpec::lookup(&cfg.env)?;
     std::fs::create_dir_all(&cfg.out_dir)?;
     crate::durable::remove_stale_temp_files(&cfg.out_dir);
-    let mut agent = Agent::with_engine(cfg.engine, cfg.device, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
-    agent.set_matmul(cfg.matmul);
-    agent.set_threads(cfg.threads);
+    let mut agent = Agent::for_compute(&cfg.compute, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
     if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
         p.check(cfg.batch_size)?;
     }

@@ -109,7 +109,7 @@ impl Trainer {
 
     pub(super) fn run(mut self) -> anyhow::Result<Status> {
         // The train thread runs the updates: its subnormal mode.
-        let _fp = crate::fpu::scoped(self.p.cfg.denormals);
+        let _fp = crate::fpu::scoped(self.p.cfg.compute.denormals);
         self.p.version += 1;
         self.publish();
         let mut batch = Batch::default();
@@ -448,7 +448,6 @@ mod tests {
     use super::*;
     use crate::agent::Algo;
     use crate::ingest::IngestConfig;
-    use crate::nn::Threads;
     use rand::SeedableRng;
     use crate::variables::Variable;
     use crate::sac_v2::SacV2Config;
@@ -479,11 +478,7 @@ mod tests {
             checkpoint_buffer: false,
             resume: None,
             log_every: Duration::from_secs(3600),
-            threads: Threads::One,
-            engine: crate::candle::Engine::Fast,
-            matmul: crate::bf16::Matmul::F32,
-            denormals: crate::fpu::Denormals::Flush,
-            device: crate::candle::DeviceSpec::Cpu,
+            compute: crate::engine::Compute::default(),
             verbose: false,
             ingest: IngestConfig::default(),
         };
