@@ -222,6 +222,21 @@ pub fn save(dir: &Path, agent: &Agent, replay: Option<&ReplayBuffer>, meta: &Che
     Ok(())
 }
 
+/// The largest counter (env steps, updates, transitions, policy versions) a
+/// checkpoint may hold: 2^53, beyond any run (a billion updates a day for
+/// 25 years); a poisoned `u64::MAX` would overflow the run's arithmetic.
+pub const MAX_COUNTER: u64 = 1 << 53;
+
+/// A checkpoint's counter `key`, checked like wire data: present, a number, at most [`MAX_COUNTER`].
+pub fn counter(meta: &CheckpointMeta, key: &str) -> Result<u64, CheckpointError> {
+    let text = meta.entries.get(key).ok_or_else(|| CheckpointError::Meta(format!("the checkpoint lacks {key}")))?;
+    let v: u64 = text.parse().map_err(|e| CheckpointError::Meta(format!("checkpoint counter {key} = {:?}: {e}", maxent_proto::codec::short(text, 32))))?;
+    if v > MAX_COUNTER {
+        return Err(CheckpointError::Meta(format!("checkpoint counter {key} = {v} is beyond {MAX_COUNTER}: not a checkpoint this learner wrote")));
+    }
+    Ok(v)
+}
+
 /// Loads a checkpoint into `agent` (and `replay`, if given and saved); returns the metadata.
 ///
 /// With `asked`, a checkpoint recorded for another env, algorithm or hidden

@@ -177,6 +177,32 @@ pub struct Trainer {
 
 use crate::run_files::{self, Row, METRICS_HEADER, TIMING_HEADER};
 
+/// The run's files in `cfg.out_dir`: `metrics.csv` and `timing.csv` (cut
+/// back to `global_step` on a resume) and a provenance line; whether they are new.
+fn open_run_files(cfg: &TrainConfig, global_step: u64) -> anyhow::Result<(std::fs::File, std::fs::File, bool)> {
+    std::fs::create_dir_all(&cfg.out_dir)?;
+    let resume_at = cfg.resume.is_some().then_some(global_step);
+    if resume_at.is_some() {
+        run_files::migrate_v1(&cfg.out_dir)?;
+    }
+    let csv = run_files::open_csv(&cfg.out_dir, "metrics.csv", METRICS_HEADER, resume_at)?;
+    let timing = run_files::open_csv(&cfg.out_dir, "timing.csv", TIMING_HEADER, resume_at)?;
+    let new_file = resume_at.is_none();
+    run_files::append_provenance(
+        &cfg.out_dir,
+        &serde_json::json!({
+            "time": crate::provenance::utc_now(),
+            "event": if new_file { "start" } else { "resume" },
+            "global_step": global_step,
+            "build": crate::provenance::build(),
+            "cpu": crate::provenance::cpu(),
+            "resolved": cfg.compute.resolved(),
+            "args": cfg.recorded_args,
+        }),
+    )?;
+    Ok((csv, timing, new_file))
+}
+
 impl Trainer {
     /// Builds the envs, the agent and the buffer (and loads `cfg.resume`).
     pub fn new(cfg: TrainConfig) -> anyhow::Result<Trainer> {
@@ -199,8 +225,9 @@ impl Trainer {
             let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
             let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
             let get = |k: &str| meta.entries.get(k).cloned().ok_or_else(|| anyhow::anyhow!("checkpoint lacks {k}"));
-            global_step = get("global_step")?.parse()?;
-            updates = get("updates")?.parse()?;
+            // Counters checked like wire data (a poisoned u64::MAX would overflow the run's arithmetic).
+            global_step = checkpoint::counter(&meta, "global_step").map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+            updates = checkpoint::counter(&meta, "updates").map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
             actor_rng = checkpoint::rng_from_state(&get("rng.actor")?)?;
             replay_rng = checkpoint::rng_from_state(&get("rng.replay")?)?;
             wall_before = meta.entries.get("wall_s").and_then(|w| w.parse::<f64>().ok()).filter(|w| w.is_finite()).unwrap_or(0.0);
@@ -212,26 +239,7 @@ impl Trainer {
             }
             tracing::info!(dir = %dir.display(), global_step, updates, buffer = replay.len(), "resumed");
         }
-        std::fs::create_dir_all(&cfg.out_dir)?;
-        let resume_at = cfg.resume.is_some().then_some(global_step);
-        if resume_at.is_some() {
-            run_files::migrate_v1(&cfg.out_dir)?;
-        }
-        let csv = run_files::open_csv(&cfg.out_dir, "metrics.csv", METRICS_HEADER, resume_at)?;
-        let timing = run_files::open_csv(&cfg.out_dir, "timing.csv", TIMING_HEADER, resume_at)?;
-        let new_file = resume_at.is_none();
-        run_files::append_provenance(
-            &cfg.out_dir,
-            &serde_json::json!({
-                "time": crate::provenance::utc_now(),
-                "event": if new_file { "start" } else { "resume" },
-                "global_step": global_step,
-                "build": crate::provenance::build(),
-                "cpu": crate::provenance::cpu(),
-                "resolved": cfg.compute.resolved(),
-                "args": cfg.recorded_args,
-            }),
-        )?;
+        let (csv, timing, new_file) = open_run_files(&cfg, global_step)?;
         let running = match running {
             Some(r) => r,
             None => RunningEpisode { obs: env.reset(Some(cfg.seed.wrapping_add(global_step))).iter().map(|&x| x as f32).collect(), ..Default::default() },

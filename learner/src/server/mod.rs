@@ -108,21 +108,12 @@ pub struct ServeSummary {
     pub status: Status,
 }
 
-/// The largest counter (updates, transitions, policy versions) a checkpoint
-/// may hold: 2^53, beyond any run (a billion updates a day for 25 years).
-const MAX_COUNTER: u64 = 1 << 53;
-
 /// A checkpoint's counters (updates, inserted, policy version), checked like
-/// wire data: present, numbers, at most [`MAX_COUNTER`] (a poisoned
+/// wire data: present, numbers, at most [`checkpoint::MAX_COUNTER`] (a poisoned
 /// `u64::MAX` would overflow the run's arithmetic), and no fewer inserted
 /// transitions than the buffer holds.
 fn resume_counters(meta: &checkpoint::CheckpointMeta, buffered: usize) -> anyhow::Result<(u64, u64, u64)> {
-    let get = |k: &str| -> anyhow::Result<u64> {
-        let text = meta.entries.get(k).ok_or_else(|| anyhow::anyhow!("the checkpoint lacks {k}"))?;
-        let v: u64 = text.parse().map_err(|e| anyhow::anyhow!("checkpoint counter {k} = {:?}: {e}", maxent_proto::codec::short(text, 32)))?;
-        anyhow::ensure!(v <= MAX_COUNTER, "checkpoint counter {k} = {v} is beyond {MAX_COUNTER}: not a checkpoint this learner wrote");
-        Ok(v)
-    };
+    let get = |k: &str| checkpoint::counter(meta, k);
     let (updates, inserted, version) = (get("updates")?, get("inserted")?, get("policy_version")?);
     anyhow::ensure!(inserted >= buffered as u64, "the checkpoint's buffer holds {buffered} transitions but says {inserted} were inserted");
     Ok((updates, inserted, version))
