@@ -5,7 +5,7 @@ use std::borrow::Cow;
 
 use crate::candle::reinforce::{CandleReinforce, Episodes, ReinforceConfig};
 use crate::candle::sac_v2::CandleSacV2;
-use crate::candle::v_sac::{CandleTac, CandleVSac};
+use crate::candle::v_sac::{candle_tac, CandleVSac};
 use crate::candle::DeviceSpec;
 use crate::engine::{CandleError, Engine, Learner};
 use crate::common::{LearnerRng, Metrics};
@@ -89,7 +89,7 @@ impl Agent {
             (Engine::Fast, _) => return Ok(Agent::new(algo, obs_dim, act_dim, seed)),
             (Engine::Candle, Algo::Sac(c)) => Box::new(CandleSacV2::new(obs_dim, act_dim, c.clone(), seed, &device.open()?)?),
             (Engine::Candle, Algo::SacV1(c)) => Box::new(CandleVSac::new(obs_dim, act_dim, c.clone(), seed, &device.open()?)?),
-            (Engine::Candle, Algo::Tac(c)) => Box::new(CandleTac::new(obs_dim, act_dim, c, seed, &device.open()?)?),
+            (Engine::Candle, Algo::Tac(c)) => Box::new(candle_tac(obs_dim, act_dim, c, seed, &device.open()?)?),
         }))
     }
 

@@ -105,3 +105,79 @@ pub trait Learner: std::fmt::Debug + Send {
     /// For the learners with more than this seam (REINFORCE's episode update).
     fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
 }
+
+/// The [`Learner`] items every fast-engine learner shares, written once: the
+/// learner has fields `policy` (the architecture), `pi` (the policy's
+/// parameters), `rng` and `threads`, derives `Clone`, and has inherent
+/// `variables` / `load_variables`. Used inside an `impl Learner` block,
+/// beside the learner's own `step` and `set_matmul`.
+macro_rules! fast_learner_items {
+    () => {
+        fn engine(&self) -> $crate::engine::Engine {
+            $crate::engine::Engine::Fast
+        }
+        fn variables(&self) -> $crate::variables::Variables {
+            Self::variables(self)
+        }
+        fn load_variables(&mut self, vars: &$crate::variables::Variables) -> Result<(), $crate::variables::StateError> {
+            Self::load_variables(self, vars)
+        }
+        fn policy(&self) -> Result<(&$crate::policy::GaussianPolicy, std::borrow::Cow<'_, [f32]>), $crate::engine::CandleError> {
+            Ok((&self.policy, std::borrow::Cow::Borrowed(&self.pi.params)))
+        }
+        fn policy_arch(&self) -> &$crate::policy::GaussianPolicy {
+            &self.policy
+        }
+        fn rng(&self) -> &$crate::common::LearnerRng {
+            &self.rng
+        }
+        fn rng_mut(&mut self) -> &mut $crate::common::LearnerRng {
+            &mut self.rng
+        }
+        fn set_threads(&mut self, threads: $crate::nn::Threads) {
+            self.threads = threads;
+        }
+        fn boxed_clone(&self) -> Box<dyn $crate::engine::Learner> {
+            Box::new(self.clone())
+        }
+        fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+            self
+        }
+    };
+}
+pub(crate) use fast_learner_items;
+
+/// The [`Learner`] items every candle-engine learner shares, written once:
+/// fields `policy` and `rng`, inherent `variables() -> Result`,
+/// `policy_params()` and `deep_clone()` (candle `Var`s share storage: a
+/// copy is of the tensors). Reading or copying tensors of known shapes can
+/// only fail on a device failure, which is a panic here.
+macro_rules! candle_learner_items {
+    () => {
+        fn engine(&self) -> $crate::engine::Engine {
+            $crate::engine::Engine::Candle
+        }
+        fn variables(&self) -> $crate::variables::Variables {
+            Self::variables(self).expect("reading the candle learner's tensors")
+        }
+        fn policy(&self) -> Result<(&$crate::policy::GaussianPolicy, std::borrow::Cow<'_, [f32]>), $crate::engine::CandleError> {
+            Ok((&self.policy, std::borrow::Cow::Owned(self.policy_params()?)))
+        }
+        fn policy_arch(&self) -> &$crate::policy::GaussianPolicy {
+            &self.policy
+        }
+        fn rng(&self) -> &$crate::common::LearnerRng {
+            &self.rng
+        }
+        fn rng_mut(&mut self) -> &mut $crate::common::LearnerRng {
+            &mut self.rng
+        }
+        fn boxed_clone(&self) -> Box<dyn $crate::engine::Learner> {
+            Box::new(self.deep_clone().expect("copying the candle learner's tensors"))
+        }
+        fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+            self
+        }
+    };
+}
+pub(crate) use candle_learner_items;

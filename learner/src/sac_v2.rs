@@ -5,7 +5,7 @@ use crate::common::{concat_rows, critic_input_grad, twin_critic_regression, mean
 use crate::nn::{Adam, Mlp, Threads};
 use crate::policy::{GaussianPolicy, Sample};
 use crate::bf16::Matmul;
-use crate::engine::{CandleError, Engine, Learner};
+use crate::engine::{CandleError, Learner};
 use crate::replay::Batch;
 use crate::variables::{put_net, take_net, take_scalar, take_tensor, StateError, Variable, Variables};
 
@@ -283,34 +283,5 @@ impl Learner for SacV2 {
         self.policy.mlp.matmul = m;
         self.critic.matmul = m;
     }
-    fn engine(&self) -> Engine {
-        Engine::Fast
-    }
-    fn variables(&self) -> Variables {
-        Self::variables(self)
-    }
-    fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
-        Self::load_variables(self, vars)
-    }
-    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
-        Ok((&self.policy, std::borrow::Cow::Borrowed(&self.pi.params)))
-    }
-    fn policy_arch(&self) -> &GaussianPolicy {
-        &self.policy
-    }
-    fn rng(&self) -> &LearnerRng {
-        &self.rng
-    }
-    fn rng_mut(&mut self) -> &mut LearnerRng {
-        &mut self.rng
-    }
-    fn set_threads(&mut self, threads: Threads) {
-        self.threads = threads;
-    }
-    fn boxed_clone(&self) -> Box<dyn Learner> {
-        Box::new(self.clone())
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self
-    }
+    crate::engine::fast_learner_items!();
 }

@@ -75,58 +75,78 @@ pub fn set_q(learner: &mut VSac, q: f32) {
     }
 }
 
+/// A SAC v1 learner with the Tsallis entropy term, on either engine: what
+/// [`Tac`] drives.
+pub trait TsallisLearner: Learner + Sized + 'static {
+    /// Sets the entropic index q of its entropy term.
+    fn set_q(&mut self, q: f32);
+    /// A deep copy (the candle engine's `Var`s share storage).
+    fn duplicate(&self) -> Self;
+}
+
+impl TsallisLearner for VSac {
+    fn set_q(&mut self, q: f32) {
+        set_q(self, q)
+    }
+    fn duplicate(&self) -> VSac {
+        self.clone()
+    }
+}
+
 /// The TAC learner: SAC v1's networks and update with the Tsallis entropy
-/// term, its entropic index following the schedule (if any) over training.
-#[derive(Debug, Clone)]
-pub struct Tac {
-    pub inner: VSac,
+/// term (`inner`, [`VSac`] or the candle engine's `CandleVSac`), its
+/// entropic index following the schedule (if any) over training.
+#[derive(Debug)]
+pub struct Tac<L> {
+    pub inner: L,
     pub cfg: TacConfig,
 }
 
-impl Tac {
-    pub fn new(obs_dim: usize, act_dim: usize, cfg: &TacConfig, seed: u64) -> Tac {
+impl Tac<VSac> {
+    /// On the fast engine.
+    pub fn new(obs_dim: usize, act_dim: usize, cfg: &TacConfig, seed: u64) -> Tac<VSac> {
         Tac { inner: new(obs_dim, act_dim, cfg, seed), cfg: cfg.clone() }
     }
 }
 
-impl Learner for Tac {
+impl<L: TsallisLearner> Learner for Tac<L> {
     fn engine(&self) -> Engine {
-        Engine::Fast
+        self.inner.engine()
     }
     fn step(&mut self, batch: &Batch) -> Result<Metrics, CandleError> {
-        Ok(self.inner.update(batch))
+        self.inner.step(batch)
     }
     fn variables(&self) -> Variables {
-        self.inner.variables()
+        Learner::variables(&self.inner)
     }
     fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
-        self.inner.load_variables(vars)
+        Learner::load_variables(&mut self.inner, vars)
     }
     fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
         Learner::policy(&self.inner)
     }
     fn policy_arch(&self) -> &GaussianPolicy {
-        &self.inner.policy
+        self.inner.policy_arch()
     }
     fn rng(&self) -> &LearnerRng {
-        &self.inner.rng
+        self.inner.rng()
     }
     fn rng_mut(&mut self) -> &mut LearnerRng {
-        &mut self.inner.rng
+        self.inner.rng_mut()
     }
     fn set_progress(&mut self, progress: f32) {
         if let Some(s) = self.cfg.schedule {
-            set_q(&mut self.inner, s.q_at(self.cfg.q, progress));
+            self.inner.set_q(s.q_at(self.cfg.q, progress));
         }
     }
     fn set_threads(&mut self, threads: Threads) {
-        self.inner.threads = threads;
+        self.inner.set_threads(threads);
     }
     fn set_matmul(&mut self, m: Matmul) {
-        Learner::set_matmul(&mut self.inner, m);
+        self.inner.set_matmul(m);
     }
     fn boxed_clone(&self) -> Box<dyn Learner> {
-        Box::new(self.clone())
+        Box::new(Tac { inner: self.inner.duplicate(), cfg: self.cfg.clone() })
     }
     fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
         self

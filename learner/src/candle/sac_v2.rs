@@ -8,7 +8,7 @@ use candle_nn::{VarBuilder, VarMap};
 
 use super::mlp::{fixed, flat_grads, flatten, forward_params, load_net, net_variables, polyak, scalar_var, split_flat, tensor_var, CandleMlp, VarAdam};
 use super::CandleError;
-use crate::engine::{Engine, Learner};
+use crate::engine::Learner;
 use crate::variables::{StateError, Variables};
 use crate::variables::Variable;
 use crate::common::{LearnerRng, Metrics};
@@ -258,32 +258,7 @@ impl Learner for CandleSacV2 {
         SacV2::new(self.obs_dim, self.act_dim, self.cfg.clone(), 0).load_variables(vars)?;
         Self::load_variables(self, vars).map_err(|e| StateError::Engine(e.to_string()))
     }
-    fn engine(&self) -> Engine {
-        Engine::Candle
-    }
-    fn variables(&self) -> Variables {
-        // Reading tensors of known shapes: only a device failure can fail here.
-        Self::variables(self).expect("reading the candle learner's tensors")
-    }
-    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
-        Ok((&self.policy, std::borrow::Cow::Owned(self.policy_params()?)))
-    }
-    fn policy_arch(&self) -> &GaussianPolicy {
-        &self.policy
-    }
-    fn rng(&self) -> &LearnerRng {
-        &self.rng
-    }
-    fn rng_mut(&mut self) -> &mut LearnerRng {
-        &mut self.rng
-    }
-    fn boxed_clone(&self) -> Box<dyn Learner> {
-        // Reading and writing tensors of known shapes: only a device failure can fail here.
-        Box::new(self.deep_clone().expect("copying the candle learner's tensors"))
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self
-    }
+    crate::engine::candle_learner_items!();
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@ use candle_nn::{VarBuilder, VarMap};
 
 use super::mlp::{fixed, flat_grads, forward_params, load_net, net_variables, polyak, scalar_var, split_flat, tensor_var, CandleMlp, VarAdam};
 use super::CandleError;
-use crate::engine::{Engine, Learner};
+use crate::engine::Learner;
 use crate::variables::{StateError, Variables};
 use crate::tac::TacConfig;
 use crate::variables::Variable;
@@ -281,85 +281,23 @@ impl Learner for CandleVSac {
         VSac::new(self.obs_dim, self.act_dim, self.cfg.clone(), 0).load_variables(vars)?;
         Self::load_variables(self, vars).map_err(|e| StateError::Engine(e.to_string()))
     }
-    fn engine(&self) -> Engine {
-        Engine::Candle
+    crate::engine::candle_learner_items!();
+}
+
+/// TAC on the candle engine is [`crate::tac::Tac`] over this learner.
+impl crate::tac::TsallisLearner for CandleVSac {
+    fn set_q(&mut self, q: f32) {
+        CandleVSac::set_q(self, q)
     }
-    fn variables(&self) -> Variables {
-        // Reading tensors of known shapes: only a device failure can fail here.
-        Self::variables(self).expect("reading the candle learner's tensors")
-    }
-    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
-        Ok((&self.policy, std::borrow::Cow::Owned(self.policy_params()?)))
-    }
-    fn policy_arch(&self) -> &GaussianPolicy {
-        &self.policy
-    }
-    fn rng(&self) -> &LearnerRng {
-        &self.rng
-    }
-    fn rng_mut(&mut self) -> &mut LearnerRng {
-        &mut self.rng
-    }
-    fn boxed_clone(&self) -> Box<dyn Learner> {
+    fn duplicate(&self) -> CandleVSac {
         // Reading and writing tensors of known shapes: only a device failure can fail here.
-        Box::new(self.deep_clone().expect("copying the candle learner's tensors"))
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self
+        self.deep_clone().expect("copying the candle learner's tensors")
     }
 }
 
-/// TAC on the candle engine: [`CandleVSac`] with the Tsallis entropy term,
-/// its entropic index following the schedule (if any) over training.
-#[derive(Debug)]
-pub struct CandleTac {
-    pub inner: CandleVSac,
-    pub cfg: TacConfig,
-}
-
-impl CandleTac {
-    /// The same initial values as the fast engine's TAC for the same seed.
-    pub fn new(obs_dim: usize, act_dim: usize, cfg: &TacConfig, seed: u64, device: &Device) -> Result<CandleTac, CandleError> {
-        Ok(CandleTac { inner: CandleVSac::from_fast(&crate::tac::new(obs_dim, act_dim, cfg, seed), device)?, cfg: cfg.clone() })
-    }
-}
-
-impl Learner for CandleTac {
-    fn engine(&self) -> Engine {
-        Engine::Candle
-    }
-    fn step(&mut self, batch: &Batch) -> Result<Metrics, CandleError> {
-        self.inner.update(batch)
-    }
-    fn variables(&self) -> Variables {
-        Learner::variables(&self.inner)
-    }
-    fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
-        Learner::load_variables(&mut self.inner, vars)
-    }
-    fn policy(&self) -> Result<(&GaussianPolicy, std::borrow::Cow<'_, [f32]>), CandleError> {
-        Learner::policy(&self.inner)
-    }
-    fn policy_arch(&self) -> &GaussianPolicy {
-        &self.inner.policy
-    }
-    fn rng(&self) -> &LearnerRng {
-        &self.inner.rng
-    }
-    fn rng_mut(&mut self) -> &mut LearnerRng {
-        &mut self.inner.rng
-    }
-    fn set_progress(&mut self, progress: f32) {
-        if let Some(s) = self.cfg.schedule {
-            self.inner.set_q(s.q_at(self.cfg.q, progress));
-        }
-    }
-    fn boxed_clone(&self) -> Box<dyn Learner> {
-        Box::new(CandleTac { inner: self.inner.deep_clone().expect("copying the candle learner's tensors"), cfg: self.cfg.clone() })
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self
-    }
+/// TAC on the candle engine, from the same initial values as the fast engine's for the same seed.
+pub fn candle_tac(obs_dim: usize, act_dim: usize, cfg: &TacConfig, seed: u64, device: &Device) -> Result<crate::tac::Tac<CandleVSac>, CandleError> {
+    Ok(crate::tac::Tac { inner: CandleVSac::from_fast(&crate::tac::new(obs_dim, act_dim, cfg, seed), device)?, cfg: cfg.clone() })
 }
 
 #[cfg(test)]
