@@ -7,6 +7,8 @@
 //! it beside their update; [`crate::agent::Agent`] holds one, whichever.
 use std::borrow::Cow;
 
+use candle_core::Device;
+
 use crate::bf16::Matmul;
 use crate::common::{LearnerRng, Metrics};
 use crate::nn::Threads;
@@ -38,6 +40,73 @@ pub enum CandleError {
     Msg(String),
 }
 
+/// The candle engine's device (`--device`): `cpu`, `cuda:N` (cargo feature
+/// `cuda`), `metal` (feature `metal`). Parsing checks the name and that this
+/// build has the backend; [`DeviceSpec::open`] opens it, once, when the
+/// candle engine starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DeviceSpec {
+    #[default]
+    Cpu,
+    Cuda(usize),
+    Metal,
+}
+
+impl std::str::FromStr for DeviceSpec {
+    type Err = CandleError;
+    fn from_str(name: &str) -> Result<DeviceSpec, CandleError> {
+        match name {
+            "cpu" => Ok(DeviceSpec::Cpu),
+            "metal" if cfg!(feature = "metal") => Ok(DeviceSpec::Metal),
+            "metal" => Err(CandleError::NotBuilt(name.into(), "metal")),
+            n if n.starts_with("cuda:") => {
+                let ord: usize = n[5..].parse().map_err(|_| CandleError::UnknownDevice(n.into()))?;
+                if cfg!(feature = "cuda") {
+                    Ok(DeviceSpec::Cuda(ord))
+                } else {
+                    Err(CandleError::NotBuilt(name.into(), "cuda"))
+                }
+            }
+            n => Err(CandleError::UnknownDevice(n.into())),
+        }
+    }
+}
+
+impl std::fmt::Display for DeviceSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DeviceSpec::Cpu => write!(f, "cpu"),
+            DeviceSpec::Cuda(n) => write!(f, "cuda:{n}"),
+            DeviceSpec::Metal => write!(f, "metal"),
+        }
+    }
+}
+
+/// As its `--device` name (`cpu`, `cuda:0`, `metal`): a run's recorded settings read as its flags.
+impl serde::Serialize for DeviceSpec {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for DeviceSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<DeviceSpec, D::Error> {
+        let name = <String as serde::Deserialize>::deserialize(d)?;
+        name.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+impl DeviceSpec {
+    /// Opens the device.
+    pub fn open(self) -> Result<Device, CandleError> {
+        Ok(match self {
+            DeviceSpec::Cpu => Device::Cpu,
+            DeviceSpec::Cuda(n) => Device::new_cuda(n)?,
+            DeviceSpec::Metal => Device::new_metal(0)?,
+        })
+    }
+}
+
 /// How a learner computes (`--engine`, `--device`, `--matmul`, `--denormals`,
 /// `--threads`): one struct for `learner train`, the distributed learner and
 /// `learner bench`.
@@ -46,7 +115,7 @@ pub struct Compute {
     /// Which engine trains the networks (fast: hand-written on gemm; candle: candle autograd).
     pub engine: Engine,
     /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
-    pub device: crate::candle::DeviceSpec,
+    pub device: DeviceSpec,
     /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
     pub matmul: Matmul,
     /// Subnormal floats on the threads that run the updates: flushed to zero or kept ([`crate::fpu`]).
@@ -58,7 +127,7 @@ pub struct Compute {
 impl Default for Compute {
     /// The fast engine, fp32, subnormals flushed, one thread.
     fn default() -> Compute {
-        Compute { engine: Engine::Fast, device: crate::candle::DeviceSpec::Cpu, matmul: Matmul::F32, denormals: crate::fpu::Denormals::Flush, threads: Threads::One }
+        Compute { engine: Engine::Fast, device: DeviceSpec::Cpu, matmul: Matmul::F32, denormals: crate::fpu::Denormals::Flush, threads: Threads::One }
     }
 }
 
