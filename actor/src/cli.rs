@@ -203,8 +203,16 @@ pub fn actor_config(a: ActorArgs) -> anyhow::Result<crate::actor::ActorConfig> {
     // session to the learner, no listening port, no mesh with other actors.
     let args = maxent_net::ZenohArgs { mode: Some(a.zenoh.mode.unwrap_or(maxent_net::Mode::Client)), ..a.zenoh.clone() };
     let mut zenoh = zenoh::Config::try_from(&args)?;
+    let mut verifier = None;
     match &a.zenoh.tls {
-        Some(dir) => maxent_net::secure_actor(&mut zenoh, dir, a.id.as_deref(), a.eval)?,
+        Some(dir) => {
+            maxent_net::secure_actor(&mut zenoh, dir, a.id.as_deref(), a.eval)?;
+            let path = dir.join(maxent_proto::sign::VERIFYING_KEY_FILE);
+            match std::fs::read_to_string(&path) {
+                Ok(text) => verifier = Some(maxent_proto::sign::Verifier::from_text(&text, &a.run)?),
+                Err(_) => tracing::warn!(dir = %dir.display(), "no {}: the learner's messages are not checked end to end (anything between it and this actor is trusted)", maxent_proto::sign::VERIFYING_KEY_FILE),
+            }
+        }
         None => tracing::warn!("plain zenoh (no --tls): messages are not authenticated; see README, Security"),
     }
     // A client's open blocks until it connects: each try is bounded (10 s: TCP,
@@ -227,6 +235,7 @@ pub fn actor_config(a: ActorArgs) -> anyhow::Result<crate::actor::ActorConfig> {
         relink_after: relink_after(a.relink_after_s)?,
         model: model(a.xml),
         status_file: a.status,
+        verifier,
     })
 }
 

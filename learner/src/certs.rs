@@ -9,6 +9,8 @@
 //! | `evaluator-<id>.pem`, `evaluator-<id>.key` | evaluator certificates (CN `evaluator-<id>`: the only ones that may report evaluations) | the actor `--eval --id <id>` |
 //! | `actor.pem`, `actor.key` | only with `--shared-actor-cert`: one certificate for any actor id (its holders can speak for each other; never evaluations) | actor hosts |
 //! | `router.pem`, `router.key` | with `--router-san`: a site router's certificate (CN `router`, server and client auth, SANs `router` and each `--router-san`): what the shared actor certificate may do, for the actors behind it | a `learner router` host |
+//! | `learner-sign.key` | the learner's Ed25519 signing key (policy, control and info are signed end to end) | the learner host |
+//! | `learner-sign.pub` | its public key: actors refuse what it did not sign | actor hosts |
 //! | `actor-ids.txt`, `evaluator-ids.txt` | the ids with their own certificate (the learner's access control reads them) | the learner host |
 //!
 //! Keys are ECDSA P-256 (rustls/ring verifies them), PKCS#8 PEM, written
@@ -152,6 +154,12 @@ pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
         let cn = evaluator_cn(id);
         leaf(&cn, &cn, vec![], vec![Eku::ClientAuth])?;
     }
+    // The learner's signing key (policy, control and info, end to end): the private half for the learner host, the public half for actor hosts.
+    let (private, public) = maxent_proto::sign::generate().map_err(|e| CertsError::Usage(e.to_string()))?;
+    for (name, text, private) in [(maxent_proto::sign::SIGNING_KEY_FILE, &private, true), (maxent_proto::sign::VERIFYING_KEY_FILE, &public, false)] {
+        write_file(&cfg.out.join(name), text, private)?;
+        written.push(cfg.out.join(name));
+    }
     for (file, ids) in [(ACTOR_IDS_FILE, &cfg.actor_ids), (EVALUATOR_IDS_FILE, &cfg.evaluator_ids)] {
         let path = cfg.out.join(file);
         let mut text = ids.join("\n");
@@ -184,7 +192,7 @@ mod tests {
             force: false,
         };
         let files = make(&cfg).unwrap();
-        assert_eq!(files.len(), 14);
+        assert_eq!(files.len(), 16);
         for f in ["ca.pem", "learner.pem", "actor.pem", "actor-a1.pem", "evaluator-e1.pem", "router.pem"] {
             assert!(std::fs::read_to_string(d.join(f)).unwrap().starts_with("-----BEGIN CERTIFICATE-----"), "{f}");
         }

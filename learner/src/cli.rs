@@ -241,8 +241,25 @@ impl ServeArgs {
                 queue_bytes: self.ingest_queue_mib.saturating_mul(1 << 20),
                 revoked: self.zenoh.tls.as_ref().map(|d| d.join(crate::revoked::REVOKED_FILE)),
             },
+            signer: match &self.zenoh.tls {
+                Some(dir) => signer(dir, &self.run)?,
+                None => None,
+            },
         })
     }
+}
+
+/// The learner's signing key in `--tls DIR` (`learner-sign.key`): what
+/// steers the actors is signed end to end. Credentials made before signing
+/// existed have none: then nothing is signed, with a warning.
+fn signer(dir: &std::path::Path, run: &str) -> anyhow::Result<Option<std::sync::Arc<maxent_proto::sign::Signer>>> {
+    let path = dir.join(maxent_proto::sign::SIGNING_KEY_FILE);
+    if !path.is_file() {
+        tracing::warn!(dir = %dir.display(), "no {}: policy, control and info go out unsigned (re-issue with `learner certs --reuse-ca`)", maxent_proto::sign::SIGNING_KEY_FILE);
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(Some(std::sync::Arc::new(maxent_proto::sign::Signer::from_text(&text, run)?)))
 }
 
 /// Subcommands.

@@ -12,7 +12,9 @@ use crate::spec::EnvSpec;
 /// The first bytes of every payload.
 pub const MAGIC: [u8; 4] = *b"MXNT";
 /// The wire protocol version; a peer with another version is rejected.
-pub const PROTOCOL_VERSION: u16 = 4;
+/// 5: per-id `episodes/<id>` and `evaluations/<id>` keys; the learner's
+/// signature trailer on `policy`, `control` and `info` ([`crate::sign`]).
+pub const PROTOCOL_VERSION: u16 = 5;
 /// The largest payload accepted, bytes.
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 

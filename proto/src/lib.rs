@@ -11,6 +11,7 @@
 //!   [`invalid`]: why a message is refused (below the codec and the keys).
 //! - [`policy`]: the candle policy network and its safetensors format.
 //! - [`files`]: the wire's clock ([`now_us`]) and atomic file writes.
+//! - [`sign`]: the learner's signatures on what steers the actors.
 //!
 //! # Data flow
 //! ```text
@@ -29,6 +30,7 @@ pub mod invalid;
 pub mod keys;
 pub mod msg;
 pub mod policy;
+pub mod sign;
 pub mod spec;
 
 pub use files::{now_us, write_atomic, write_atomic_with};

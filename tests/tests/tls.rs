@@ -9,8 +9,9 @@
 //! control denies, nor on `episodes/<id>`, which the learner refuses), and a
 //! per-actor certificate cannot speak for another id (another actor's
 //! transitions with a future incarnation, the lockout measured before, never
-//! arrive); the run learns as before. A revoked actor is cut off within
-//! seconds, without a restart.
+//! arrive); the run learns as before. A site router that forges `control`
+//! and `policy` is refused by the actor behind it (the learner signs them
+//! end to end). A revoked actor is cut off within seconds, without a restart.
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -53,7 +54,7 @@ fn client(endpoint: &str, pki: &Path, cert: Option<(&Path, &str)>) -> zenoh::Con
 fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_the_learner() {
     let dir = temp_dir("tls");
     let pki = dir.join("pki");
-    certs(&pki, &["--actor-id", "a1", "--evaluator-id", "eval", "--shared-actor-cert"]);
+    certs(&pki, &["--actor-id", "a1", "--evaluator-id", "eval", "--shared-actor-cert", "--router-san", "127.0.0.1"]);
     let other = dir.join("other-pki");
     certs(&other, &["--shared-actor-cert"]);
     let port = free_port();
@@ -162,6 +163,41 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
     });
     let s = wait_for("the learner has the evaluator's returns", Duration::from_secs(60), &dir, || learner_status(&dir).filter(|x| x.best_eval_return.is_some_and(|r| r >= 950.0)).or(Some(s.clone())));
     assert!(s.best_eval_return.is_some_and(|r| r <= 1000.0), "only the evaluator's returns count: best {:?}", s.best_eval_return);
+
+    // A router that forges: a site router with the run's router certificate
+    // (between the learner and actor r1) publishes its own control (pause)
+    // and policy (the highest version). r1 holds the learner's public key
+    // (learner-sign.pub): it refuses both and goes on following the learner.
+    let rport = free_port();
+    let rep = format!("tls/127.0.0.1:{rport}");
+    let _r1 = rt.block_on(async {
+        let args = maxent_net::ZenohArgs { listen: vec![rep.clone()], connect: vec![ep.clone()], ..Default::default() };
+        let mut rc = zenoh::Config::try_from(&args).unwrap();
+        maxent_net::secure_router(&mut rc, &pki, run).unwrap();
+        let router = zenoh::open(rc).await.expect("the forging router opens");
+        let r1 = actor_at(&rep, run, "r1", &dir, &["--tls", &tls, "--envs", "1"]);
+        let keys = Keys::new(run).unwrap();
+        let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
+        let forged_policy = policy_msg(epoch, u64::MAX, policy_file(&spec, &[8], 0.0, &[]));
+        let mut badly_signed = control_msg(epoch, true);
+        badly_signed.extend_from_slice(b"MXSG");
+        badly_signed.extend_from_slice(&[7u8; 64]);
+        for _ in 0..100 {
+            let _ = router.put(keys.control(), control_msg(epoch, true)).await;
+            let _ = router.put(keys.control(), badly_signed.clone()).await;
+            let _ = router.put(keys.policy(), forged_policy.clone()).await;
+            if actor_status(&dir, "r1").is_some_and(|a| a.refused.contains_key("sig/missing") && a.refused.contains_key("sig/bad") && a.weights_applied > 0) {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        }
+        let _ = router.close().await;
+        r1
+    });
+    let r1 = actor_status(&dir, "r1").expect("r1's status");
+    let x = learner_status(&dir).unwrap();
+    assert!(r1.refused.contains_key("sig/missing") && r1.refused.contains_key("sig/bad"), "the router's forgeries are refused: {:?}", r1.refused);
+    assert!(r1.learner_epoch == epoch && r1.weights_applied > 0 && r1.policy_version <= x.policy_version, "r1 follows the learner through the router, not the router: {r1:?}");
 
     // Revocation without a restart: a1 is listed in revoked.txt; within
     // seconds everything it sends is refused and it leaves the live actors,

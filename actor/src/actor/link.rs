@@ -23,7 +23,8 @@ fn zerr(e: zenoh::Error) -> anyhow::Error {
 /// Asks the learner's `info` queryable once; returns the first reply that
 /// [`accept_info`] accepts (others are counted). Two different valid
 /// replies mean a second answerer on the network: logged (use `--tls`).
-async fn query_info(session: &zenoh::Session, keys: &Keys, refused: &Refusals) -> Option<RunInfo> {
+async fn query_info(session: &zenoh::Session, keys: &Keys, sh: &Shared) -> Option<RunInfo> {
+    let refused: &Refusals = &sh.stats.refused;
     // Every reply, unconsolidated: a second answerer must not silently replace the learner's.
     let replies = session
         .get(keys.info())
@@ -45,7 +46,7 @@ async fn query_info(session: &zenoh::Session, keys: &Keys, refused: &Refusals) -
         };
         let Ok(reply) = next else { break };
         let Ok(sample) = reply.result() else { continue };
-        match accept_info(&sample.payload().to_bytes(), keys.run()) {
+        match sh.open(&sample.payload().to_bytes()).and_then(|body| accept_info(body, keys.run())) {
             Ok(i) => match &chosen {
                 None => chosen = Some(i),
                 Some(c) if *c != i => refused.count("info/conflicting", "info", &"two different valid info replies: is another process answering? (use --tls)"),
@@ -100,7 +101,13 @@ pub(super) async fn fetch_latest(session: &zenoh::Session, keys: &Keys, sh: &Sha
 /// Learns the learner's epoch from `info` (and, once the actor runs an env,
 /// `env_id`, checks the learner still runs it); `None` when nobody answered.
 async fn relearn(session: &zenoh::Session, keys: &Keys, sh: &Shared, env_id: Option<&str>) -> Option<RunInfo> {
-    let i = query_info(session, keys, &sh.stats.refused).await?;
+    let i = query_info(session, keys, sh).await?;
+    let known = sh.stats.learner_epoch.load(Ordering::Relaxed);
+    if sh.verifier.is_some() && known != 0 && i.epoch < known {
+        // A signed reply of an earlier learner process, replayed: epochs only move forward.
+        sh.stats.refused.count("sig/replayed", "info", &format!("epoch {} is older than {known}", i.epoch));
+        return None;
+    }
     sh.hear();
     if env_id.is_some_and(|ours| ours != i.spec.id) {
         tracing::error!(env = %i.spec.id, ours = ?env_id, "the learner now runs another env; its weights will be refused");
@@ -293,7 +300,8 @@ async fn control_subscriber(session: &zenoh::Session, keys: &Keys, id: String, s
     let mut other_epoch = 0u32;
     session
         .declare_subscriber(keys.control())
-        .callback_mut(move |sample| match accept_control(&sample.payload().to_bytes(), sh.stats.learner_epoch.load(Ordering::Relaxed)) {
+        .callback_mut(move |sample| match sh.open(&sample.payload().to_bytes()).and_then(|body| accept_control(body, sh.stats.learner_epoch.load(Ordering::Relaxed))) {
+            Ok(c) if !sh.fresh_control(&c) => sh.stats.refused.count("sig/replayed", "control", &"older than the newest control"),
             Ok(c) => {
                 other_epoch = 0;
                 on_control(&sh, &id, c, &back);

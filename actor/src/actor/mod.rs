@@ -80,6 +80,10 @@ pub struct ActorConfig {
     pub model: ModelSource,
     /// Write the actor's counters here as JSON every second (for tests and health checks).
     pub status_file: Option<std::path::PathBuf>,
+    /// The learner's public key (`learner-sign.pub` of `--tls DIR`): when
+    /// given, `policy`, `control` and `info` the learner did not sign are
+    /// refused, and control counters and learner epochs may only move forward.
+    pub verifier: Option<maxent_proto::sign::Verifier>,
 }
 
 /// The newest weights received, not yet applied.
@@ -301,9 +305,36 @@ struct Shared {
     /// When the learner was last heard from, milliseconds since `born`.
     heard_ms: Arc<AtomicU64>,
     born: Instant,
+    /// The learner's public key (see [`ActorConfig::verifier`]).
+    verifier: Option<Arc<maxent_proto::sign::Verifier>>,
+    /// The newest control accepted: (epoch, updates, inserted). With a
+    /// verifier an older one is a replay (`sig/replayed`).
+    newest_control: Arc<Mutex<(u64, u64, u64)>>,
 }
 
 impl Shared {
+    /// The body of a message from the learner: signed by it when this actor
+    /// has its public key (else any trailer is removed unchecked).
+    fn open<'a>(&self, bytes: &'a [u8]) -> Result<&'a [u8], crate::inbound::Refusal> {
+        match &self.verifier {
+            Some(v) => v.open(bytes).map_err(|e| (e.code(), e.to_string())),
+            None => Ok(maxent_proto::sign::body_of(bytes)),
+        }
+    }
+
+    /// With a verifier: whether control `c` is not older than the newest
+    /// accepted (a signed control replayed by something between the learner
+    /// and this actor must not pause it or undo an acknowledgement).
+    fn fresh_control(&self, c: &Control) -> bool {
+        let mut newest = self.newest_control.lock().unwrap_or_else(|e| e.into_inner());
+        let this = (c.epoch, c.updates, c.inserted);
+        if self.verifier.is_some() && this.0 == newest.0 && (this.1 < newest.1 || this.2 < newest.2) {
+            return false;
+        }
+        *newest = this;
+        true
+    }
+
     /// The learner said something this actor accepted (control, info, liveliness).
     fn hear(&self) {
         self.heard_ms.store(self.born.elapsed().as_millis() as u64, Ordering::Relaxed);
@@ -314,7 +345,7 @@ impl Shared {
     }
     /// Offers a policy message to the slot: accepted only from the learner's epoch, newest version kept.
     fn offer(&self, bytes: &[u8]) {
-        match accept_weights(bytes, self.stats.learner_epoch.load(Ordering::Relaxed)) {
+        match self.open(bytes).and_then(|body| accept_weights(body, self.stats.learner_epoch.load(Ordering::Relaxed))) {
             Ok(w) => {
                 let mut s = self.slot.lock().unwrap_or_else(|e| e.into_inner());
                 if s.as_ref().is_none_or(|old| old.epoch != w.epoch || w.version > old.version) {
@@ -358,6 +389,8 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         learner_alive: Arc::new(AtomicBool::new(false)),
         heard_ms: Arc::new(AtomicU64::new(0)),
         born: Instant::now(),
+        verifier: cfg.verifier.clone().map(Arc::new),
+        newest_control: Arc::new(Mutex::new((0, 0, 0))),
     };
     let stats = sh.stats.clone();
     // A client waits for the learner's endpoint, and then for its info: let a shutdown interrupt that.

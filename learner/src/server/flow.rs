@@ -111,7 +111,7 @@ impl Window {
 
 /// The control publisher: on change, every [`ACK_PERIOD`] while
 /// acknowledgements move, and every 200 ms (so late joiners learn the state).
-pub(super) async fn control(session: &zenoh::Session, keys: &Keys, mut crx: watch::Receiver<Control>, acks: Arc<Acks>, window: Window) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+pub(super) async fn control(session: &zenoh::Session, keys: &Keys, mut crx: watch::Receiver<Control>, acks: Arc<Acks>, window: Window, signer: Option<Arc<maxent_proto::sign::Signer>>) -> anyhow::Result<tokio::task::JoinHandle<()>> {
     let control_pub = session.declare_publisher(keys.control()).await.map_err(zerr)?;
     Ok(tokio::spawn(async move {
         'publish: loop {
@@ -119,7 +119,12 @@ pub(super) async fn control(session: &zenoh::Session, keys: &Keys, mut crx: watc
             acks.dirty.store(false, Ordering::Relaxed);
             c.acks = acks.snapshot();
             c.window = window.per_actor(c.warmup, acks.delivering(DELIVERING_WITHIN));
-            let _ = control_pub.put(codec::encode(&Message::Control(c))).await;
+            let bytes = codec::encode(&Message::Control(c));
+            let _ = control_pub.put(match &signer {
+                Some(s) => s.sign(bytes),
+                None => bytes,
+            })
+            .await;
             let sent = Instant::now();
             loop {
                 tokio::select! {

@@ -100,6 +100,8 @@ pub struct ServeConfig {
     pub verbose: bool,
     /// Limits of what may enter the replay buffer.
     pub ingest: IngestConfig,
+    /// Signs `policy`, `control` and `info` ([`maxent_proto::sign`]; `--tls DIR` gives `DIR/learner-sign.key`).
+    pub signer: Option<Arc<maxent_proto::sign::Signer>>,
 }
 
 /// What `run` returns when it stops.
@@ -182,7 +184,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let revoked = Arc::new(cfg.ingest.revoked.clone().map(crate::revoked::Revoked::from_file).unwrap_or_default());
 
     let (transitions, raw) = tasks::transitions(&session, &keys, stats.clone(), budget.clone()).await?;
-    let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch };
+    let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch, signer: cfg.signer.as_deref() };
     let spawned = [
         tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()).with_revoked(revoked.clone()), batch_tx, stats.clone(), budget.clone(), acks.clone()),
         tasks::episodes(&session, &keys, keys.episodes_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone(), revoked.clone()).await?,
@@ -192,7 +194,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         tasks::info(&session, &keys, info).await?,
         tasks::policy_broadcast(&session, &keys, weights_rx.clone()).await?,
         tasks::policy_latest(&session, &keys, weights_rx).await?,
-        flow::control(&session, &keys, control_rx, acks, flow::Window { error_buffer: cfg.error_buffer, updates_per_insert: cfg.updates_per_insert }).await?,
+        flow::control(&session, &keys, control_rx, acks, flow::Window { error_buffer: cfg.error_buffer, updates_per_insert: cfg.updates_per_insert }, cfg.signer.clone()).await?,
     ];
 
     // The training thread.

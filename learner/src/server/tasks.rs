@@ -189,6 +189,8 @@ pub(super) struct RunInfoFor<'a> {
     pub sizes: &'a [usize],
     pub seed: u64,
     pub epoch: u64,
+    /// Signs the reply.
+    pub signer: Option<&'a maxent_proto::sign::Signer>,
 }
 
 /// Replies in progress at most (each on a blocking-pool thread); a query
@@ -220,6 +222,10 @@ pub(super) async fn info(session: &zenoh::Session, keys: &Keys, i: RunInfoFor<'_
         seed: i.seed,
         epoch: i.epoch,
     }));
+    let info = match i.signer {
+        Some(s) => s.sign(info),
+        None => info,
+    };
     let info_q = session.declare_queryable(keys.info()).await.map_err(zerr)?;
     Ok(tokio::spawn(async move {
         let in_flight = Arc::new(tokio::sync::Semaphore::new(MAX_REPLIES_IN_FLIGHT));

@@ -274,7 +274,12 @@ impl Trainer {
         match bytes {
             Ok(bytes) => {
                 let msg = Message::Policy(PolicyWeights { epoch: self.p.epoch, version: self.p.version, updates: self.updates, published_us: maxent_proto::now_us(), safetensors: bytes });
-                let _ = self.p.out.weights.send(Some(Arc::new(codec::encode(&msg))));
+                let bytes = codec::encode(&msg);
+                let bytes = match &self.p.cfg.signer {
+                    Some(s) => s.sign(bytes),
+                    None => bytes,
+                };
+                let _ = self.p.out.weights.send(Some(Arc::new(bytes)));
                 self.p.stats.policy_version.store(self.p.version, Ordering::Relaxed);
             }
             Err(e) => tracing::error!(error = %e, "policy not published"),
@@ -481,6 +486,7 @@ mod tests {
             compute: crate::engine::Compute::default(),
             verbose: false,
             ingest: IngestConfig::default(),
+            signer: None,
         };
         let (_tx, rx) = mpsc::channel();
         let (wtx, wrx) = watch::channel(None);
