@@ -624,6 +624,44 @@ mod tests {
         }
     }
 
+    fn shared(verifier: Option<maxent_proto::sign::Verifier>) -> Shared {
+        let (_tx, rx) = tokio::sync::mpsc::unbounded_channel();
+        Shared {
+            stats: Arc::new(ActorStats::default()),
+            slot: Arc::new(Mutex::new(None)),
+            control: Arc::new(Mutex::new(Control { epoch: 0, warmup: true, paused: true, policy_version: 0, inserted: 0, updates: 0, acks: vec![], window: 0 })),
+            wake: Arc::new(Wake::default()),
+            outbox: Arc::new(Outbox::new(4, 1 << 20)),
+            episodes: Arc::new(tokio::sync::Mutex::new(rx)),
+            learner_alive: Arc::new(AtomicBool::new(false)),
+            heard_ms: Arc::new(AtomicU64::new(0)),
+            born: Instant::now(),
+            verifier: verifier.map(Arc::new),
+            newest_control: Arc::new(Mutex::new((0, 0, 0))),
+        }
+    }
+
+    /// With the learner's public key: only what it signed opens, and a
+    /// signed control older than the newest accepted is a replay.
+    #[test]
+    fn a_verifier_refuses_unsigned_messages_and_replayed_controls() {
+        let (private, public) = maxent_proto::sign::generate().unwrap();
+        let signer = maxent_proto::sign::Signer::from_text(&private, "r").unwrap();
+        let sh = shared(Some(maxent_proto::sign::Verifier::from_text(&public, "r").unwrap()));
+        let c = |updates: u64, inserted: u64| Control { epoch: 3, warmup: false, paused: false, policy_version: 1, inserted, updates, acks: vec![], window: 0 };
+        let body = codec::encode(&Message::Control(c(10, 100)));
+        assert_eq!(sh.open(&signer.sign(body.clone())).map_err(|e| e.0), Ok(&body[..]));
+        assert_eq!(sh.open(&body).map_err(|e| e.0), Err("sig/missing"));
+        assert!(sh.fresh_control(&c(10, 100)) && sh.fresh_control(&c(11, 100)));
+        assert!(!sh.fresh_control(&c(10, 100)), "older updates: a replay");
+        assert!(!sh.fresh_control(&c(12, 99)), "older inserted: a replay");
+        assert!(sh.fresh_control(&Control { epoch: 4, ..c(0, 0) }), "a new learner epoch starts over");
+        // Without a key: trailers are removed unchecked, and nothing is a replay.
+        let plain = shared(None);
+        assert_eq!(plain.open(&signer.sign(body.clone())).map_err(|e| e.0), Ok(&body[..]));
+        assert!(plain.fresh_control(&c(10, 100)) && plain.fresh_control(&c(1, 1)));
+    }
+
     /// Batches shrink to the learner's window when it is the smaller, and
     /// never to nothing; no advice (0, the warm-up) keeps `--batch-size`.
     #[test]
