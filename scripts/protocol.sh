@@ -51,12 +51,25 @@ PARALLEL=${MAXENT_PROTOCOL_PARALLEL:-$(nproc)}
 out_name() { case "$1" in seed001-*) echo seed001 ;; *) echo "$1" ;; esac; }
 grid_name() { sed -n 's/^name *= *"\(.*\)".*/\1/p' "$1" | head -1; }
 
+# The env step of a metrics.csv's last row (0 without one).
+last_step() {
+  local n
+  n=$(tail -n 1 "$1" 2>/dev/null | cut -d, -f1)
+  case $n in ''|*[!0-9]*) echo 0 ;; *) echo "$n" ;; esac
+}
+
 sync_results() {
   [ -d "$home/runs" ] || return 0
   local d g c
   for d in "$home"/runs/*/*/; do
     [ -f "$d/metrics.csv" ] || continue
     g=$(basename "$(dirname "$d")"); c=$(basename "$d")
+    # A cell restarted from 0 on a new machine (its checkpoint stayed on the
+    # old one) does not replace a committed curve that reached further: the
+    # committed files stay until the new run passes them.
+    if [ "$(last_step "$d/metrics.csv")" -lt "$(last_step "$results/$g/$c/metrics.csv")" ]; then
+      continue
+    fi
     mkdir -p "$results/$g/$c"
     for f in metrics.csv timing.csv meta.json provenance.jsonl done; do
       [ -f "$d/$f" ] && cp -p "$d/$f" "$results/$g/$c/$f.tmp" && mv "$results/$g/$c/$f.tmp" "$results/$g/$c/$f"
