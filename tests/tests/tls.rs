@@ -195,9 +195,12 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
         r1
     });
     let r1 = actor_status(&dir, "r1").expect("r1's status");
-    let x = learner_status(&dir).unwrap();
     assert!(r1.refused.contains_key("sig/missing") && r1.refused.contains_key("sig/bad"), "the router's forgeries are refused: {:?}", r1.refused);
-    assert!(r1.learner_epoch == epoch && r1.weights_applied > 0 && r1.policy_version <= x.policy_version, "r1 follows the learner through the router, not the router: {r1:?}");
+    assert!(r1.learner_epoch == epoch && r1.weights_applied > 0, "r1 follows the learner through the router: {r1:?}");
+    // Its policy is one the learner published (the status files are written
+    // every half second: the learner's may be a version behind for a moment;
+    // the forged version 2^64-1 it never reaches).
+    wait_for("r1's policy version is the learner's, not the router's", Duration::from_secs(10), &dir, || learner_status(&dir).filter(|x| x.policy_version >= r1.policy_version));
 
     // Revocation without a restart: a1 is listed in revoked.txt; within
     // seconds everything it sends is refused and it leaves the live actors,
