@@ -76,8 +76,8 @@ fn validity(p: &mut CertificateParams, days: u32) {
     p.not_after = now + time::Duration::days(days as i64);
 }
 
-/// Makes the credentials; returns the files written.
-pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
+/// Refuses a configuration before anything is written.
+fn check(cfg: &CertsConfig) -> Result<(), CertsError> {
     if cfg.days == 0 {
         return Err(CertsError::Usage("--days must be at least 1".into()));
     }
@@ -94,8 +94,12 @@ pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
     if learner_pem.exists() && !cfg.force && !cfg.reuse_ca {
         return Err(CertsError::Usage(format!("{} exists: pass --force to replace the credentials, or --reuse-ca to re-issue certificates under the same CA", learner_pem.display())));
     }
-    let mut written = Vec::new();
-    let issuer = if cfg.reuse_ca {
+    Ok(())
+}
+
+/// The CA that signs the leaves: the one in `out` (`--reuse-ca`), or a new one written there.
+fn issuer(cfg: &CertsConfig, written: &mut Vec<PathBuf>) -> Result<Issuer<'static, KeyPair>, CertsError> {
+    Ok(if cfg.reuse_ca {
         let read = |n: &str| std::fs::read_to_string(cfg.out.join(n)).map_err(|source| CertsError::Io { path: cfg.out.join(n), source });
         let key = KeyPair::from_pem(&read("ca.key")?)?;
         Issuer::from_ca_cert_pem(&read("ca.pem")?, key)?
@@ -111,7 +115,14 @@ pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
         write_file(&cfg.out.join("ca.key"), &key.serialize_pem(), true)?;
         written.extend([cfg.out.join("ca.pem"), cfg.out.join("ca.key")]);
         Issuer::new(ca, key)
-    };
+    })
+}
+
+/// Makes the credentials; returns the files written.
+pub fn make(cfg: &CertsConfig) -> Result<Vec<PathBuf>, CertsError> {
+    check(cfg)?;
+    let mut written = Vec::new();
+    let issuer = issuer(cfg, &mut written)?;
     let mut leaf = |name: &str, cn: &str, sans: Vec<String>, ekus: Vec<Eku>| -> Result<(), CertsError> {
         let key = KeyPair::generate_for(&PKCS_ECDSA_P256_SHA256)?;
         let mut p = CertificateParams::new(sans)?;
