@@ -8,13 +8,13 @@ use crate::candle::sac_v2::CandleSacV2;
 use crate::candle::v_sac::{candle_tac, CandleVSac};
 use crate::candle::DeviceSpec;
 use crate::engine::{CandleError, Engine, Learner};
-use crate::common::{LearnerRng, Metrics};
+use crate::engine::{LearnerRng, Metrics};
 use crate::variables::{StateError, Variables};
 use crate::nn::Threads;
-use crate::policy::GaussianPolicy;
+use crate::nn::policy::GaussianPolicy;
 use crate::replay::Batch;
-use crate::sac_v1::{VSac, VSacConfig};
-use crate::sac_v2::{SacV2, SacV2Config};
+use crate::fast::sac_v1::{VSac, VSacConfig};
+use crate::fast::sac_v2::{SacV2, SacV2Config};
 use crate::tac::{Tac, TacConfig};
 
 /// Which algorithm, with its hyperparameters.
@@ -136,7 +136,7 @@ impl Agent {
 
     /// How the fast engine's matmuls run (fp32, or bf16 operands on AMX or
     /// emulated); the candle engine always runs fp32 and ignores it.
-    pub fn set_matmul(&mut self, m: crate::bf16::Matmul) {
+    pub fn set_matmul(&mut self, m: crate::nn::bf16::Matmul) {
         self.0.set_matmul(m)
     }
 

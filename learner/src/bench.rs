@@ -90,7 +90,7 @@ pub fn run(cfg: &BenchConfig) -> anyhow::Result<BenchResult> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sac_v2::SacV2Config;
+    use crate::fast::sac_v2::SacV2Config;
 
     /// `--denormals` reaches the thread that runs the timed updates, and the
     /// caller's mode is back afterwards.

@@ -21,7 +21,7 @@ use safetensors::tensor::{Dtype, TensorView};
 
 use crate::agent::{Agent, Algo};
 use crate::variables::{first_non_finite, StateError, Variable};
-use crate::policy::{LOG_STD_MAX, LOG_STD_MIN};
+use crate::nn::policy::{LOG_STD_MAX, LOG_STD_MIN};
 use crate::replay::ReplayBuffer;
 
 /// Checkpoint errors.

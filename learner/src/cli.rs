@@ -6,8 +6,8 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use crate::agent::Algo;
 use crate::nn::Threads;
-use crate::sac_v1::{PolicyQ, VSacConfig};
-use crate::sac_v2::SacV2Config;
+use crate::fast::sac_v1::{PolicyQ, VSacConfig};
+use crate::fast::sac_v2::SacV2Config;
 use crate::tac::{LogQForm, QSchedule, TacConfig};
 
 /// maxent learner: SAC v1, SAC v2 and TAC.
@@ -675,7 +675,7 @@ pub fn choose_threads(count: ThreadCount, algo: &Algo, dims: (usize, usize), bat
             updates: 40,
             warmup: 10,
             seed: 0,
-            compute: crate::engine::Compute { engine: engine.engine, device: engine.device, matmul: engine.matmul.resolve().unwrap_or(crate::bf16::Matmul::F32), denormals: engine.denormals, threads: t },
+            compute: crate::engine::Compute { engine: engine.engine, device: engine.device, matmul: engine.matmul.resolve().unwrap_or(crate::nn::bf16::Matmul::F32), denormals: engine.denormals, threads: t },
         })
         .map(|r| r.updates_per_s)
     };
@@ -765,8 +765,8 @@ pub struct EngineArgs {
     /// on Intel AMX where the CPU and kernel allow it, else f32 with a warning); amx
     /// (AMX or an error); bf16-emulated (bf16 rounding in software on any CPU: slow,
     /// the reference). Weights, Adam and Polyak stay fp32.
-    #[arg(long, value_enum, default_value_t = crate::bf16::MatmulMode::F32)]
-    pub matmul: crate::bf16::MatmulMode,
+    #[arg(long, value_enum, default_value_t = crate::nn::bf16::MatmulMode::F32)]
+    pub matmul: crate::nn::bf16::MatmulMode,
     /// Subnormal floats on the threads that train: flush (to zero, FTZ + DAZ on
     /// x86-64: much faster once training makes them) or keep (IEEE gradual underflow).
     #[arg(long, value_enum, default_value_t = crate::fpu::Denormals::Flush)]
@@ -783,7 +783,7 @@ impl EngineArgs {
             self.device
         );
         anyhow::ensure!(
-            self.engine == crate::candle::Engine::Fast || self.matmul == crate::bf16::MatmulMode::F32,
+            self.engine == crate::candle::Engine::Fast || self.matmul == crate::nn::bf16::MatmulMode::F32,
             "--matmul {:?} needs --engine fast (the candle engine runs fp32)",
             self.matmul
         );
@@ -791,9 +791,9 @@ impl EngineArgs {
     }
 
     /// The matmul implementation on this machine (checked; `amx` without AMX is an error).
-    fn matmul(&self) -> anyhow::Result<crate::bf16::Matmul> {
+    fn matmul(&self) -> anyhow::Result<crate::nn::bf16::Matmul> {
         let m = self.matmul.resolve()?;
-        if m != crate::bf16::Matmul::F32 {
+        if m != crate::nn::bf16::Matmul::F32 {
             tracing::info!(matmul = ?m, "bf16 matmul operands, fp32 accumulation and weights");
         }
         Ok(m)

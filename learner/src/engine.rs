@@ -2,19 +2,65 @@
 //! trait that every engine's learner implements (Acme's learner: a step,
 //! and its variables by name), [`Engine`], and the engines' error type.
 //!
-//! The fast engine's learners ([`crate::sac_v2::SacV2`], [`crate::sac_v1::VSac`],
+//! The fast engine's learners ([`crate::fast::sac_v2::SacV2`], [`crate::fast::sac_v1::VSac`],
 //! [`crate::tac::Tac`]) and the candle engine's ([`crate::candle`]) implement
 //! it beside their update; [`crate::agent::Agent`] holds one, whichever.
 use std::borrow::Cow;
 
 use candle_core::Device;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
-use crate::bf16::Matmul;
-use crate::common::{LearnerRng, Metrics};
+use crate::nn::bf16::Matmul;
 use crate::nn::Threads;
-use crate::policy::GaussianPolicy;
+use crate::nn::policy::GaussianPolicy;
 use crate::replay::Batch;
 use crate::variables::{StateError, Variables};
+
+/// The RNG of the learner (minibatch sampling and policy noise).
+pub type LearnerRng = ChaCha8Rng;
+
+/// A seeded learner RNG.
+pub fn rng(seed: u64) -> LearnerRng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+/// What one update reports, under CleanRL's metric names (`losses/...`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Metrics {
+    pub qf1_loss: f32,
+    pub qf2_loss: f32,
+    pub qf1_values: f32,
+    pub qf2_values: f32,
+    /// SAC v1 / TAC only.
+    pub vf_loss: f32,
+    pub actor_loss: f32,
+    pub alpha: f32,
+    /// SAC v2 only.
+    pub alpha_loss: f32,
+    /// Mean log pi of the fresh actions (the entropy estimate is its negative).
+    pub log_pi: f32,
+    /// TAC only: the entropic index used.
+    pub q: f32,
+}
+
+impl Metrics {
+    /// (name, value) pairs with CleanRL's names.
+    pub fn named(&self) -> [(&'static str, f32); 10] {
+        [
+            ("losses/qf1_loss", self.qf1_loss),
+            ("losses/qf2_loss", self.qf2_loss),
+            ("losses/qf1_values", self.qf1_values),
+            ("losses/qf2_values", self.qf2_values),
+            ("losses/vf_loss", self.vf_loss),
+            ("losses/actor_loss", self.actor_loss),
+            ("losses/alpha", self.alpha),
+            ("losses/alpha_loss", self.alpha_loss),
+            ("losses/log_pi", self.log_pi),
+            ("losses/q", self.q),
+        ]
+    }
+}
 
 /// Which engine trains the networks.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
@@ -175,6 +221,27 @@ pub trait Learner: std::fmt::Debug + Send {
     fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
 }
 
+/// The [`Learner`] items every learner of either engine shares: fields
+/// `policy` (the architecture) and `rng`; used by [`fast_learner_items`]
+/// and [`candle_learner_items`].
+macro_rules! learner_items {
+    () => {
+        fn policy_arch(&self) -> &$crate::nn::policy::GaussianPolicy {
+            &self.policy
+        }
+        fn rng(&self) -> &$crate::engine::LearnerRng {
+            &self.rng
+        }
+        fn rng_mut(&mut self) -> &mut $crate::engine::LearnerRng {
+            &mut self.rng
+        }
+        fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+            self
+        }
+    };
+}
+pub(crate) use learner_items;
+
 /// The [`Learner`] items every fast-engine learner shares, written once: the
 /// learner has fields `policy` (the architecture), `pi` (the policy's
 /// parameters), `rng` and `threads`, derives `Clone`, and has inherent
@@ -182,6 +249,7 @@ pub trait Learner: std::fmt::Debug + Send {
 /// beside the learner's own `step` and `set_matmul`.
 macro_rules! fast_learner_items {
     () => {
+        $crate::engine::learner_items!();
         fn engine(&self) -> $crate::engine::Engine {
             $crate::engine::Engine::Fast
         }
@@ -191,26 +259,14 @@ macro_rules! fast_learner_items {
         fn load_variables(&mut self, vars: &$crate::variables::Variables) -> Result<(), $crate::variables::StateError> {
             Self::load_variables(self, vars)
         }
-        fn policy(&self) -> Result<(&$crate::policy::GaussianPolicy, std::borrow::Cow<'_, [f32]>), $crate::engine::CandleError> {
+        fn policy(&self) -> Result<(&$crate::nn::policy::GaussianPolicy, std::borrow::Cow<'_, [f32]>), $crate::engine::CandleError> {
             Ok((&self.policy, std::borrow::Cow::Borrowed(&self.pi.params)))
-        }
-        fn policy_arch(&self) -> &$crate::policy::GaussianPolicy {
-            &self.policy
-        }
-        fn rng(&self) -> &$crate::common::LearnerRng {
-            &self.rng
-        }
-        fn rng_mut(&mut self) -> &mut $crate::common::LearnerRng {
-            &mut self.rng
         }
         fn set_threads(&mut self, threads: $crate::nn::Threads) {
             self.threads = threads;
         }
         fn boxed_clone(&self) -> Box<dyn $crate::engine::Learner> {
             Box::new(self.clone())
-        }
-        fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-            self
         }
     };
 }
@@ -223,29 +279,18 @@ pub(crate) use fast_learner_items;
 /// only fail on a device failure, which is a panic here.
 macro_rules! candle_learner_items {
     () => {
+        $crate::engine::learner_items!();
         fn engine(&self) -> $crate::engine::Engine {
             $crate::engine::Engine::Candle
         }
         fn variables(&self) -> $crate::variables::Variables {
             Self::variables(self).expect("reading the candle learner's tensors")
         }
-        fn policy(&self) -> Result<(&$crate::policy::GaussianPolicy, std::borrow::Cow<'_, [f32]>), $crate::engine::CandleError> {
+        fn policy(&self) -> Result<(&$crate::nn::policy::GaussianPolicy, std::borrow::Cow<'_, [f32]>), $crate::engine::CandleError> {
             Ok((&self.policy, std::borrow::Cow::Owned(self.policy_params()?)))
-        }
-        fn policy_arch(&self) -> &$crate::policy::GaussianPolicy {
-            &self.policy
-        }
-        fn rng(&self) -> &$crate::common::LearnerRng {
-            &self.rng
-        }
-        fn rng_mut(&mut self) -> &mut $crate::common::LearnerRng {
-            &mut self.rng
         }
         fn boxed_clone(&self) -> Box<dyn $crate::engine::Learner> {
             Box::new(self.deep_clone().expect("copying the candle learner's tensors"))
-        }
-        fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-            self
         }
     };
 }

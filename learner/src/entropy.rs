@@ -1,6 +1,6 @@
 //! The entropy terms of the V-network actor-critics, below both
 //! algorithms that use them: Shannon `log pi` (SAC v1,
-//! [`crate::sac_v1`]) and Tsallis `log_q pi` (TAC, [`crate::tac`]).
+//! [`crate::fast::sac_v1`]) and Tsallis `log_q pi` (TAC, [`crate::tac`]).
 //!
 //! `log_q` of a continuous tanh-squashed density has two forms here:
 //! - [`LogQForm::Factorised`] (default, as the reference implementation):
@@ -12,7 +12,7 @@
 //!
 //! At `q = 1` exactly, `log_q(exp(x))` is evaluated as `x` (the identity it
 //! is), with no floor, so TAC with `q = 1` is SAC v1 bit for bit (tested).
-use crate::policy::Sample;
+use crate::nn::policy::Sample;
 
 /// The entropy term of the V target and the policy loss.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

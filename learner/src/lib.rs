@@ -1,18 +1,23 @@
 //! The maxent learner: replay buffer, SAC v1, SAC v2 and TAC.
 //!
 //! # Layout
-//! Two engines run the same three algorithms behind one seam ([`agent::Agent`],
-//! `--engine fast|candle`), with the same variables, checkpoints and policy file:
-//! - the fast engine: [`nn`] (MLPs with hand-written backward passes on
-//!   `gemm`; bf16 matmuls on AMX tiles in [`bf16`], `--matmul`), [`common`],
-//!   [`policy`] (the tanh-Gaussian policy), and the algorithms [`sac_v2`],
-//!   [`sac_v1`], [`tac`];
-//! - the candle engine: [`candle`] (`candle_nn::Linear`, autograd; its
-//!   `sac_v2` and `v_sac` = SAC v1 and TAC), also the fast engine's oracle.
+//! Two engines run the same three algorithms behind one seam
+//! ([`engine::Learner`], held by [`agent::Agent`]; `--engine fast|candle`),
+//! with the same variables, checkpoints and policy file:
+//! - [`fast`]: the hand-written engine (its `sac_v2`, `sac_v1` and their
+//!   `common` pieces), the fastest on CPU;
+//! - [`candle`]: the same algorithms on candle tensors and autograd (its
+//!   `sac_v2`, `v_sac` = SAC v1 and TAC, `mlp`, `policy`), any candle device,
+//!   built from and checked against the fast engine's variables (its oracle);
+//! - [`tac`]: TAC, one learner generic over either engine's SAC v1.
 //!
-//! Below both: [`entropy`] (the Shannon and Tsallis entropy terms of SAC v1
-//! and TAC), `tsallis` (the Tsallis maths: the test oracle), [`replay`], [`fpu`] (subnormal
-//! floats flushed on the training threads, `--denormals`).
+//! Below both engines, importing neither: [`engine`] (the `Learner` trait,
+//! `Compute`, the update's RNG and metrics), [`nn`] (MLPs and the
+//! tanh-Gaussian policy on flat vectors: shapes, init, Adam rule, kernels;
+//! bf16 matmuls on AMX tiles in `nn::bf16`, `--matmul`), [`variables`]
+//! (variables by name), [`entropy`] (the Shannon and Tsallis entropy terms;
+//! `tsallis`, the Tsallis maths, is its test oracle), [`replay`], [`fpu`]
+//! (subnormal floats flushed on the training threads, `--denormals`).
 //! - [`agent`], [`checkpoint`]: the seam over engines and algorithms; checkpoints and policy exports.
 //! - [`replay`], [`rate_limiter`]: the replay buffer and the samples-per-insert limiter.
 //! - [`train`], [`bench`], [`cli`], [`certs`]: `learner train`, `bench`, the command line, `certs`;
@@ -30,16 +35,11 @@
 //!        ^                                                                       |
 //!        +------------ policy weights (finite, this epoch) <---- zenoh <---------+
 //! ```
-pub mod common;
-pub mod matmul;
 pub mod nn;
-pub mod bf16;
 pub mod fpu;
-pub mod policy;
 pub mod replay;
 pub mod entropy;
-pub mod sac_v1;
-pub mod sac_v2;
+pub mod fast;
 pub mod tac;
 /// The f64 Tsallis maths and tabular solvers: the test oracle of [`entropy`] (not built into the library).
 #[cfg(test)]

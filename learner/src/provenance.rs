@@ -49,7 +49,7 @@ pub fn cpu() -> Cpu {
 
 fn features() -> Vec<&'static str> {
     let mut f = Vec::new();
-    if crate::bf16::amx_available().is_ok() {
+    if crate::nn::bf16::amx_available().is_ok() {
         f.push("amx-bf16");
     }
     #[cfg(target_arch = "x86_64")]

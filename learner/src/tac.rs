@@ -1,5 +1,5 @@
 //! Tsallis Actor-Critic (Lee et al., RSS 2020; seed 000 "Tsallis Actor
-//! Critic"): SAC v1's five networks ([`crate::sac_v1::VSac`]) with the
+//! Critic"): SAC v1's five networks ([`crate::fast::sac_v1::VSac`]) with the
 //! Shannon term `log pi` replaced by `log_q pi`, entropic index `q`, a
 //! constant alpha, and optionally a linear schedule of `q`.
 //!
@@ -7,13 +7,13 @@
 //! [`crate::entropy`], below both algorithms.
 pub use crate::entropy::{LogQForm, TsallisTerm, DENSITY_CAP, DENSITY_FLOOR};
 use crate::entropy::EntropyTerm;
-use crate::bf16::Matmul;
-use crate::common::{LearnerRng, Metrics};
+use crate::nn::bf16::Matmul;
+use crate::engine::{LearnerRng, Metrics};
 use crate::engine::{CandleError, Engine, Learner};
 use crate::nn::Threads;
-use crate::policy::GaussianPolicy;
+use crate::nn::policy::GaussianPolicy;
 use crate::replay::Batch;
-use crate::sac_v1::{PolicyQ, VSac, VSacConfig};
+use crate::fast::sac_v1::{PolicyQ, VSac, VSacConfig};
 use crate::variables::{StateError, Variables};
 
 /// The linear schedule of "TAC2": q ramps from 1 to the target between

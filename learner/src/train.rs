@@ -14,9 +14,9 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::agent::{Agent, Algo};
 use crate::checkpoint::{self, CheckpointMeta};
-use crate::common::Metrics;
+use crate::engine::Metrics;
 use crate::nn::{Cache, Threads};
-use crate::policy::Sample;
+use crate::nn::policy::Sample;
 use crate::replay::{Batch, ReplayBuffer};
 
 /// Configuration of `learner train` (CleanRL-style: one documented struct).

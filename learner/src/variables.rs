@@ -11,7 +11,6 @@
 //! state; TAC's entropic index is `q`.
 use std::collections::BTreeMap;
 
-use crate::common::Net;
 
 /// A variable of the learner that a checkpoint restores.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,14 +43,6 @@ pub fn first_non_finite(vars: &Variables) -> Option<String> {
         .map(|(k, _)| k.clone())
 }
 
-/// Inserts network `name`'s parameters and Adam state.
-pub fn put_net(v: &mut Variables, name: &str, n: &Net) {
-    v.insert(name.to_string(), Variable::Tensor(n.params.clone()));
-    v.insert(format!("{name}.adam.m"), Variable::Tensor(n.adam.m.clone()));
-    v.insert(format!("{name}.adam.v"), Variable::Tensor(n.adam.v.clone()));
-    v.insert(format!("{name}.adam.t"), Variable::Scalar(n.adam.t as f64));
-}
-
 /// Copies tensor `name` into `into`, which must have its size.
 pub fn take_tensor(vars: &Variables, name: &str, into: &mut Vec<f32>) -> Result<(), StateError> {
     match vars.get(name) {
@@ -72,14 +63,6 @@ pub fn take_scalar(vars: &Variables, name: &str) -> Result<f64, StateError> {
     }
 }
 
-/// Network `name`'s parameters and Adam state, into `n` (sizes checked).
-pub fn take_net(vars: &Variables, name: &str, n: &mut Net) -> Result<(), StateError> {
-    take_tensor(vars, name, &mut n.params)?;
-    take_tensor(vars, &format!("{name}.adam.m"), &mut n.adam.m)?;
-    take_tensor(vars, &format!("{name}.adam.v"), &mut n.adam.v)?;
-    n.adam.t = take_scalar(vars, &format!("{name}.adam.t"))? as u64;
-    Ok(())
-}
 
 /// Checks that `vars` has every variable of `want` with its kind and size
 /// (an engine whose own layout is `want`).

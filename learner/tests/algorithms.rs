@@ -3,10 +3,10 @@
 use maxent_learner::agent::{Agent, Algo};
 use maxent_learner::variables::Variable;
 use maxent_learner::checkpoint;
-use maxent_learner::common::rng;
+use maxent_learner::engine::rng;
 use maxent_learner::replay::{Batch, ReplayBuffer};
-use maxent_learner::sac_v1::{PolicyQ, VSac, VSacConfig};
-use maxent_learner::sac_v2::{SacV2, SacV2Config};
+use maxent_learner::fast::sac_v1::{PolicyQ, VSac, VSacConfig};
+use maxent_learner::fast::sac_v2::{SacV2, SacV2Config};
 use maxent_learner::tac::{LogQForm, TacConfig};
 use rand::Rng;
 
@@ -36,7 +36,7 @@ fn synthetic_buffer(seed: u64, obs: usize, act: usize, n: usize, scale: f32) -> 
     b
 }
 
-fn run_updates(agent: &mut Agent, replay: &mut ReplayBuffer, batch_rng: &mut maxent_learner::common::LearnerRng, n: usize) {
+fn run_updates(agent: &mut Agent, replay: &mut ReplayBuffer, batch_rng: &mut maxent_learner::engine::LearnerRng, n: usize) {
     let mut batch = Batch::default();
     for _ in 0..n {
         replay.sample_into(64, batch_rng, &mut batch);
@@ -309,7 +309,7 @@ fn distance(a: &Agent, b: &Agent) -> f64 {
 ///   broke the update, fails.
 #[test]
 fn every_fast_matmul_path_gives_the_reference_update() {
-    use maxent_learner::bf16::{amx_available, Matmul};
+    use maxent_learner::nn::bf16::{amx_available, Matmul};
     use maxent_learner::candle::{DeviceSpec, Engine};
     use maxent_learner::nn::Threads;
     const HOPPER_OBS: usize = 11;

@@ -9,8 +9,8 @@ use std::sync::atomic::AtomicBool;
 use maxent_learner::agent::Algo;
 use maxent_learner::variables::Variable;
 use maxent_learner::candle::Engine;
-use maxent_learner::sac_v1::VSacConfig;
-use maxent_learner::sac_v2::SacV2Config;
+use maxent_learner::fast::sac_v1::VSacConfig;
+use maxent_learner::fast::sac_v2::SacV2Config;
 use maxent_learner::tac::TacConfig;
 use maxent_learner::train::{TrainConfig, Trainer};
 

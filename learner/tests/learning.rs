@@ -3,9 +3,9 @@
 //! fast engine (fp32 and bf16 matmuls) and on the candle engine.
 use maxent_env::Env;
 use maxent_learner::agent::Algo;
-use maxent_learner::bf16::Matmul;
+use maxent_learner::nn::bf16::Matmul;
 use maxent_learner::candle::Engine;
-use maxent_learner::sac_v2::SacV2Config;
+use maxent_learner::fast::sac_v2::SacV2Config;
 use maxent_learner::train::{evaluate, TrainConfig, Trainer};
 
 /// Trains until the deterministic evaluation (5 episodes, every 2.5k steps)
@@ -52,7 +52,7 @@ fn sac_learns_inverted_pendulum_within_30k_steps() {
 /// bf16`): on AMX where this CPU has it, else the same numerics emulated.
 #[test]
 fn sac_learns_inverted_pendulum_with_bf16_matmuls() {
-    let matmul = match maxent_learner::bf16::amx_available() {
+    let matmul = match maxent_learner::nn::bf16::amx_available() {
         Ok(()) => Matmul::Amx,
         Err(e) => {
             eprintln!("no AMX here ({e}): bf16 emulated in software");

@@ -1,11 +1,11 @@
 //! The tanh-Gaussian policy in candle tensors: the same function as
-//! `crate::policy` (log-std clamp [-5, 2], `u = mu + sigma eps`,
+//! `crate::nn::policy` (log-std clamp [-5, 2], `u = mu + sigma eps`,
 //! `a = tanh(u)`, `log pi = sum_i [log N(u_i; mu_i, sigma_i) - log(1 - tanh(u_i)^2)]`
 //! with `log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2u))`), with
 //! gradients from autograd.
 use candle_core::Tensor;
 
-use crate::policy::{LOG_STD_MAX, LOG_STD_MIN};
+use crate::nn::policy::{LOG_STD_MAX, LOG_STD_MIN};
 
 /// `ln(2 pi) / 2`.
 pub const HALF_LOG_2PI: f64 = 0.918_938_533_204_672_7;

@@ -32,9 +32,9 @@ use super::CandleError;
 use crate::engine::Learner;
 use crate::variables::Variables;
 use crate::variables::{StateError, Variable};
-use crate::common::{rng, LearnerRng, Metrics};
+use crate::engine::{rng, LearnerRng, Metrics};
 use crate::nn::Mlp;
-use crate::policy::{GaussianPolicy, LOG_STD_MAX, LOG_STD_MIN};
+use crate::nn::policy::{GaussianPolicy, LOG_STD_MAX, LOG_STD_MIN};
 
 
 /// REINFORCE's hyperparameters.
@@ -288,7 +288,7 @@ impl Learner for CandleReinforce {
 mod tests {
     use super::*;
     use crate::nn::Threads;
-    use crate::policy::Sample;
+    use crate::nn::policy::Sample;
 
     #[test]
     fn returns_are_discounted_to_the_end_of_each_episode() {
@@ -339,7 +339,7 @@ mod tests {
         // The estimator, averaged over K independent batches of N one-step episodes.
         let (k, n) = (40, 4000);
         let params = r.policy_params().unwrap();
-        let mut noise = crate::common::rng(11);
+        let mut noise = crate::engine::rng(11);
         let mut sample = Sample::default();
         let mut estimates: Vec<Vec<f32>> = Vec::new();
         for _ in 0..k {

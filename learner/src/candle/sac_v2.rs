@@ -1,5 +1,5 @@
 //! SAC v2 in candle (Haarnoja et al. 2018, arXiv:1812.05905; seed 004):
-//! the same algorithm, conventions and variables as [`crate::sac_v2`],
+//! the same algorithm, conventions and variables as [`crate::fast::sac_v2`],
 //! with gradients from candle's autograd.
 use std::collections::BTreeMap;
 
@@ -11,11 +11,11 @@ use super::CandleError;
 use crate::engine::Learner;
 use crate::variables::{StateError, Variables};
 use crate::variables::Variable;
-use crate::common::{LearnerRng, Metrics};
+use crate::engine::{LearnerRng, Metrics};
 use crate::nn::Mlp;
-use crate::policy::GaussianPolicy;
+use crate::nn::policy::GaussianPolicy;
 use crate::replay::Batch;
-use crate::sac_v2::{SacV2, SacV2Config};
+use crate::fast::sac_v2::{SacV2, SacV2Config};
 
 /// The SAC v2 learner's variables, as candle `Var`s.
 pub struct CandleSacV2 {

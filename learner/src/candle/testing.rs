@@ -6,7 +6,7 @@ use rand::{Rng, SeedableRng};
 
 use super::mlp::CandleMlp;
 use crate::variables::Variable;
-use crate::common::Metrics;
+use crate::engine::Metrics;
 use crate::replay::Batch;
 
 /// A random batch of `n` transitions (`obs_dim`, `act_dim`); every fifth

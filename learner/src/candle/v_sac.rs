@@ -1,6 +1,6 @@
 //! SAC v1 (Haarnoja et al. 2018, arXiv:1801.01290; seed 000 Algorithm 1)
 //! and TAC (Lee et al., RSS 2020; seed 000 "Tsallis Actor Critic") in
-//! candle: the five-network actor-critic of [`crate::sac_v1`] (policy, twin
+//! candle: the five-network actor-critic of [`crate::fast::sac_v1`] (policy, twin
 //! Q, V and a Polyak-averaged target V, fixed temperature), with the entropy
 //! term `log pi` (SAC v1) or `log_q pi` (TAC, [`crate::entropy`]) as a
 //! tensor expression and every gradient from candle's autograd.
@@ -19,12 +19,12 @@ use crate::engine::Learner;
 use crate::variables::{StateError, Variables};
 use crate::tac::TacConfig;
 use crate::variables::Variable;
-use crate::common::{LearnerRng, Metrics};
+use crate::engine::{LearnerRng, Metrics};
 use crate::entropy::{EntropyTerm, LogQForm, TsallisTerm, DENSITY_CAP, DENSITY_FLOOR};
 use crate::nn::Mlp;
-use crate::policy::GaussianPolicy;
+use crate::nn::policy::GaussianPolicy;
 use crate::replay::Batch;
-use crate::sac_v1::{PolicyQ, VSac, VSacConfig};
+use crate::fast::sac_v1::{PolicyQ, VSac, VSacConfig};
 
 /// The SAC v1 / TAC learner's variables, as candle `Var`s.
 pub struct CandleVSac {
@@ -520,7 +520,7 @@ mod tests {
             if matches!(algo, Algo::Tac(_)) {
                 assert!((m.q - 1.5).abs() < 1e-6, "q half-way through the schedule: {}", m.q);
             }
-            let other = Agent::new(&Algo::Sac(crate::sac_v2::SacV2Config { hidden: vec![16, 16], ..Default::default() }), OD, AD, 3);
+            let other = Agent::new(&Algo::Sac(crate::fast::sac_v2::SacV2Config { hidden: vec![16, 16], ..Default::default() }), OD, AD, 3);
             let now = agent.variables();
             assert!(agent.load_variables(&other.variables()).is_err(), "{}: SAC v2 variables refused", algo.name());
             assert_eq!(agent.variables(), now, "{}: a refused load changes nothing", algo.name());
@@ -541,9 +541,9 @@ mod long_run {
     #[test]
     fn three_thousand_updates_leave_no_chain_of_graphs() {
         let algos = [
-            Algo::Sac(crate::sac_v2::SacV2Config { hidden: vec![8], ..Default::default() }),
-            Algo::SacV1(crate::sac_v1::VSacConfig { hidden: vec![8], ..Default::default() }),
-            Algo::Tac(crate::tac::TacConfig { base: crate::sac_v1::VSacConfig { hidden: vec![8], ..Default::default() }, ..Default::default() }),
+            Algo::Sac(crate::fast::sac_v2::SacV2Config { hidden: vec![8], ..Default::default() }),
+            Algo::SacV1(crate::fast::sac_v1::VSacConfig { hidden: vec![8], ..Default::default() }),
+            Algo::Tac(crate::tac::TacConfig { base: crate::fast::sac_v1::VSacConfig { hidden: vec![8], ..Default::default() }, ..Default::default() }),
         ];
         for algo in algos {
             let name = algo.name();

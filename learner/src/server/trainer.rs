@@ -13,7 +13,7 @@ use tokio::sync::watch;
 use super::{ServeConfig, Stats, Status};
 use crate::agent::Agent;
 use crate::checkpoint::{self, CheckpointMeta};
-use crate::common::Metrics;
+use crate::engine::Metrics;
 use crate::durable::{MetricsCsv, Retry};
 use crate::ingest::QueueBudget;
 use crate::rate_limiter::RateLimiter;
@@ -455,7 +455,7 @@ mod tests {
     use crate::ingest::IngestConfig;
     use rand::SeedableRng;
     use crate::variables::Variable;
-    use crate::sac_v2::SacV2Config;
+    use crate::fast::sac_v2::SacV2Config;
 
     fn trainer(dir: &std::path::Path) -> (Trainer, watch::Receiver<Option<Arc<Vec<u8>>>>) {
         trainer_with(dir, Algo::Sac(SacV2Config { hidden: vec![8, 8], ..SacV2Config::default() }), None)
@@ -523,7 +523,7 @@ mod tests {
     #[test]
     fn the_q_schedule_runs_over_max_updates_in_the_distributed_learner() {
         use crate::candle::{DeviceSpec, Engine};
-        use crate::sac_v1::VSacConfig;
+        use crate::fast::sac_v1::VSacConfig;
         use crate::tac::{LogQForm, QSchedule, TacConfig};
         for engine in [Engine::Fast, Engine::Candle] {
             let dir = std::env::temp_dir().join(format!("maxent-qsched-{engine:?}-{}", std::process::id()));

@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 
 use maxent_learner::agent::{Agent, Algo};
 use maxent_learner::replay::ReplayBuffer;
-use maxent_learner::sac_v2::SacV2Config;
+use maxent_learner::fast::sac_v2::SacV2Config;
 use maxent_learner::ingest::{IngestConfig, TransitionGate};
 use maxent_proto::msg::{PolicyWeights, TransitionBatch};
 use maxent_proto::policy::PolicyNet;

@@ -1,17 +1,9 @@
-//! Pieces the algorithms share: a trainable network (parameters, gradients,
-//! Adam), the critic input, the update RNG, and the metrics of one update.
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-
+//! Pieces the fast engine's algorithms share: a trainable network
+//! (parameters, gradients, Adam) and its variables by name, the critic
+//! input, and the critics' regression.
+use crate::engine::LearnerRng;
 use crate::nn::{Adam, Cache, Mlp, Threads};
-
-/// The RNG of the learner (minibatch sampling and policy noise).
-pub type LearnerRng = ChaCha8Rng;
-
-/// A seeded learner RNG.
-pub fn rng(seed: u64) -> LearnerRng {
-    ChaCha8Rng::seed_from_u64(seed)
-}
+use crate::variables::{take_scalar, take_tensor, StateError, Variable, Variables};
 
 /// Trainable parameters: values, gradient accumulator and optimiser.
 #[derive(Debug, Clone, PartialEq)]
@@ -38,6 +30,23 @@ impl Net {
     }
 }
 
+/// Inserts network `name`'s parameters and Adam state.
+pub fn put_net(v: &mut Variables, name: &str, n: &Net) {
+    v.insert(name.to_string(), Variable::Tensor(n.params.clone()));
+    v.insert(format!("{name}.adam.m"), Variable::Tensor(n.adam.m.clone()));
+    v.insert(format!("{name}.adam.v"), Variable::Tensor(n.adam.v.clone()));
+    v.insert(format!("{name}.adam.t"), Variable::Scalar(n.adam.t as f64));
+}
+
+/// Network `name`'s parameters and Adam state, into `n` (sizes checked).
+pub fn take_net(vars: &Variables, name: &str, n: &mut Net) -> Result<(), StateError> {
+    take_tensor(vars, name, &mut n.params)?;
+    take_tensor(vars, &format!("{name}.adam.m"), &mut n.adam.m)?;
+    take_tensor(vars, &format!("{name}.adam.v"), &mut n.adam.v)?;
+    n.adam.t = take_scalar(vars, &format!("{name}.adam.t"))? as u64;
+    Ok(())
+}
+
 /// `[obs | act]` rows: the critic's input.
 pub fn concat_rows(a: &[f32], a_dim: usize, b: &[f32], b_dim: usize, out: &mut Vec<f32>) {
     let n = a.len() / a_dim;
@@ -55,43 +64,6 @@ pub fn mean(v: &[f32]) -> f32 {
         0.0
     } else {
         v.iter().sum::<f32>() / v.len() as f32
-    }
-}
-
-/// What one update reports, under CleanRL's metric names (`losses/...`).
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Metrics {
-    pub qf1_loss: f32,
-    pub qf2_loss: f32,
-    pub qf1_values: f32,
-    pub qf2_values: f32,
-    /// SAC v1 / TAC only.
-    pub vf_loss: f32,
-    pub actor_loss: f32,
-    pub alpha: f32,
-    /// SAC v2 only.
-    pub alpha_loss: f32,
-    /// Mean log pi of the fresh actions (the entropy estimate is its negative).
-    pub log_pi: f32,
-    /// TAC only: the entropic index used.
-    pub q: f32,
-}
-
-impl Metrics {
-    /// (name, value) pairs with CleanRL's names.
-    pub fn named(&self) -> [(&'static str, f32); 10] {
-        [
-            ("losses/qf1_loss", self.qf1_loss),
-            ("losses/qf2_loss", self.qf2_loss),
-            ("losses/qf1_values", self.qf1_values),
-            ("losses/qf2_values", self.qf2_values),
-            ("losses/vf_loss", self.vf_loss),
-            ("losses/actor_loss", self.actor_loss),
-            ("losses/alpha", self.alpha),
-            ("losses/alpha_loss", self.alpha_loss),
-            ("losses/log_pi", self.log_pi),
-            ("losses/q", self.q),
-        ]
     }
 }
 

@@ -24,7 +24,7 @@
 //! `amx` without AMX is an error (never an illegal instruction).
 use std::sync::OnceLock;
 
-use crate::matmul::{matmul_f32, Gemm, Threads};
+use crate::nn::matmul::{matmul_f32, Gemm, Threads};
 
 /// What `--matmul` asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Serialize, serde::Deserialize)]

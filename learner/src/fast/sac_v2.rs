@@ -1,13 +1,14 @@
 //! Soft Actor-Critic v2 (Haarnoja et al. 2018, arXiv:1812.05905; seed 004):
 //! twin Q networks with Polyak-averaged targets, a tanh-Gaussian policy and
 //! a learned temperature with target entropy `-act_dim`.
-use crate::common::{concat_rows, critic_input_grad, twin_critic_regression, mean, rng, CriticScratch, LearnerRng, Metrics, Net};
+use crate::engine::{rng, LearnerRng, Metrics};
+use crate::fast::common::{concat_rows, critic_input_grad, twin_critic_regression, mean, put_net, take_net, CriticScratch, Net};
 use crate::nn::{Adam, Mlp, Threads};
-use crate::policy::{GaussianPolicy, Sample};
-use crate::bf16::Matmul;
+use crate::nn::policy::{GaussianPolicy, Sample};
+use crate::nn::bf16::Matmul;
 use crate::engine::{CandleError, Learner};
 use crate::replay::Batch;
-use crate::variables::{put_net, take_net, take_scalar, take_tensor, StateError, Variable, Variables};
+use crate::variables::{take_scalar, take_tensor, StateError, Variable, Variables};
 
 /// SAC v2 hyperparameters (defaults: algorithms.md "Shared pieces").
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

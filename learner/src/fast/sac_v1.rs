@@ -5,13 +5,14 @@
 //! TAC ([`crate::tac`]) is this same five-network actor-critic with the
 //! Shannon term `log pi` replaced by a Tsallis term `log_q pi`; the shared
 //! update lives here, parameterised by [`EntropyTerm`] ([`crate::entropy`]).
-use crate::common::{concat_rows, critic_input_grad, twin_critic_regression, half_mse, mean, rng, CriticScratch, LearnerRng, Metrics, Net};
+use crate::engine::{rng, LearnerRng, Metrics};
+use crate::fast::common::{concat_rows, critic_input_grad, twin_critic_regression, half_mse, mean, put_net, take_net, CriticScratch, Net};
 use crate::nn::{Cache, Mlp, Threads};
-use crate::policy::{GaussianPolicy, Sample};
-use crate::bf16::Matmul;
+use crate::nn::policy::{GaussianPolicy, Sample};
+use crate::nn::bf16::Matmul;
 use crate::engine::{CandleError, Learner};
 use crate::replay::Batch;
-use crate::variables::{put_net, take_net, take_scalar, take_tensor, StateError, Variable, Variables};
+use crate::variables::{take_scalar, take_tensor, StateError, Variable, Variables};
 pub use crate::entropy::EntropyTerm;
 
 /// Which critic the policy loss uses.

@@ -1,4 +1,11 @@
-//! The learner's fast MLP engine: fully connected ReLU networks over flat
+//! The networks on flat `f32` vectors, below both engines: the MLP and the
+//! tanh-Gaussian policy ([`policy`]) whose shapes, parameter layout, init
+//! and Adam rule both engines share, and the kernels the fast engine
+//! ([`crate::fast`]) and every evaluation run; [`matmul`] (fp32, the
+//! [`matmul::Gemm`] descriptor, [`Threads`]) and [`bf16`] (AMX tiles,
+//! `--matmul`).
+//!
+//! Fully connected ReLU networks over flat
 //! `f32` parameter vectors, with hand-written forward and backward passes on
 //! `gemm` (the same matmul kernels candle uses), fused bias + ReLU, fused
 //! ReLU backward, bias gradients folded into one pass, and in-place Adam and
@@ -10,9 +17,13 @@
 //! PyTorch. The tensor names and layout are candle's `Linear`
 //! (`weight: [out, in]`, `bias: [out]`), so the same parameters load into
 //! the candle policy in `maxent_proto::policy` (tested to agree).
-use crate::bf16::Matmul;
-pub use crate::matmul::Threads;
-use crate::matmul::{matmul_f32, Gemm};
+pub mod bf16;
+pub mod matmul;
+pub mod policy;
+
+pub use bf16::Matmul;
+pub use matmul::Threads;
+use matmul::{matmul_f32, Gemm};
 
 /// Architecture of one MLP: layer widths `[in, h1, ..., out]`, ReLU between,
 /// and how its matmuls run (not part of its identity: two MLPs of the same
@@ -23,7 +34,7 @@ pub struct Mlp {
     /// Offset of each layer's weight in the flat parameter vector (bias follows it).
     offsets: Vec<usize>,
     n_params: usize,
-    /// fp32, or bf16 operands (AMX or emulated); see [`crate::bf16`].
+    /// fp32, or bf16 operands (AMX or emulated); see [`crate::nn::bf16`].
     pub matmul: Matmul,
 }
 
@@ -64,12 +75,12 @@ fn matmul(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm, threads: Threads, mm: Ma
     // bf16 only where every dimension fills a tile's 16 rows: the narrow
     // matmuls (an output layer of 1 or 2 x act_dim, an input layer of a few
     // observation dims) are cheap in fp32 and would be mostly padding on AMX.
-    if mm == Matmul::F32 || g.m.min(g.k).min(g.n) < crate::bf16::MIN_DIM {
+    if mm == Matmul::F32 || g.m.min(g.k).min(g.n) < crate::nn::bf16::MIN_DIM {
         return matmul_f32(c, a, b, g, threads);
     }
     match mm {
-        Matmul::Amx => crate::bf16::matmul_amx(c, a, b, g),
-        _ => crate::bf16::matmul_emulated(c, a, b, g, threads),
+        Matmul::Amx => crate::nn::bf16::matmul_amx(c, a, b, g),
+        _ => crate::nn::bf16::matmul_emulated(c, a, b, g, threads),
     }
 }
 
@@ -344,7 +355,7 @@ mod tests {
     /// bf16 against fp32 within two bf16 roundings (2^-8 each) of sum |a||b|.
     #[test]
     fn bf16_matmuls_match_their_reference_within_bounds() {
-        let amx = crate::bf16::amx_available();
+        let amx = crate::nn::bf16::amx_available();
         if let Err(e) = &amx {
             eprintln!("no AMX here ({e}): the emulated path only (the AMX path is checked where the CPU has it)");
         }
@@ -361,12 +372,12 @@ mod tests {
                 let f = { let mut c = c0.clone(); matmul_f32(&mut c, &a, &b, g, Threads::One); c };
                 let e = {
                     let mut c = c0.clone();
-                    crate::bf16::matmul_emulated(&mut c, &a, &b, g, Threads::One);
+                    crate::nn::bf16::matmul_emulated(&mut c, &a, &b, g, Threads::One);
                     c
                 };
-                let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::bf16::matmul_amx(&mut c, &a, &b, g); c });
+                let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_amx(&mut c, &a, &b, g); c });
                 let routed = |mm: Matmul| { let mut c = c0.clone(); matmul(&mut c, &a, &b, g, Threads::One, mm); c };
-                let narrow = m.min(k).min(n) < crate::bf16::MIN_DIM;
+                let narrow = m.min(k).min(n) < crate::nn::bf16::MIN_DIM;
                 let r = routed(Matmul::Bf16Emulated);
                 assert!(r == if narrow { f.clone() } else { e.clone() }, "{m}x{k}x{n}: bf16 routing (narrow: {narrow})");
                 if amx.is_ok() {

@@ -1,7 +1,7 @@
 //! The fast engine's matmul in fp32, and what every matmul of it is told:
 //! the shapes and transposes ([`Gemm`], one descriptor instead of seven
 //! arguments) and the threads ([`Threads`]). Below both [`crate::nn`]
-//! (which routes each matmul to fp32 or bf16) and [`crate::bf16`] (whose
+//! (which routes each matmul to fp32 or bf16) and [`crate::nn::bf16`] (whose
 //! emulated path runs on [`matmul_f32`]).
 use gemm::{gemm, Parallelism};
 
