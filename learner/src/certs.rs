@@ -36,8 +36,10 @@ pub struct CertsConfig {
     pub evaluator_ids: Vec<String>,
     /// Also make the shared actor certificate (`actor.pem`, any actor id: an explicit opt-in).
     pub shared_actor_cert: bool,
-    /// Validity of every certificate, days.
+    /// Validity of the leaf certificates (learner, routers, actors, evaluators), days.
     pub days: u32,
+    /// Validity of a new CA, days (kept by `--reuse-ca`, which re-issues only the leaves).
+    pub ca_days: u32,
     /// Issue new leaf certificates with the CA already in `out` (`ca.pem` + `ca.key`) instead of a new CA.
     pub reuse_ca: bool,
     /// Overwrite existing files.
@@ -78,8 +80,11 @@ fn validity(p: &mut CertificateParams, days: u32) {
 
 /// Refuses a configuration before anything is written.
 fn check(cfg: &CertsConfig) -> Result<(), CertsError> {
-    if cfg.days == 0 {
-        return Err(CertsError::Usage("--days must be at least 1".into()));
+    if cfg.days == 0 || cfg.ca_days == 0 {
+        return Err(CertsError::Usage("--days and --ca-days must be at least 1".into()));
+    }
+    if cfg.days > cfg.ca_days && !cfg.reuse_ca {
+        return Err(CertsError::Usage(format!("--days {} outlives the CA (--ca-days {}): a leaf is refused once its CA expires", cfg.days, cfg.ca_days)));
     }
     for id in cfg.actor_ids.iter().chain(&cfg.evaluator_ids) {
         maxent_proto::keys::check_actor_id(id).map_err(|e| CertsError::Usage(e.to_string()))?;
@@ -109,7 +114,7 @@ fn issuer(cfg: &CertsConfig, written: &mut Vec<PathBuf>) -> Result<Issuer<'stati
         ca.distinguished_name.push(DnType::CommonName, "maxent run CA");
         ca.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
         ca.key_usages = vec![Ku::KeyCertSign, Ku::CrlSign, Ku::DigitalSignature];
-        validity(&mut ca, cfg.days);
+        validity(&mut ca, cfg.ca_days);
         let pem = ca.self_signed(&key)?.pem();
         write_file(&cfg.out.join("ca.pem"), &pem, false)?;
         write_file(&cfg.out.join("ca.key"), &key.serialize_pem(), true)?;
@@ -199,6 +204,7 @@ mod tests {
             evaluator_ids: vec!["e1".into()],
             shared_actor_cert: true,
             days: 30,
+            ca_days: 3650,
             reuse_ca: false,
             force: false,
         };
@@ -225,8 +231,43 @@ mod tests {
         let e = make(&CertsConfig { actor_ids: vec![], shared_actor_cert: false, force: true, ..cfg.clone() }).unwrap_err();
         assert!(e.to_string().contains("--actor-id") && e.to_string().contains("--shared-actor-cert"), "{e}");
         std::fs::remove_dir_all(&d).unwrap();
-        make(&CertsConfig { shared_actor_cert: false, ..cfg }).unwrap();
+        make(&CertsConfig { shared_actor_cert: false, ..cfg.clone() }).unwrap();
         assert!(!d.join("actor.pem").exists() && d.join("actor-a1.pem").exists());
+        assert!(make(&CertsConfig { days: 4000, force: true, ..cfg }).is_err(), "a leaf may not outlive its CA");
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn certificates_in_use_are_checked_for_expiry() {
+        use maxent_net::expiry;
+        let d = std::env::temp_dir().join(format!("maxent-expiry-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let cfg = CertsConfig {
+            out: d.clone(),
+            learner_names: vec![],
+            router_names: vec![],
+            actor_ids: vec!["a1".into()],
+            evaluator_ids: vec![],
+            shared_actor_cert: false,
+            days: 3,
+            ca_days: 3650,
+            reuse_ca: false,
+            force: false,
+        };
+        make(&cfg).unwrap();
+        let now = expiry::now();
+        let end = expiry::not_after(&d.join("actor-a1.pem")).unwrap();
+        assert!((end - now - 3 * 86_400).abs() < 120, "the leaf lives --days: {}", end - now);
+        assert!(expiry::not_after(&d.join("ca.pem")).unwrap() - now > 3000 * 86_400, "the CA lives --ca-days");
+        // Within the warning window: allowed, and says how long is left.
+        let left = expiry::check(&d, &["ca.pem", "actor-a1.pem"], now).unwrap();
+        assert!(left < expiry::WARN_BEFORE.as_secs() as i64 && left > 0);
+        // Past it: refused, naming the certificate and the renewal command.
+        let e = expiry::check(&d, &["ca.pem", "actor-a1.pem"], now + 4 * 86_400).unwrap_err();
+        assert!(e.0.contains("actor-a1.pem expired") && e.0.contains("--reuse-ca"), "{}", e.0);
+        // Renewal under the same CA gives a leaf that is valid again.
+        make(&CertsConfig { reuse_ca: true, days: 30, ..cfg }).unwrap();
+        assert!(expiry::check(&d, &["ca.pem", "actor-a1.pem"], now + 4 * 86_400).is_ok());
         std::fs::remove_dir_all(&d).unwrap();
     }
 }

@@ -176,6 +176,15 @@ pub struct ServeArgs {
     /// MiB of payloads in flight between zenoh and the replay buffer (beyond: dropped, counted).
     #[arg(long, default_value_t = 256)]
     pub ingest_queue_mib: usize,
+    /// Transitions per second one actor id may insert, burst one second's worth (beyond: refused, `rate/transitions`; 0: no limit).
+    #[arg(long, default_value_t = crate::id_rates::IdLimits::default().transitions_per_s)]
+    pub max_id_transitions: f64,
+    /// MiB per second one actor id may put on its transitions key, charged before decoding (beyond: refused, `rate/bytes`; 0: no limit).
+    #[arg(long, default_value_t = crate::id_rates::IdLimits::default().bytes_per_s / (1 << 20) as f64)]
+    pub max_id_mib: f64,
+    /// Hellos and episode results per second one id may put (beyond: refused, `rate/episodes`; 0: no limit).
+    #[arg(long, default_value_t = crate::id_rates::IdLimits::default().episodes_per_s)]
+    pub max_id_episodes: f64,
 }
 
 impl ServeArgs {
@@ -190,6 +199,9 @@ impl ServeArgs {
         anyhow::ensure!(self.pause_grace >= 0.0 && self.pause_grace.is_finite(), "--pause-grace must be a non-negative number of seconds");
         anyhow::ensure!(self.max_abs_value > 0.0 && self.max_abs_value.is_finite(), "--max-abs-value must be a positive number");
         anyhow::ensure!(self.max_actors >= 1 && self.ingest_queue_mib >= 1, "--max-actors and --ingest-queue-mib must be at least 1");
+        for (flag, v) in [("--max-id-transitions", self.max_id_transitions), ("--max-id-mib", self.max_id_mib), ("--max-id-episodes", self.max_id_episodes)] {
+            anyhow::ensure!(v >= 0.0 && v.is_finite(), "{flag} must be a non-negative number (0: no limit), got {v}");
+        }
         let mut zenoh = zenoh::Config::try_from(&self.zenoh)?;
         match &self.zenoh.tls {
             Some(dir) => {
@@ -240,6 +252,11 @@ impl ServeArgs {
                 max_actors: self.max_actors,
                 queue_bytes: self.ingest_queue_mib.saturating_mul(1 << 20),
                 revoked: self.zenoh.tls.as_ref().map(|d| d.join(crate::revoked::REVOKED_FILE)),
+                id_limits: crate::id_rates::IdLimits {
+                    transitions_per_s: self.max_id_transitions,
+                    bytes_per_s: self.max_id_mib * (1 << 20) as f64,
+                    episodes_per_s: self.max_id_episodes,
+                },
             },
             signer: match &self.zenoh.tls {
                 Some(dir) => signer(dir, &self.run)?,
@@ -415,9 +432,12 @@ pub struct CertsArgs {
     /// Also make one certificate every actor may share (actor.pem): its holders can speak for each other's ids; it never reports evaluations.
     #[arg(long)]
     pub shared_actor_cert: bool,
-    /// Validity of the certificates, days.
-    #[arg(long, default_value_t = 365)]
+    /// Validity of the leaf certificates, days (short by default: renew with --reuse-ca; processes warn a week before expiry and refuse an expired one).
+    #[arg(long, default_value_t = 30)]
     pub days: u32,
+    /// Validity of a new CA, days.
+    #[arg(long, default_value_t = 3650)]
+    pub ca_days: u32,
     /// Re-issue the certificates under the CA already in --out (rotation without redistributing ca.pem).
     #[arg(long)]
     pub reuse_ca: bool,
@@ -884,6 +904,7 @@ fn certs(c: CertsArgs) -> anyhow::Result<()> {
         evaluator_ids: c.evaluator_id,
         shared_actor_cert: c.shared_actor_cert,
         days: c.days,
+        ca_days: c.ca_days,
         reuse_ca: c.reuse_ca,
         force: c.force,
     })?;

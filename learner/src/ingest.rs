@@ -25,6 +25,8 @@ use maxent_proto::codec::{self, short, Invalid};
 use maxent_proto::msg::{EpisodeResult, Hello, TransitionBatch};
 use maxent_proto::{EnvSpec, Keys, Message};
 
+use crate::id_rates::{IdLimits, IdRates};
+
 /// Limits of the ingest layer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct IngestConfig {
@@ -46,6 +48,8 @@ pub struct IngestConfig {
     pub queue_bytes: usize,
     /// The revocation list ([`crate::revoked`]; `--tls DIR` gives `DIR/revoked.txt`), read again when it changes.
     pub revoked: Option<std::path::PathBuf>,
+    /// What one id may send per second ([`crate::id_rates`]).
+    pub id_limits: IdLimits,
 }
 
 impl Default for IngestConfig {
@@ -57,6 +61,7 @@ impl Default for IngestConfig {
             max_actors: 1024,
             queue_bytes: 256 << 20,
             revoked: None,
+            id_limits: IdLimits::default(),
         }
     }
 }
@@ -194,12 +199,15 @@ pub struct TransitionGate {
     pause_began: Option<std::time::Instant>,
     quota_used: HashMap<String, u64>,
     revoked: Arc<crate::revoked::Revoked>,
+    /// Transitions per second per actor id.
+    rates: IdRates,
 }
 
 impl TransitionGate {
     pub fn new(keys: Keys, spec: EnvSpec, cfg: IngestConfig, paused: Arc<AtomicBool>) -> TransitionGate {
         let seqs = Sequences::new(cfg.max_actors);
-        TransitionGate { keys, spec, cfg, seqs, paused, pause_began: None, quota_used: HashMap::new(), revoked: Arc::default() }
+        let rates = IdRates::new(cfg.id_limits.transitions_per_s, maxent_proto::invalid::MAX_BATCH as f64, cfg.max_actors);
+        TransitionGate { keys, spec, cfg, seqs, paused, pause_began: None, quota_used: HashMap::new(), revoked: Arc::default(), rates }
     }
 
     /// Refuses the ids that `revoked` lists (`key/revoked`).
@@ -221,6 +229,9 @@ impl TransitionGate {
         }
         if self.revoked.contains(&b.actor_id) {
             return Err(("key/revoked", format!("actor {:?} is revoked", short(&b.actor_id, 32))));
+        }
+        if !self.rates.take(&b.actor_id, b.len() as f64, std::time::Instant::now()) {
+            return Err(("rate/transitions", format!("over {} transitions/s", self.cfg.id_limits.transitions_per_s)));
         }
         let lost = self.seqs.check(&b.actor_id, b.incarnation, b.seq).map_err(|c| (c, format!("seq {} incarnation {}", b.seq, b.incarnation)))?;
         self.seqs.record(&b.actor_id, b.incarnation, b.seq);
@@ -384,6 +395,24 @@ mod tests {
         for seq in 0..100 {
             assert!(put(&mut g, "a", &batch("a", 1, seq, 8)).is_ok(), "within the grace period");
         }
+    }
+
+    #[test]
+    fn one_actors_flood_is_cut_to_its_rate_and_the_others_go_on() {
+        let limits = IdLimits { transitions_per_s: 1000.0, ..IdLimits::default() };
+        let (mut g, _) = gate(IngestConfig { id_limits: limits, ..IngestConfig::default() });
+        // A burst of one second's worth passes (with MAX_BATCH the burst is at least one largest batch).
+        let burst = limits.transitions_per_s.max(maxent_proto::invalid::MAX_BATCH as f64) as u64;
+        let mut admitted = 0;
+        for seq in 0..(burst / 100 + 50) {
+            if put(&mut g, "flood", &batch("flood", 1, seq, 100)).is_ok() {
+                admitted += 100;
+            }
+        }
+        // Refilled at 1000/s while the loop runs: allow a second of it.
+        assert!((burst - 100..burst + 1000).contains(&admitted), "{admitted} of a {burst} burst");
+        assert_eq!(put(&mut g, "flood", &batch("flood", 1, 10_000, 100)), Err("rate/transitions"));
+        assert_eq!(put(&mut g, "honest", &batch("honest", 1, 0, 100)), Ok(0), "another id has its own share");
     }
 
     #[test]

@@ -26,7 +26,7 @@
 //!   [`tensorboard`]: event files beside `metrics.csv`; [`plot`]: `learner plot`;
 //!   [`experiment`]: `learner experiment` (grids of train runs).
 //! - [`server`]: the distributed learner; [`ingest`]: what may reach its
-//!   replay buffer; [`durable`]: writes that survive a full disk;
+//!   replay buffer; [`id_rates`]: what one id may send per second; [`durable`]: writes that survive a full disk;
 //!   [`router`]: `learner router`, a site's zenoh router in front of its actors.
 //!
 //! # Data flow
@@ -60,6 +60,7 @@ pub mod cli;
 pub mod rate_limiter;
 pub mod server;
 pub mod ingest;
+pub mod id_rates;
 pub mod revoked;
 pub mod durable;
 pub mod certs;

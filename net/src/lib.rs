@@ -23,6 +23,7 @@
 //! site router ([`secure_router`], `learner router`) between a site's
 //! actors and the learner presents `router.pem` on both sides and applies
 //! the learner's access control to the actors behind it.
+pub mod expiry;
 pub mod logging;
 pub mod refusals;
 pub mod signals;
@@ -251,12 +252,12 @@ fn only_tls_endpoints(c: &zenoh::Config, which: &str) -> Result<(), ZenohConfigE
 /// [`learner_acl`] for run `run`.
 pub fn secure_learner(c: &mut zenoh::Config, dir: &std::path::Path, run: &str) -> Result<(), ZenohConfigError> {
     let tls = format!(
-        "{{ root_ca_certificate: {}, listen_certificate: {}, listen_private_key: {}, enable_mtls: true, verify_name_on_connect: true }}",
+        "{{ root_ca_certificate: {}, listen_certificate: {}, listen_private_key: {}, enable_mtls: true, verify_name_on_connect: true, close_link_on_expiration: true }}",
         need(dir, "ca.pem")?,
         need(dir, "learner.pem")?,
         need(dir, "learner.key")?
     );
-    secure_node(c, dir, run, &tls)
+    secure_node(c, dir, run, &tls, "learner.pem")
 }
 
 /// A site router's side of `--tls DIR` (`learner router`): listen for the
@@ -266,22 +267,24 @@ pub fn secure_learner(c: &mut zenoh::Config, dir: &std::path::Path, run: &str) -
 /// certificate is held to its own keys at the router; the learner, in turn,
 /// gives the router what the shared actor certificate may do.
 pub fn secure_router(c: &mut zenoh::Config, dir: &std::path::Path, run: &str) -> Result<(), ZenohConfigError> {
-    let (cert, key) = (need(dir, "router.pem")?, need(dir, "router.key")?);
+    let (ca, cert, key) = (need(dir, "ca.pem")?, need(dir, "router.pem")?, need(dir, "router.key")?);
     let tls = format!(
-        "{{ root_ca_certificate: {}, listen_certificate: {cert}, listen_private_key: {key}, connect_certificate: {cert}, connect_private_key: {key}, enable_mtls: true, verify_name_on_connect: true }}",
-        need(dir, "ca.pem")?
+        "{{ root_ca_certificate: {ca}, listen_certificate: {cert}, listen_private_key: {key}, connect_certificate: {cert}, connect_private_key: {key}, enable_mtls: true, verify_name_on_connect: true, close_link_on_expiration: true }}"
     );
     c.insert_json5("mode", "\"router\"").map_err(|e| ZenohConfigError(e.to_string()))?;
-    secure_node(c, dir, run, &tls)
+    secure_node(c, dir, run, &tls, "router.pem")
 }
 
-/// TLS settings `tls`, TLS endpoints only, and [`learner_acl`] for run `run` with the ids in `actor-ids.txt` and `evaluator-ids.txt`.
-fn secure_node(c: &mut zenoh::Config, dir: &std::path::Path, run: &str, tls: &str) -> Result<(), ZenohConfigError> {
+/// TLS settings `tls`, TLS endpoints only, `ca.pem` and the node's own
+/// certificate `own` within their validity ([`expiry::check`]), and
+/// [`learner_acl`] for run `run` with the ids in `actor-ids.txt` and `evaluator-ids.txt`.
+fn secure_node(c: &mut zenoh::Config, dir: &std::path::Path, run: &str, tls: &str, own: &str) -> Result<(), ZenohConfigError> {
     let err = |e: zenoh::Error| ZenohConfigError(e.to_string());
     c.insert_json5("transport/link/tls", tls).map_err(err)?;
     c.insert_json5("transport/link/protocols", "[\"tls\"]").map_err(err)?;
     only_tls_endpoints(c, "listen")?;
     only_tls_endpoints(c, "connect")?;
+    expiry::check(dir, &["ca.pem", own], expiry::now())?;
     let (actors, evaluators) = (read_ids(dir, ACTOR_IDS_FILE)?, read_ids(dir, EVALUATOR_IDS_FILE)?);
     let (actors, evaluators): (Vec<&str>, Vec<&str>) = (actors.iter().map(String::as_str).collect(), evaluators.iter().map(String::as_str).collect());
     let keys = Keys::new(run).map_err(|e| ZenohConfigError(format!("--run: {e}")))?;
@@ -296,7 +299,7 @@ pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&st
     let err = |e: zenoh::Error| ZenohConfigError(e.to_string());
     let own = actor_certificate(dir, id, eval)?;
     let tls = format!(
-        "{{ root_ca_certificate: {}, connect_certificate: {}, connect_private_key: {}, enable_mtls: true, verify_name_on_connect: true }}",
+        "{{ root_ca_certificate: {}, connect_certificate: {}, connect_private_key: {}, enable_mtls: true, verify_name_on_connect: true, close_link_on_expiration: true }}",
         need(dir, "ca.pem")?,
         need(dir, &format!("{own}.pem"))?,
         need(dir, &format!("{own}.key"))?
@@ -306,6 +309,7 @@ pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&st
     // Actors are clients of the learner: every message passes its access control.
     c.insert_json5("mode", "\"client\"").map_err(err)?;
     only_tls_endpoints(c, "connect")?;
+    expiry::check(dir, &["ca.pem", &format!("{own}.pem")], expiry::now())?;
     Ok(())
 }
 
@@ -489,7 +493,8 @@ mod tests {
         assert!(e.0.contains("not tls/"), "{}", e.0);
         let a = ZenohArgs { listen: vec!["tls/127.0.0.1:7447".into()], ..ZenohArgs::default() };
         let mut c = zenoh::Config::try_from(&a).unwrap();
-        secure_learner(&mut c, &d, "r").unwrap();
+        let e = secure_learner(&mut c, &d, "r").unwrap_err();
+        assert!(e.0.contains("not a PEM certificate"), "a file that is no certificate is refused, with its name: {}", e.0);
         std::fs::remove_file(d.join("learner.key")).unwrap();
         let e = secure_learner(&mut c, &d, "r").unwrap_err();
         assert!(e.0.contains("learner.key is missing"), "{}", e.0);

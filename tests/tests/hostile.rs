@@ -5,7 +5,8 @@
 //! log-std limits in policy files (crash), huge rewards (poison), forged
 //! pauses and an actor that ignores them (stall), a run info with a wrong
 //! spec, long and ever-new actor ids, u64::MAX sequence numbers and
-//! key/payload id mismatches. Nothing may die, the actors must keep
+//! key/payload id mismatches, one id flooding valid transitions and hellos
+//! beyond its per-id rate (issue 26, fair shares). Nothing may die, the actors must keep
 //! following the real learner, no non-finite weight may be saved, every
 //! refusal is counted under a fixed reason, and SAC still learns.
 //!
@@ -32,7 +33,7 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
         port,
         run,
         &dir,
-        &["--env", "InvertedPendulum-v5", "--seed", "3", "--start-steps", "5000", "--weight-sync-period", "50", "--checkpoint-every", "500", "--error-buffer", "200", "--pause-quota", "256", "--pause-grace", "0.5"],
+        &["--env", "InvertedPendulum-v5", "--seed", "3", "--start-steps", "5000", "--weight-sync-period", "50", "--checkpoint-every", "500", "--error-buffer", "200", "--pause-quota", "256", "--pause-grace", "0.5", "--max-id-transitions", "20000", "--max-id-episodes", "100"],
     );
     let mut a1 = actor(port, run, "a1", &dir, &["--envs", "1"]);
     let mut a2 = actor(port, run, "a2", &dir, &["--envs", "1"]);
@@ -115,6 +116,17 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
             z.put(keys.transitions("greedy").as_str(), transitions_msg(batch(&spec, "greedy", 7, seq, 8))).await.unwrap();
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
+        // One id's flood beyond its share: 51,200 valid transitions in well
+        // under a second against 20,000/s with a burst of one second's worth
+        // (the honest actors, after their 5000 warm-up steps, insert at the
+        // learner's update rate: far below), and 400 hellos against 100/s.
+        for seq in 0..200 {
+            z.put(keys.transitions("flooder").as_str(), transitions_msg(batch(&spec, "flooder", 9, seq, 256))).await.unwrap();
+        }
+        let hello = maxent_proto::codec::encode(&maxent_proto::Message::Hello(maxent_proto::msg::Hello { actor_id: "flooder".into(), n_envs: 1, eval: false }));
+        for _ in 0..400 {
+            z.put(keys.episodes("flooder").as_str(), hello.clone()).await.unwrap();
+        }
         tokio::time::sleep(Duration::from_millis(500)).await;
         (info_task, z)
     });
@@ -145,10 +157,10 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
 
     // The learner refused the poison, counted by fixed reasons.
     eprintln!("learner rejections: {:#?}", after.rejections);
-    for code in ["invalid/out_of_bounds", "seq/overflow", "seq/duplicate", "key/actor_mismatch", "invalid/name", "rate/paused_quota"] {
+    for code in ["invalid/out_of_bounds", "seq/overflow", "seq/duplicate", "key/actor_mismatch", "invalid/name", "rate/paused_quota", "rate/transitions", "rate/episodes"] {
         assert!(after.rejections.get(code).copied().unwrap_or(0) >= 1, "{code}: {:?}", after.rejections);
     }
-    assert!(after.rejections.len() <= 12, "reason codes stay a fixed set: {:?}", after.rejections);
+    assert!(after.rejections.len() <= 14, "reason codes stay a fixed set: {:?}", after.rejections);
     assert_eq!(after.non_finite_updates, 0, "no update went non-finite");
 
     // And SAC still learns: the evaluator's own deterministic return.

@@ -183,12 +183,13 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let acks = Arc::new(Acks::default());
     let revoked = Arc::new(cfg.ingest.revoked.clone().map(crate::revoked::Revoked::from_file).unwrap_or_default());
 
-    let (transitions, raw) = tasks::transitions(&session, &keys, stats.clone(), budget.clone()).await?;
+    let (transitions, raw) = tasks::transitions(&session, &keys, stats.clone(), budget.clone(), &cfg.ingest.id_limits, cfg.ingest.max_actors).await?;
     let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch, signer: cfg.signer.as_deref() };
+    let episode_gate = || tasks::EpisodeGate { spec: spec.clone(), max_abs_value: cfg.ingest.max_abs_value, limits: cfg.ingest.id_limits, max_ids: cfg.ingest.max_actors, revoked: revoked.clone() };
     let spawned = [
         tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()).with_revoked(revoked.clone()), batch_tx, stats.clone(), budget.clone(), acks.clone()),
-        tasks::episodes(&session, &keys, keys.episodes_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone(), revoked.clone()).await?,
-        tasks::episodes(&session, &keys, keys.evaluations_all(), spec.clone(), cfg.ingest.max_abs_value, stats.clone(), revoked.clone()).await?,
+        tasks::episodes(&session, &keys, keys.episodes_all(), episode_gate(), stats.clone()).await?,
+        tasks::episodes(&session, &keys, keys.evaluations_all(), episode_gate(), stats.clone()).await?,
         tasks::alive(&session, &keys, cfg.ingest.max_actors, stats.clone(), acks.clone(), revoked.clone()).await?,
         tasks::revocations(revoked, stats.clone(), acks.clone()),
         tasks::info(&session, &keys, info).await?,

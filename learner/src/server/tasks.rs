@@ -13,6 +13,7 @@ use zenoh::sample::{Sample, SampleKind};
 use super::flow::Acks;
 use super::stats::{record_episode, Stats};
 use crate::agent::Algo;
+use crate::id_rates::{IdLimits, IdRates};
 use crate::revoked::Revoked;
 use crate::ingest::{admit_episode, EpisodeMsg, QueueBudget, TransitionGate, MAX_EPISODE_PAYLOAD};
 
@@ -26,14 +27,26 @@ pub(super) fn zerr(e: zenoh::Error) -> anyhow::Error {
 /// The transitions subscriber: zenoh's callback charges each sample's bytes
 /// to the ingest budget and queues it, or refuses it (`queue/full`); it
 /// never waits. The subscriber lives as long as the returned handle.
-pub(super) async fn transitions(session: &zenoh::Session, keys: &Keys, stats: Arc<Stats>, budget: Arc<QueueBudget>) -> anyhow::Result<(zenoh::pubsub::Subscriber<()>, flume::Receiver<Sample>)> {
+pub(super) async fn transitions(session: &zenoh::Session, keys: &Keys, stats: Arc<Stats>, budget: Arc<QueueBudget>, limits: &IdLimits, max_ids: usize) -> anyhow::Result<(zenoh::pubsub::Subscriber<()>, flume::Receiver<Sample>)> {
     let (raw_tx, raw_rx) = flume::unbounded::<Sample>();
+    // Bytes per id, before anything is queued: one id's flood cannot fill
+    // the budget that every id's batches share.
+    let bytes_per_s = limits.bytes_per_s;
+    let rates = std::sync::Mutex::new(IdRates::new(bytes_per_s, (codec::MAX_MESSAGE_BYTES + SAMPLE_OVERHEAD) as f64, max_ids));
+    let keys = keys.clone();
     let subscriber = session
         .declare_subscriber(keys.transitions_all())
         .callback(move |sample| {
             stats.received.fetch_add(1, Ordering::Relaxed);
             // Payload bytes plus what a queued sample costs, so even empty puts are bounded.
             let n = sample.payload().len() + SAMPLE_OVERHEAD;
+            let key = sample.key_expr().as_str();
+            if let Some(id) = keys.actor_of_transitions_key(key) {
+                if !rates.lock().unwrap_or_else(|e| e.into_inner()).take(id, n as f64, std::time::Instant::now()) {
+                    stats.rejections.count("rate/bytes", key, &format!("{n} bytes over {bytes_per_s} bytes/s"));
+                    return;
+                }
+            }
             if budget.try_acquire(n) {
                 if raw_tx.send(sample).is_err() {
                     budget.release(n);
@@ -74,18 +87,24 @@ pub(super) fn ingest(raw: flume::Receiver<Sample>, mut gate: TransitionGate, bat
 
 /// The episodes task (`key_expr`: training episodes or evaluations): hellos
 /// are logged (at most one line a second), episode returns counted.
-pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, key_expr: String, spec: EnvSpec, max_abs_value: f32, stats: Arc<Stats>, revoked: Arc<Revoked>) -> anyhow::Result<JoinHandle<()>> {
+pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, key_expr: String, gate: EpisodeGate, stats: Arc<Stats>) -> anyhow::Result<JoinHandle<()>> {
     let episodes = session.declare_subscriber(key_expr).with(flume::bounded(1024)).await.map_err(zerr)?;
     let keys = keys.clone();
+    let EpisodeGate { spec, max_abs_value, limits, max_ids, revoked } = gate;
     Ok(tokio::spawn(async move {
         let mut hellos = LogThrottle::new(std::time::Duration::from_secs(1));
+        let mut rates = IdRates::new(limits.episodes_per_s, 1.0, max_ids);
         while let Ok(sample) = episodes.recv_async().await {
             stats.received.fetch_add(1, Ordering::Relaxed);
             let key = sample.key_expr().as_str();
-            let of_revoked = [keys.id_in(key, "episodes"), keys.id_in(key, "evaluations")].into_iter().flatten().any(|id| revoked.contains(id));
+            let id = keys.id_in(key, "episodes").or_else(|| keys.id_in(key, "evaluations"));
+            let of_revoked = id.is_some_and(|id| revoked.contains(id));
+            let within_rate = id.is_none_or(|id| rates.take(id, 1.0, std::time::Instant::now()));
             // Size first: a huge payload is never copied out of zenoh's buffers.
             let admitted = if of_revoked {
                 Err(("key/revoked", "a revoked id".to_string()))
+            } else if !within_rate {
+                Err(("rate/episodes", format!("over {} messages/s", limits.episodes_per_s)))
             } else if sample.payload().len() > MAX_EPISODE_PAYLOAD {
                 Err(("decode/too_large", format!("{} bytes", sample.payload().len())))
             } else {
@@ -102,6 +121,16 @@ pub(super) async fn episodes(session: &zenoh::Session, keys: &Keys, key_expr: St
             }
         }
     }))
+}
+
+/// What the episodes task checks a message against.
+pub(super) struct EpisodeGate {
+    pub spec: EnvSpec,
+    pub max_abs_value: f32,
+    pub limits: IdLimits,
+    /// Ids with a rate bucket at most.
+    pub max_ids: usize,
+    pub revoked: Arc<Revoked>,
 }
 
 /// At most one log line per `period` for events a peer drives; counts the rest.

@@ -241,7 +241,8 @@ fn main() -> anyhow::Result<()> {
         actor_ids: vec![],
         evaluator_ids: vec![],
         shared_actor_cert: true,
-        days: 1,
+        days: 30,
+        ca_days: 30,
         reuse_ca: false,
         force: true,
     })?;
