@@ -7,6 +7,12 @@
 #
 # Outputs (metrics.csv, status.json, checkpoint, policy.safetensors) go to
 # runs/<run>/. Actor logs go to runs/<run>/actor-*.log.
+#
+# Mutual TLS with access control, on loopback too: credentials for this run
+# (a CA, the learner, one certificate per actor id and one for the
+# evaluator) are made under runs/<run>/tls/ by `learner certs`, the CA once,
+# the 30-day leaves again at every start; each process presents only its
+# own. MAXENT_BIN_DIR: run binaries from there instead of building.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -19,14 +25,23 @@ while [ $# -gt 0 ]; do
     --run) run=$2; shift 2 ;;
     --actors) actors=$2; shift 2 ;;
     --) shift; break ;;
-    -h|--help) sed -n '2,10p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,16p' "$0"; exit 0 ;;
     *) echo "unknown option $1 (see --help)" >&2; exit 2 ;;
   esac
 done
 scripts/setup.sh
-cargo build --release --locked -p maxent-learner -p maxent-actor
+bin=${MAXENT_BIN_DIR:-target/release}
+[ -n "${MAXENT_BIN_DIR:-}" ] || cargo build --release --locked -p maxent-learner -p maxent-actor
 out="runs/$run"
+pki="$out/tls"
 mkdir -p "$out"
+ids=()
+for i in $(seq 1 "$actors"); do ids+=(--actor-id "a$i"); done
+if [ -f "$pki/ca.key" ]; then
+  "$bin/learner" certs --out "$pki" --reuse-ca "${ids[@]}" --evaluator-id eval > /dev/null
+else
+  "$bin/learner" certs --out "$pki" --force "${ids[@]}" --evaluator-id eval > /dev/null
+fi
 pids=()
 cleanup() {
   for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done
@@ -34,15 +49,15 @@ cleanup() {
 }
 trap cleanup EXIT INT TERM
 for i in $(seq 1 "$actors"); do
-  target/release/actor --connect "tcp/127.0.0.1:$port" --run "$run" --id "actor-$i" \
+  "$bin/actor" --connect "tls/127.0.0.1:$port" --tls "$pki" --run "$run" --id "a$i" \
     --status "$out/actor-$i.json" > "$out/actor-$i.log" 2>&1 &
   pids+=($!)
 done
-target/release/actor --connect "tcp/127.0.0.1:$port" --run "$run" --id eval --eval \
+"$bin/actor" --connect "tls/127.0.0.1:$port" --tls "$pki" --run "$run" --id eval --eval \
   --status "$out/eval.json" > "$out/eval.log" 2>&1 &
 pids+=($!)
-echo "learner on tcp/127.0.0.1:$port, run '$run', $actors actors + 1 evaluator; outputs in $out (Ctrl-C to stop)"
-target/release/learner --listen "tcp/127.0.0.1:$port" --run "$run" --env "$env_id" --algo "$algo" \
+echo "learner on tls/127.0.0.1:$port (credentials in $pki), run '$run', $actors actors + 1 evaluator; outputs in $out (Ctrl-C to stop)"
+"$bin/learner" --listen "tls/127.0.0.1:$port" --tls "$pki" --run "$run" --env "$env_id" --algo "$algo" \
   --out "$out" "$@" &
 learner=$!
 pids+=("$learner")
