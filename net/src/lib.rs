@@ -186,8 +186,42 @@ impl TryFrom<&ZenohArgs> for zenoh::Config {
         if c.get_json("transport/unicast/accept_pending").ok().is_none_or(|v| v == "100") {
             c.insert_json5("transport/unicast/accept_pending", &MAX_PENDING_HANDSHAKES.to_string()).map_err(err)?;
         }
+        fd_budget(a.max_sessions)?;
         Ok(c)
     }
+}
+
+/// File descriptors a process needs beyond its sessions' links (listeners,
+/// handshakes in progress, checkpoints, logs, the runtime's own).
+pub const FD_OVERHEAD: u64 = MAX_PENDING_HANDSHAKES as u64 + 128;
+
+/// Makes sure `max_sessions` sessions fit the file-descriptor limit: raises
+/// the soft limit (up to the hard one) where it is lower than the sessions
+/// need, or says which flag or limit to change. A session that cannot get a
+/// descriptor would otherwise fail inside zenoh, later, with EMFILE.
+pub fn fd_budget(max_sessions: usize) -> Result<u64, ZenohConfigError> {
+    let need = max_sessions as u64 + FD_OVERHEAD;
+    #[cfg(unix)]
+    {
+        let mut l = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        // SAFETY: getrlimit/setrlimit read and write only the struct passed.
+        if unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut l) } != 0 {
+            return Ok(need);
+        }
+        if (l.rlim_cur as u64) < need {
+            if (l.rlim_max as u64) < need {
+                return Err(ZenohConfigError(format!(
+                    "--max-sessions {max_sessions} needs about {need} file descriptors, and this process may open at most {} (ulimit -Hn): lower --max-sessions or raise the limit",
+                    l.rlim_max
+                )));
+            }
+            let raised = libc::rlimit { rlim_cur: need as libc::rlim_t, rlim_max: l.rlim_max };
+            if unsafe { libc::setrlimit(libc::RLIMIT_NOFILE, &raised) } != 0 {
+                return Err(ZenohConfigError(format!("--max-sessions {max_sessions}: could not raise the file-descriptor limit from {} to {need}: {}", l.rlim_cur, std::io::Error::last_os_error())));
+            }
+        }
+    }
+    Ok(need)
 }
 
 /// The certificate common names of the two roles.
@@ -478,6 +512,20 @@ mod tests {
         let c = zenoh::Config::try_from(&ZenohArgs { config: Some(f.clone()), ..ZenohArgs::default() }).unwrap();
         std::fs::remove_file(&f).unwrap();
         assert_eq!(c.get_json(DATA_QUEUE).unwrap(), "4", "the user's own size stays");
+    }
+
+    #[test]
+    fn sessions_are_bounded_by_the_file_descriptors_there_are() {
+        let mut l = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        assert_eq!(unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut l) }, 0);
+        assert_eq!(fd_budget(DEFAULT_MAX_SESSIONS).unwrap(), DEFAULT_MAX_SESSIONS as u64 + FD_OVERHEAD);
+        if (l.rlim_max as u64) < u64::MAX / 2 {
+            let e = fd_budget(l.rlim_max as usize + 1).unwrap_err();
+            assert!(e.0.contains("--max-sessions") && e.0.contains("ulimit"), "{}", e.0);
+        }
+        let mut now = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+        unsafe { libc::getrlimit(libc::RLIMIT_NOFILE, &mut now) };
+        assert!(now.rlim_cur as u64 >= DEFAULT_MAX_SESSIONS as u64 + FD_OVERHEAD, "the soft limit fits the default sessions");
     }
 
     #[test]
