@@ -60,6 +60,14 @@ pub struct DataArgs {
     /// Minibatch size.
     #[arg(long, default_value_t = 256)]
     pub batch_size: usize,
+    /// Gradient updates per env step once learning starts (the update-to-data
+    /// ratio; fractional allowed: 0.25 is one update every 4 steps, 2 is two
+    /// per step). The distributed learner's samples-per-insert rate limiter
+    /// follows it (updates per inserted transition; `--updates-per-insert` is
+    /// its old name).
+    #[arg(long, visible_alias = "updates-per-insert", default_value_t = 1.0)]
+    #[serde(default = "one_update_per_step")]
+    pub updates_per_step: f64,
     /// Replay capacity, transitions.
     #[arg(long, default_value_t = 1_000_000)]
     pub buffer_size: usize,
@@ -87,9 +95,19 @@ pub enum ReplayKind {
     ReturnPrioritized,
 }
 
+/// `--updates-per-step`'s default, also for runs recorded before it existed.
+fn one_update_per_step() -> f64 {
+    1.0
+}
+
 impl DataArgs {
     fn check(&self) -> anyhow::Result<()> {
         anyhow::ensure!(self.batch_size > 0 && self.buffer_size > 0, "--batch-size and --buffer-size must be positive");
+        anyhow::ensure!(
+            self.updates_per_step > 0.0 && self.updates_per_step <= 1e6 && self.updates_per_step.is_finite(),
+            "--updates-per-step must be a positive number (at most 1e6), got {}",
+            self.updates_per_step
+        );
         if let crate::replay::Sampler::ReturnPrioritized(p) = self.sampler() {
             p.check(self.batch_size)?;
         }
@@ -123,9 +141,6 @@ pub struct ServeArgs {
     pub algo: AlgoArgs,
     #[command(flatten)]
     pub data: DataArgs,
-    /// Rate limiter: updates per inserted transition.
-    #[arg(long, default_value_t = 1.0)]
-    pub updates_per_insert: f64,
     /// Rate limiter: allowed drift, in updates.
     #[arg(long, default_value_t = 1_000.0)]
     pub error_buffer: f64,
@@ -193,7 +208,6 @@ impl ServeArgs {
         let env = self.env.clone().ok_or_else(|| anyhow::anyhow!("--env is required (e.g. --env Hopper-v5)"))?;
         maxent_proto::EnvSpec::lookup(&env)?;
         self.data.check()?;
-        anyhow::ensure!(self.updates_per_insert > 0.0 && self.updates_per_insert.is_finite(), "--updates-per-insert must be positive");
         anyhow::ensure!(self.error_buffer >= 1.0, "--error-buffer must be at least 1");
         anyhow::ensure!(self.log_every > 0.0 && self.log_every.is_finite(), "--log-every must be positive");
         anyhow::ensure!(self.pause_grace >= 0.0 && self.pause_grace.is_finite(), "--pause-grace must be a non-negative number of seconds");
@@ -233,7 +247,7 @@ impl ServeArgs {
             batch_size: self.data.batch_size,
             buffer_size: self.data.buffer_size,
             sampler: self.data.sampler(),
-            updates_per_insert: self.updates_per_insert,
+            updates_per_insert: self.data.updates_per_step,
             error_buffer: self.error_buffer,
             weight_sync_period: self.weight_sync_period,
             broadcast_dtype: self.broadcast_dtype,
@@ -1037,6 +1051,7 @@ fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
     cfg.total_steps = t.steps;
     cfg.seed = t.data.seed;
     cfg.start_steps = t.data.start_steps;
+    cfg.updates_per_step = t.data.updates_per_step;
     cfg.batch_size = t.data.batch_size;
     cfg.buffer_size = t.data.buffer_size;
     cfg.sampler = t.data.sampler();

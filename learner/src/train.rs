@@ -36,6 +36,9 @@ pub struct TrainConfig {
     pub start_steps: u64,
     /// Minibatch size, transitions.
     pub batch_size: usize,
+    /// Gradient updates per env step from `start_steps` on (fractional:
+    /// `floor((steps since start_steps) x this)` updates in all).
+    pub updates_per_step: f64,
     /// Replay capacity, transitions.
     pub buffer_size: usize,
     /// How minibatches are drawn from the buffer (uniform, or by episode return).
@@ -75,6 +78,7 @@ impl TrainConfig {
             seed: 1,
             start_steps: 10_000,
             batch_size: 256,
+            updates_per_step: 1.0,
             buffer_size: 1_000_000,
             sampler: crate::replay::Sampler::Uniform,
             eval_every: 10_000,
@@ -353,11 +357,26 @@ impl Trainer {
         } else if self.global_step >= self.cfg.start_steps && !self.replay.is_empty() {
             let progress = self.global_step as f32 / self.cfg.total_steps.max(1) as f32;
             self.agent.set_progress(progress);
-            self.replay.sample_into(self.cfg.batch_size, &mut self.replay_rng, &mut self.batch);
-            self.last_metrics = self.agent.update(&self.batch)?;
-            self.updates += 1;
+            // At most ceil(updates_per_step) a step: a resume with other
+            // counters never turns into a burst of catch-up updates.
+            let due = self.updates_due().min(self.updates + self.cfg.updates_per_step.ceil() as u64);
+            for _ in self.updates..due {
+                self.replay.sample_into(self.cfg.batch_size, &mut self.replay_rng, &mut self.batch);
+                self.last_metrics = self.agent.update(&self.batch)?;
+                self.updates += 1;
+            }
         }
         Ok(())
+    }
+
+    /// Updates due by now: `floor((global_step - start_steps + 1) x
+    /// updates_per_step)` (one per step from `start_steps` on at the default 1).
+    fn updates_due(&self) -> u64 {
+        let steps = (self.global_step + 1).saturating_sub(self.cfg.start_steps);
+        if self.cfg.updates_per_step == 1.0 {
+            return steps;
+        }
+        (steps as f64 * self.cfg.updates_per_step).floor() as u64
     }
 
     /// Saves a checkpoint (and the exported policy) into `out_dir`.

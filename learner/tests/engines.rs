@@ -82,3 +82,26 @@ fn a_checkpoint_of_one_engine_resumes_in_the_other_with_the_same_next_updates() 
     }
     std::fs::remove_dir_all(&root).ok();
 }
+
+#[test]
+fn updates_per_step_sets_the_update_to_data_ratio_and_one_is_todays_run() {
+    let root = std::env::temp_dir().join(format!("maxent-ups-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let algo = Algo::Sac(SacV2Config { hidden: vec![16, 16], ..SacV2Config::default() });
+    let with = |ups: f64, name: &str| {
+        let mut c = config(&algo, Engine::Fast, 500, &root.join(name), None);
+        c.updates_per_step = ups;
+        run(c)
+    };
+    // 500 steps, learning from step 300 on: 201 steps that update.
+    let one = with(1.0, "one");
+    assert_eq!(one.updates, 201);
+    let again = with(1.0, "again");
+    assert_eq!(pi(&one), pi(&again), "the default is deterministic");
+    assert_eq!(with(0.25, "quarter").updates, 50, "floor(201 / 4)");
+    let two = with(2.0, "two");
+    assert_eq!(two.updates, 402);
+    assert_ne!(pi(&two), pi(&one), "more updates, another policy");
+    assert_eq!(with(1.5, "one-and-a-half").updates, 301, "floor(201 x 1.5)");
+    std::fs::remove_dir_all(&root).ok();
+}
