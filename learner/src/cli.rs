@@ -95,6 +95,11 @@ pub enum ReplayKind {
     ReturnPrioritized,
 }
 
+/// `--policy-frequency`'s default, also for runs recorded before it existed.
+fn every_update() -> u32 {
+    1
+}
+
 /// `--updates-per-step`'s default, also for runs recorded before it existed.
 fn one_update_per_step() -> f64 {
     1.0
@@ -536,6 +541,12 @@ pub struct AlgoArgs {
     /// Hidden layer widths, comma-separated.
     #[arg(long, value_delimiter = ',', default_value = "256,256")]
     pub hidden: Vec<usize>,
+    /// SAC v2: delayed policy updates: the policy and alpha step on every
+    /// Nth update, N times (CleanRL's `policy_frequency`, whose default is 2;
+    /// 1: every update, as the papers).
+    #[arg(long, default_value_t = 1)]
+    #[serde(default = "every_update")]
+    pub policy_frequency: u32,
     /// REINFORCE: env steps of whole episodes per gradient step.
     #[arg(long, default_value_t = 1000)]
     pub episode_steps: usize,
@@ -568,6 +579,8 @@ impl AlgoArgs {
             "--alpha-lr is the learned temperature's: it needs --algo sac without --no-autotune"
         );
         anyhow::ensure!(self.q_lr.is_none() || self.algo != AlgoName::Reinforce, "--q-lr: REINFORCE has no critic (its baseline's rate is --vf-lr)");
+        anyhow::ensure!((1..=1000).contains(&self.policy_frequency), "--policy-frequency must be in 1..=1000 (got {})", self.policy_frequency);
+        anyhow::ensure!(self.policy_frequency == 1 || self.algo == AlgoName::Sac, "--policy-frequency: delayed policy updates are SAC v2's (--algo sac)");
         if let Some(a) = self.alpha {
             anyhow::ensure!(a > 0.0 && a.is_finite(), "--alpha must be positive");
         }
@@ -594,6 +607,7 @@ impl AlgoArgs {
                 autotune: !self.no_autotune,
                 target_entropy: None,
                 hidden: self.hidden.clone(),
+                policy_frequency: self.policy_frequency,
             }),
             AlgoName::SacV1 => Algo::SacV1(v1),
             AlgoName::Reinforce => {

@@ -41,6 +41,9 @@ pub struct CandleSacV2 {
     pub record_grads: bool,
     /// The last update's gradients by variable name (flat layout), when `record_grads`.
     pub grads: BTreeMap<String, Vec<f32>>,
+    /// The last policy step's (actor_loss, log_pi, alpha_loss): what an update
+    /// without one reports under `policy_frequency` > 1.
+    last_policy: (f32, f32, f32),
 }
 
 impl CandleSacV2 {
@@ -80,6 +83,7 @@ impl CandleSacV2 {
             rng: f.rng.clone(),
             record_grads: false,
             grads: BTreeMap::new(),
+            last_policy: f.last_policy,
         };
         a.load_variables(&f.variables())?;
         Ok(a)
@@ -159,19 +163,29 @@ impl CandleSacV2 {
         self.qf1_adam.step(&grads)?;
         self.qf2_adam.step(&grads)?;
 
-        let (actor_loss, log_pi) = self.actor_loss(&obs, alpha)?;
-        let grads = actor_loss.backward()?;
-        self.record("pi", &self.pi.vars().to_vec(), &grads)?;
-        self.pi_adam.step(&grads)?;
-        let log_pi = log_pi.mean_all()?.to_scalar::<f32>()?;
-
-        let alpha_loss = if self.cfg.autotune {
-            let loss = self.alpha_loss(log_pi)?;
-            self.alpha_adam.step(&loss.backward()?)?;
-            loss.to_scalar::<f32>()?
-        } else {
-            0.0
-        };
+        // Delayed policy updates: on every k-th update (counted by the
+        // critics' steps, as the fast engine), k policy and alpha steps.
+        let k = u64::from(self.cfg.policy_frequency.max(1));
+        if self.qf1_adam.t % k == 0 {
+            let mut alpha_now = alpha;
+            for _ in 0..k {
+                let (actor_loss, log_pi) = self.actor_loss(&obs, alpha_now)?;
+                let grads = actor_loss.backward()?;
+                self.record("pi", &self.pi.vars().to_vec(), &grads)?;
+                self.pi_adam.step(&grads)?;
+                let log_pi = log_pi.mean_all()?.to_scalar::<f32>()?;
+                let alpha_loss = if self.cfg.autotune {
+                    let loss = self.alpha_loss(log_pi)?;
+                    self.alpha_adam.step(&loss.backward()?)?;
+                    loss.to_scalar::<f32>()?
+                } else {
+                    0.0
+                };
+                self.last_policy = (actor_loss.to_scalar::<f32>()?, log_pi, alpha_loss);
+                alpha_now = self.alpha()?;
+            }
+        }
+        let (actor_loss, log_pi, alpha_loss) = self.last_policy;
         polyak(&mut self.qf1_target, self.qf1.vars(), self.cfg.tau)?;
         polyak(&mut self.qf2_target, self.qf2.vars(), self.cfg.tau)?;
         Ok(Metrics {
@@ -179,7 +193,7 @@ impl CandleSacV2 {
             qf2_loss: qf2_loss.to_scalar::<f32>()?,
             qf1_values: q1.mean_all()?.to_scalar::<f32>()?,
             qf2_values: q2.mean_all()?.to_scalar::<f32>()?,
-            actor_loss: actor_loss.to_scalar::<f32>()?,
+            actor_loss,
             alpha,
             alpha_loss,
             log_pi,
@@ -238,10 +252,10 @@ impl CandleSacV2 {
         fast.rng = self.rng.clone();
         let mut c = Self::from_fast(&fast, &self.device)?;
         c.load_variables(&self.variables()?)?;
+        c.last_policy = self.last_policy;
         Ok(c)
     }
 }
-
 
 impl std::fmt::Debug for CandleSacV2 {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -321,6 +335,30 @@ mod tests {
             let b = batch(32, 100 + k, false);
             let (mf, mc) = (fast.update(&b), cand.update(&b).unwrap());
             assert_metrics_close(&format!("update {k}"), &mf, &mc, 1e-3);
+        }
+    }
+
+    /// Delayed policy updates (`policy_frequency` 2 and 3): the candle engine
+    /// stays the fast engine's oracle, the policy steps only on every k-th
+    /// update (k times), the critics on every one, and the noise drawn is the same.
+    #[test]
+    fn delayed_policy_updates_stay_with_the_fast_engine() {
+        for k in [2u32, 3] {
+            let mut fast = SacV2::new(OD, AD, SacV2Config { policy_frequency: k, ..cfg() }, 5);
+            let mut cand = CandleSacV2::from_fast(&fast, &Device::Cpu).unwrap();
+            let pi0 = fast.pi.params.clone();
+            for u in 1..=(2 * k as u64) {
+                let b = batch(32, 200 + u, false);
+                let (pi_before, q_before) = (fast.pi.params.clone(), fast.qf1.params.clone());
+                let (mf, mc) = (fast.update(&b), cand.update(&b).unwrap());
+                assert_metrics_close(&format!("k {k}, update {u}"), &mf, &mc, 1e-3);
+                assert_ne!(fast.qf1.params, q_before, "the critics step every update");
+                assert_eq!(fast.pi.params != pi_before, u % k as u64 == 0, "k {k}, update {u}: the policy steps on every k-th update only");
+                assert_eq!(fast.rng, cand.rng, "k {k}, update {u}: the same noise drawn");
+            }
+            assert_eq!(fast.pi.adam.t, 2 * k as u64, "as many policy steps in all as updates");
+            assert_close(&format!("k {k}: pi"), &tensor(&cand.variables().unwrap(), "pi"), &fast.pi.params, 1e-4);
+            assert_ne!(fast.pi.params, pi0);
         }
     }
 

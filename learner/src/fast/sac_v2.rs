@@ -31,6 +31,17 @@ pub struct SacV2Config {
     pub target_entropy: Option<f32>,
     /// Hidden layer widths of every network.
     pub hidden: Vec<usize>,
+    /// Delayed policy updates (TD3's, CleanRL's `policy_frequency`): the
+    /// policy and the temperature step only on every this-many-th update,
+    /// then this many times (each with fresh noise, against the just
+    /// updated critics), so they take as many steps in all. 1: every update.
+    #[serde(default = "every_update")]
+    pub policy_frequency: u32,
+}
+
+/// `policy_frequency`'s default, also for configurations recorded before it existed.
+fn every_update() -> u32 {
+    1
 }
 
 impl Default for SacV2Config {
@@ -45,6 +56,7 @@ impl Default for SacV2Config {
             autotune: true,
             target_entropy: None,
             hidden: vec![256, 256],
+            policy_frequency: 1,
         }
     }
 }
@@ -66,6 +78,9 @@ pub struct SacV2 {
     pub alpha_adam: Adam,
     pub rng: LearnerRng,
     pub threads: Threads,
+    /// The last policy step's (actor_loss, log_pi, alpha_loss): what an update
+    /// without one reports under `policy_frequency` > 1.
+    pub(crate) last_policy: (f32, f32, f32),
     scratch: Scratch,
 }
 
@@ -108,6 +123,7 @@ impl SacV2 {
             rng: r,
             threads: Threads::One,
             cfg,
+            last_policy: (0.0, 0.0, 0.0),
             scratch: Scratch::default(),
         }
     }
@@ -208,6 +224,13 @@ impl SacV2 {
         loss
     }
 
+    /// Whether the update about to run steps the policy: every
+    /// `policy_frequency`-th one (counted by the critics' Adam steps, a
+    /// variable: a resumed run keeps the phase).
+    pub fn policy_update_due(&self) -> bool {
+        (self.qf1.adam.t + 1) % u64::from(self.cfg.policy_frequency.max(1)) == 0
+    }
+
     /// One gradient step on every loss, then the Polyak target update.
     ///
     /// Both policy samples (`a' ~ pi(.|s')` for the target, `f(eps; s)` for
@@ -215,30 +238,60 @@ impl SacV2 {
     /// first (the noise in that order) and computed side by side under
     /// [`Threads::TwinCritics`], as are the critics' Adam steps and, with the
     /// policy's step, the Polyak averages: the same arithmetic as one thread.
+    /// Under `policy_frequency` k > 1 an update steps the policy (and alpha)
+    /// only when [`SacV2::policy_update_due`], then k times: its first step
+    /// as above, the others each with fresh noise and the temperature just learned.
     pub fn update(&mut self, b: &Batch) -> Metrics {
         let alpha = self.alpha();
         let (n, th) = (b.size, self.threads);
+        let policy_update = self.policy_update_due();
         let eps_next = self.policy.noise(n, &mut self.rng);
-        let eps = self.policy.noise(n, &mut self.rng);
         let (policy, pi) = (&self.policy, &self.pi.params);
         let (next_sample, sample) = (&mut self.scratch.next_sample, &mut self.scratch.sample);
-        th.join(|| policy.sample(pi, &b.next_obs, n, &eps_next, next_sample, th), || policy.sample(pi, &b.obs, n, &eps, sample, th));
+        if policy_update {
+            let eps = policy.noise(n, &mut self.rng);
+            th.join(|| policy.sample(pi, &b.next_obs, n, &eps_next, next_sample, th), || policy.sample(pi, &b.obs, n, &eps, sample, th));
+        } else {
+            policy.sample(pi, &b.next_obs, n, &eps_next, next_sample, th);
+        }
         let (qf1_loss, qf2_loss, qf1_values, qf2_values) = self.critic_loss(b, alpha);
         let (qf1, qf2) = (&mut self.qf1, &mut self.qf2);
         th.join(|| qf1.step(), || qf2.step());
-        let (actor_loss, log_pi) = self.actor_loss(b, alpha);
         let tau = self.cfg.tau;
+        if !policy_update {
+            polyak_twins((&mut self.qf1_target, &mut self.qf2_target), (&self.qf1.params, &self.qf2.params), tau);
+            let (actor_loss, log_pi, alpha_loss) = self.last_policy;
+            return Metrics { qf1_loss, qf2_loss, qf1_values, qf2_values, actor_loss, alpha, alpha_loss, log_pi, ..Default::default() };
+        }
+        let (actor_loss, log_pi) = self.actor_loss(b, alpha);
         let (pi, targets, online) = (&mut self.pi, (&mut self.qf1_target, &mut self.qf2_target), (&self.qf1.params, &self.qf2.params));
-        th.join(
-            || pi.step(),
-            || {
-                crate::nn::polyak(targets.0, online.0, tau);
-                crate::nn::polyak(targets.1, online.1, tau);
-            },
-        );
+        th.join(|| pi.step(), || polyak_twins(targets, online, tau));
         let alpha_loss = if self.cfg.autotune { self.alpha_loss(log_pi) } else { 0.0 };
+        self.last_policy = (actor_loss, log_pi, alpha_loss);
+        for _ in 1..self.cfg.policy_frequency.max(1) {
+            self.delayed_policy_step(b);
+        }
+        let (actor_loss, log_pi, alpha_loss) = self.last_policy;
         Metrics { qf1_loss, qf2_loss, qf1_values, qf2_values, actor_loss, alpha, alpha_loss, log_pi, ..Default::default() }
     }
+
+    /// One more J_pi and J(alpha) step on batch `b` (`policy_frequency` > 1):
+    /// fresh `f(eps; s)` from the policy as it now is, the temperature as just learned.
+    fn delayed_policy_step(&mut self, b: &Batch) {
+        let (n, th, alpha) = (b.size, self.threads, self.alpha());
+        let eps = self.policy.noise(n, &mut self.rng);
+        self.policy.sample(&self.pi.params, &b.obs, n, &eps, &mut self.scratch.sample, th);
+        let (actor_loss, log_pi) = self.actor_loss(b, alpha);
+        self.pi.step();
+        let alpha_loss = if self.cfg.autotune { self.alpha_loss(log_pi) } else { 0.0 };
+        self.last_policy = (actor_loss, log_pi, alpha_loss);
+    }
+}
+
+/// Polyak averaging of both target critics toward the online ones.
+fn polyak_twins(targets: (&mut Vec<f32>, &mut Vec<f32>), online: (&Vec<f32>, &Vec<f32>), tau: f32) {
+    crate::nn::polyak(targets.0, online.0, tau);
+    crate::nn::polyak(targets.1, online.1, tau);
 }
 
 /// SAC v2's variables by name (see [`crate::variables`]): what a checkpoint
