@@ -7,13 +7,16 @@
 # (obs 11, act 3, batch 256, 256 x 256 hidden). A benchmark, not a test: it
 # checks no targets, it prints a table.
 #
-#   scripts/bench-learner.sh [--rounds R] [--updates N] [--threads "1 2"] [--keep FILE]
+#   scripts/bench-learner.sh [--rounds R] [--updates N] [--threads "1 2"] [--keep FILE] [--baseline BIN]
 #
 # --rounds R: runs per implementation and thread count (default 3).
 # --updates N: timed updates per run, after 50 untimed warmup ones (default 1000).
 # --threads LIST: thread counts, space-separated (default "1 2").
 # --keep FILE: also write every run's JSON line there ("fast T {...}" / "fast-bf16 T {...}" /
 #   "candle T {...}" / "torch T {...}" / "torch-bf16 T {...}").
+# --baseline BIN: also run the fast engine of another learner binary (e.g.
+#   one built from the commit before a change) in every round, interleaved
+#   with this one's: rows "fast-base", and this build's fast / the baseline's.
 #
 # Per round and thread count it runs `learner bench --algo sac --engine fast`,
 # `... --engine candle` and torch_sac_update.py one process at a time, the
@@ -46,12 +49,14 @@ rounds=3
 updates=1000
 threads="1 2"
 keep=
+baseline=
 while [ $# -gt 0 ]; do
   case $1 in
     --rounds) rounds=${2:?--rounds needs a value}; shift 2 ;;
     --updates) updates=${2:?--updates needs a value}; shift 2 ;;
     --threads) threads=${2:?--threads needs a value}; shift 2 ;;
     --keep) keep=${2:?--keep needs a file}; shift 2 ;;
+    --baseline) baseline=${2:?--baseline needs a learner binary}; shift 2 ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     *) echo "bench-learner: unknown argument $1" >&2; exit 2 ;;
   esac
@@ -63,6 +68,7 @@ for t in $threads; do
   case $t in *[!0-9]*|0) echo "bench-learner: --threads must list positive integers" >&2; exit 2 ;; esac
 done
 [ -n "${threads// /}" ] || { echo "bench-learner: --threads is empty" >&2; exit 2; }
+if [ -n "$baseline" ] && ! [ -x "$baseline" ]; then echo "bench-learner: --baseline $baseline is not an executable" >&2; exit 2; fi
 
 # .venv-torch with torch==$TORCH_VERSION and numpy; idempotent, quiet on success.
 venv="$root/.venv-torch"
@@ -99,10 +105,11 @@ learner="$root/target/release/learner"
 
 out=$(mktemp)
 trap 'rm -f "$out"' EXIT
-run_rust() { # engine threads [matmul]
-  local line side=$1
+run_rust() { # engine threads [matmul [binary]]
+  local line side=$1 bin=${4:-$learner}
   [ "${3:-f32}" = f32 ] || side="$1-bf16"
-  line=$(RUST_LOG=${RUST_LOG:-warn} "$learner" bench --algo sac --engine "$1" --updates "$updates" --threads "$2" --matmul "${3:-f32}" --json)
+  [ "$bin" = "$learner" ] || side="$1-base"
+  line=$(RUST_LOG=${RUST_LOG:-warn} "$bin" bench --algo sac --engine "$1" --updates "$updates" --threads "$2" --matmul "${3:-f32}" --json)
   echo "$side $2 $line" >>"$out"
 }
 run_torch() { # threads [--autocast-bf16]
@@ -121,6 +128,7 @@ else
 fi
 rust_all() { # threads
   run_rust fast "$1"
+  [ -z "$baseline" ] || run_rust fast "$1" f32 "$baseline"
   [ -z "$amx" ] || run_rust fast "$1" amx
   run_rust candle "$1"
 }
@@ -151,7 +159,7 @@ for line in open(sys.argv[1]):
 threads = sorted({t for _, t in runs})
 med = {k: st.median(v) for k, v in runs.items()}
 print(f"{'impl':<7}{'threads':>8}{'median/s':>11}{'min-max/s':>15}{'runs':>6}")
-sides = [s for s in ("fast", "fast-bf16", "candle", "torch", "torch-bf16") if any(k[0] == s for k in runs)]
+sides = [s for s in ("fast", "fast-base", "fast-bf16", "candle", "torch", "torch-bf16") if any(k[0] == s for k in runs)]
 engines = [s for s in sides if not s.startswith("torch")]
 for side in sides:
     for t in threads:
@@ -160,6 +168,9 @@ for side in sides:
 for engine in engines:
     for t in threads:
         print(f"{engine}/torch at {t} thread{'s' if t > 1 else ''}: {med[(engine, t)] / med[('torch', t)]:.2f}x")
+if "fast-base" in sides:
+    for t in threads:
+        print(f"fast/fast-base (this build against --baseline) at {t} thread{'s' if t > 1 else ''}: {med[('fast', t)] / med[('fast-base', t)]:.3f}x")
 best = {side: max(threads, key=lambda t: med[(side, t)]) for side in sides}
 # PyTorch's best: fp32 or bf16 autocast, at its best thread count.
 torch_best = max(("torch", "torch-bf16"), key=lambda s: med[(s, best[s])])
