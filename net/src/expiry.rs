@@ -1,5 +1,6 @@
 //! Certificate expiry: what a process checks of the certificates it uses
-//! before it starts (issue 26). An expired one is a clear error naming the
+//! when it starts, and every hour while it runs (issue 26). An expired one
+//! at start is a clear error naming the
 //! renewal command instead of a TLS handshake failure; one that expires
 //! within [`WARN_BEFORE`] is a warning. Links already open close when the
 //! peer's certificate expires (zenoh's `close_link_on_expiration`, set by
@@ -46,6 +47,27 @@ pub fn check(dir: &Path, names: &[&str], now: i64) -> Result<i64, ZenohConfigErr
         soonest = soonest.min(left);
     }
     Ok(soonest)
+}
+
+/// How often a running process checks its certificates again ([`watch`]).
+pub const WATCH_EVERY: Duration = Duration::from_secs(3600);
+
+/// Checks `names` of `dir` again every [`WATCH_EVERY`], for the life of the
+/// process (a thread): the warning within [`WARN_BEFORE`] of expiry, an
+/// error line once one has expired (its links close then). A run of weeks
+/// hears about its certificates while it runs, not only at its start.
+pub fn watch(dir: &Path, names: &[&str]) {
+    let (dir, names): (std::path::PathBuf, Vec<String>) = (dir.to_path_buf(), names.iter().map(|n| n.to_string()).collect());
+    let spawned = std::thread::Builder::new().name("cert-expiry".into()).spawn(move || loop {
+        std::thread::sleep(WATCH_EVERY);
+        let names: Vec<&str> = names.iter().map(String::as_str).collect();
+        if let Err(e) = check(&dir, &names, now()) {
+            tracing::error!("{}; links close as their certificates expire", e.0);
+        }
+    });
+    if let Err(e) = spawned {
+        tracing::warn!("cannot watch the certificates' expiry: {e}");
+    }
 }
 
 /// Now, as Unix seconds.

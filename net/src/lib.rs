@@ -319,6 +319,7 @@ fn secure_node(c: &mut zenoh::Config, dir: &std::path::Path, run: &str, tls: &st
     only_tls_endpoints(c, "listen")?;
     only_tls_endpoints(c, "connect")?;
     expiry::check(dir, &["ca.pem", own], expiry::now())?;
+    expiry::watch(dir, &["ca.pem", own]);
     let (actors, evaluators) = (read_ids(dir, ACTOR_IDS_FILE)?, read_ids(dir, EVALUATOR_IDS_FILE)?);
     let (actors, evaluators): (Vec<&str>, Vec<&str>) = (actors.iter().map(String::as_str).collect(), evaluators.iter().map(String::as_str).collect());
     let keys = Keys::new(run).map_err(|e| ZenohConfigError(format!("--run: {e}")))?;
@@ -344,6 +345,7 @@ pub fn secure_actor(c: &mut zenoh::Config, dir: &std::path::Path, id: Option<&st
     c.insert_json5("mode", "\"client\"").map_err(err)?;
     only_tls_endpoints(c, "connect")?;
     expiry::check(dir, &["ca.pem", &format!("{own}.pem")], expiry::now())?;
+    expiry::watch(dir, &["ca.pem", &format!("{own}.pem")]);
     Ok(())
 }
 
