@@ -44,23 +44,14 @@ GRIDS=(
   experiments/seed001-reinforce.toml
   experiments/protocol-hopper-300k.toml
 )
-# A machine without the checkpoints of the unfinished cells (a new one: they
-# stay on the machine that wrote them, and a session's machine is new) runs
-# the grids whose cells fit in a session first (300k env steps: about 85
-# minutes at 60 steps/s a cell): a 1M cell started again from 0 needs ~4.6 h,
-# more than a session, and would only redraw a curve already committed.
+# The grids whose cells fit in a session (300k env steps: about 85 minutes
+# at 60 steps/s a cell) run first, then the 1M ones: a session's machine is
+# new, and the checkpoints stay on the machine that wrote them, so a 1M
+# cell (~4.6 h) finishes only where a machine keeps them; started again
+# from 0 it would only redraw a curve already committed.
 grid_steps() { sed -n 's/^steps *= *\([0-9]*\).*/\1/p' "$1" | head -1; }
-has_checkpoints() {
-  local d
-  for d in "$home"/runs/*/*/; do
-    [ -f "$d/done" ] && continue
-    ls "$d"/*.safetensors > /dev/null 2>&1 && return 0
-  done
-  return 1
-}
 session_order() {
   local g
-  if has_checkpoints; then printf '%s\n' "${GRIDS[@]}"; return; fi
   for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -le 300000 ] && echo "$g"; done
   for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
   return 0
