@@ -30,7 +30,7 @@ impl Cli {
             None => Some((&self.serve.engine, self.serve.threads)),
             Some(Command::Train(t)) => Some((&t.engine, t.threads.fixed().unwrap_or(1))),
             Some(Command::Bench(b)) => Some((&b.engine, b.threads)),
-            Some(Command::Rerun(_)) | Some(Command::Certs(_)) | Some(Command::Plot(_)) | Some(Command::Experiment(_)) | Some(Command::Router(_)) => None,
+            Some(Command::Rerun(_) | Command::Certs(_) | Command::Plot(_) | Command::Experiment(_) | Command::Router(_) | Command::Export(_)) => None,
         }
     }
 
@@ -315,6 +315,8 @@ pub enum Command {
     Router(RouterArgs),
     /// Run a grid of `learner train` cells (env x algorithm x settings x seeds) from a TOML file, resumably.
     Experiment(ExperimentArgs),
+    /// Export a policy file for other runtimes: `--onnx POLICY.safetensors OUT.onnx` (ONNX opset 13).
+    Export(ExportArgs),
 }
 
 /// `learner router`.
@@ -853,7 +855,34 @@ impl EngineArgs {
     }
 }
 
-/// `learner bench`.
+/// `learner export`.
+#[derive(Debug, Clone, Args)]
+pub struct ExportArgs {
+    /// The policy file (`policy.safetensors` of a run, or a checkpoint's export) and the ONNX file to write.
+    #[arg(long, num_args = 2, value_names = ["POLICY", "OUT"], required = true)]
+    pub onnx: Vec<PathBuf>,
+    /// Also output the policy's distribution: `mean` (before the tanh) and `log_std` (clamped), besides `action`.
+    #[arg(long)]
+    pub distribution: bool,
+}
+
+/// `learner export --onnx`: the policy as an ONNX graph ([`crate::onnx`]), written atomically.
+fn export(x: ExportArgs) -> anyhow::Result<()> {
+    let [policy, out] = &x.onnx[..] else { anyhow::bail!("--onnx takes two paths: POLICY.safetensors OUT.onnx") };
+    let bytes = std::fs::read(policy).map_err(|e| anyhow::anyhow!("{}: {e}", policy.display()))?;
+    let model = crate::onnx::from_policy_file(&bytes, crate::onnx::OnnxOutputs { distribution: x.distribution }).map_err(|e| anyhow::anyhow!("{}: {e}", policy.display()))?;
+    maxent_proto::files::write_atomic(out, &model).map_err(|e| anyhow::anyhow!("{}: {e}", out.display()))?;
+    println!(
+        "wrote {} ({} bytes): ONNX opset {}, input obs [batch, obs_dim], outputs action{}",
+        out.display(),
+        model.len(),
+        crate::onnx::OPSET,
+        if x.distribution { ", mean, log_std" } else { "" }
+    );
+    Ok(())
+}
+
+/// `learner bench`'s options.
 #[derive(Debug, Clone, Args)]
 pub struct BenchArgs {
     #[command(flatten)]
@@ -917,6 +946,7 @@ pub fn run(cli: Cli, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()
             train(args, shutdown)
         }
         Command::Experiment(e) => experiment(e, shutdown),
+        Command::Export(x) => export(x),
         Command::Plot(p) => plot(p),
         Command::Bench(b) => bench(b),
     }

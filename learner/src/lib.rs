@@ -24,7 +24,7 @@
 //!   [`run_files`]: a train run's metrics.csv, timing.csv and provenance.jsonl;
 //!   [`provenance`]: the build, CPU and settings every run records;
 //!   [`tensorboard`]: event files beside `metrics.csv`; [`plot`]: `learner plot`;
-//!   [`experiment`]: `learner experiment` (grids of train runs).
+//!   [`experiment`]: `learner experiment` (grids of train runs); [`onnx`]: `learner export --onnx`.
 //! - [`server`]: the distributed learner; [`ingest`]: what may reach its
 //!   replay buffer; [`id_rates`]: what one id may send per second; [`durable`]: writes that survive a full disk;
 //!   [`router`]: `learner router`, a site's zenoh router in front of its actors.
@@ -49,6 +49,7 @@ pub mod engine;
 pub mod agent;
 pub mod candle;
 pub mod checkpoint;
+pub mod onnx;
 pub mod experiment;
 pub mod plot;
 pub mod tensorboard;
