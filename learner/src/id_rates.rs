@@ -27,9 +27,13 @@ pub struct IdLimits {
 impl Default for IdLimits {
     /// Far above what one learner trains on (~200 updates/s of 256
     /// transitions, each inserted once by default), far below what one
-    /// peer can send on loopback (~1 GB/s).
+    /// peer can send on loopback (~1 GB/s). Episodes: an honest actor ends
+    /// one per episode of each env, and a random policy's InvertedPendulum
+    /// episodes last a few steps (one actor of one env sent over 200 a
+    /// second in the tests), so the bound is what a flood costs, not what
+    /// an honest actor sends.
     fn default() -> IdLimits {
-        IdLimits { transitions_per_s: 100_000.0, bytes_per_s: 64.0 * (1 << 20) as f64, episodes_per_s: 200.0 }
+        IdLimits { transitions_per_s: 100_000.0, bytes_per_s: 64.0 * (1 << 20) as f64, episodes_per_s: 20_000.0 }
     }
 }
 

@@ -33,7 +33,7 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
         port,
         run,
         &dir,
-        &["--env", "InvertedPendulum-v5", "--seed", "3", "--start-steps", "5000", "--weight-sync-period", "50", "--checkpoint-every", "500", "--error-buffer", "200", "--pause-quota", "256", "--pause-grace", "0.5", "--max-id-transitions", "20000", "--max-id-episodes", "100"],
+        &["--env", "InvertedPendulum-v5", "--seed", "3", "--start-steps", "5000", "--weight-sync-period", "50", "--checkpoint-every", "500", "--error-buffer", "200", "--pause-quota", "256", "--pause-grace", "0.5", "--max-id-transitions", "20000", "--max-id-episodes", "2000"],
     );
     let mut a1 = actor(port, run, "a1", &dir, &["--envs", "1"]);
     let mut a2 = actor(port, run, "a2", &dir, &["--envs", "1"]);
@@ -119,12 +119,13 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
         // One id's flood beyond its share: 51,200 valid transitions in well
         // under a second against 20,000/s with a burst of one second's worth
         // (the honest actors, after their 5000 warm-up steps, insert at the
-        // learner's update rate: far below), and 400 hellos against 100/s.
+        // learner's update rate: far below), and 5000 hellos against 2000/s
+        // (the honest actors end a few hundred random episodes a second at most).
         for seq in 0..200 {
             z.put(keys.transitions("flooder").as_str(), transitions_msg(batch(&spec, "flooder", 9, seq, 256))).await.unwrap();
         }
         let hello = maxent_proto::codec::encode(&maxent_proto::Message::Hello(maxent_proto::msg::Hello { actor_id: "flooder".into(), n_envs: 1, eval: false }));
-        for _ in 0..400 {
+        for _ in 0..5000 {
             z.put(keys.episodes("flooder").as_str(), hello.clone()).await.unwrap();
         }
         tokio::time::sleep(Duration::from_millis(500)).await;
