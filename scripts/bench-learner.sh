@@ -14,6 +14,10 @@
 # --threads LIST: thread counts, space-separated (default "1 2").
 # --keep FILE: also write every run's JSON line there ("fast T {...}" / "fast-bf16 T {...}" /
 #   "candle T {...}" / "torch T {...}" / "torch-bf16 T {...}").
+# --torch-bf16 yes|no|auto: PyTorch's bf16 autocast rows (default auto: only
+#   where the CPU has bf16 instructions, avx512_bf16 or amx_bf16; elsewhere
+#   autocast emulates them and one run of 1000 updates took 236 s on an AMD
+#   EPYC, 17x fp32, a row that measures nothing but the emulation).
 # --baseline BIN: also run the fast engine of another learner binary (e.g.
 #   one built from the commit before a change) in every round, interleaved
 #   with this one's: rows "fast-base", and this build's fast / the baseline's.
@@ -50,6 +54,7 @@ updates=1000
 threads="1 2"
 keep=
 baseline=
+torch_bf16=auto
 while [ $# -gt 0 ]; do
   case $1 in
     --rounds) rounds=${2:?--rounds needs a value}; shift 2 ;;
@@ -57,6 +62,7 @@ while [ $# -gt 0 ]; do
     --threads) threads=${2:?--threads needs a value}; shift 2 ;;
     --keep) keep=${2:?--keep needs a file}; shift 2 ;;
     --baseline) baseline=${2:?--baseline needs a learner binary}; shift 2 ;;
+    --torch-bf16) torch_bf16=${2:?--torch-bf16 needs yes, no or auto}; shift 2 ;;
     -h|--help) sed -n '2,/^set -euo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
     *) echo "bench-learner: unknown argument $1" >&2; exit 2 ;;
   esac
@@ -68,6 +74,11 @@ for t in $threads; do
   case $t in *[!0-9]*|0) echo "bench-learner: --threads must list positive integers" >&2; exit 2 ;; esac
 done
 [ -n "${threads// /}" ] || { echo "bench-learner: --threads is empty" >&2; exit 2; }
+case $torch_bf16 in
+  yes|no) ;;
+  auto) if grep -qwE 'avx512_bf16|amx_bf16' /proc/cpuinfo; then torch_bf16=yes; else torch_bf16=no; echo "bench-learner: no torch-bf16 rows: this CPU has no bf16 instructions (--torch-bf16 yes to run them anyway)" >&2; fi ;;
+  *) echo "bench-learner: --torch-bf16 must be yes, no or auto" >&2; exit 2 ;;
+esac
 if [ -n "$baseline" ] && ! [ -x "$baseline" ]; then echo "bench-learner: --baseline $baseline is not an executable" >&2; exit 2; fi
 
 # .venv-torch with torch==$TORCH_VERSION and numpy; idempotent, quiet on success.
@@ -134,7 +145,7 @@ rust_all() { # threads
 }
 torch_all() { # threads
   run_torch "$1"
-  run_torch "$1" --autocast-bf16
+  [ "$torch_bf16" = no ] || run_torch "$1" --autocast-bf16
 }
 echo "bench-learner: $updates updates per run, $rounds rounds, threads $threads" >&2
 for ((r = 1; r <= rounds; r++)); do
@@ -173,7 +184,7 @@ if "fast-base" in sides:
         print(f"fast/fast-base (this build against --baseline) at {t} thread{'s' if t > 1 else ''}: {med[('fast', t)] / med[('fast-base', t)]:.3f}x")
 best = {side: max(threads, key=lambda t: med[(side, t)]) for side in sides}
 # PyTorch's best: fp32 or bf16 autocast, at its best thread count.
-torch_best = max(("torch", "torch-bf16"), key=lambda s: med[(s, best[s])])
+torch_best = max([s for s in ("torch", "torch-bf16") if s in sides], key=lambda s: med[(s, best[s])])
 tb = best[torch_best]
 for engine in engines:
     eb = best[engine]
