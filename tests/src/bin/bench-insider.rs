@@ -2,7 +2,7 @@
 //! 26, fair shares): a benchmark, not a test (it checks nothing, it prints).
 //!
 //!   cargo build --release -p maxent-learner -p maxent-actor -p maxent-tests
-//!   MAXENT_BIN_DIR=target/release target/release/bench-insider [--seconds S]
+//!   MAXENT_BIN_DIR=target/release target/release/bench-insider [--seconds S] [--flood-rate N]
 //!
 //! For each configuration, per-id limits off (`--max-id-transitions 0
 //! --max-id-mib 0`: what the learner did before them) and on (the
@@ -16,7 +16,9 @@
 //! the two rates, their ratio, what the flooder sent and what the learner
 //! refused. The flooder runs in this process: on a 2-core machine it also
 //! takes CPU from the learner, in every configuration alike, so compare
-//! the configurations with each other.
+//! the configurations with each other, or cap the flood (`--flood-rate N`
+//! transitions/s) so that what it costs in CPU and what it costs through
+//! the learner's admission are measured apart.
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -35,7 +37,7 @@ fn measure(dir: &std::path::Path, secs: f64) -> f64 {
     (honest_steps(dir).saturating_sub(s0)) as f64 / t0.elapsed().as_secs_f64()
 }
 
-fn one(label: &str, extra: &[&str], secs: f64) -> anyhow::Result<()> {
+fn one(label: &str, extra: &[&str], secs: f64, flood_rate: Option<f64>) -> anyhow::Result<()> {
     let dir = maxent_tests::temp_dir("bench-insider");
     let port = free_port();
     let run = "insider";
@@ -59,7 +61,15 @@ fn one(label: &str, extra: &[&str], secs: f64) -> anyhow::Result<()> {
                 let z = zenoh::open(peer_config(&endpoint)).await.map_err(|e| anyhow::anyhow!("{e}"))?;
                 let key = keys.transitions("flooder");
                 let mut seq = 0;
+                let t0 = Instant::now();
                 while !stop.load(Ordering::Relaxed) {
+                    if let Some(rate) = flood_rate {
+                        // Ahead of the cap: wait until the next batch is due.
+                        let due = Duration::from_secs_f64(sent.load(Ordering::Relaxed) as f64 / rate);
+                        if let Some(wait) = due.checked_sub(t0.elapsed()) {
+                            tokio::time::sleep(wait).await;
+                        }
+                    }
                     z.put(key.as_str(), transitions_msg(batch(&spec, "flooder", 1, seq, 256))).await.map_err(|e| anyhow::anyhow!("{e}"))?;
                     seq += 1;
                     sent.fetch_add(256, Ordering::Relaxed);
@@ -92,16 +102,20 @@ fn one(label: &str, extra: &[&str], secs: f64) -> anyhow::Result<()> {
 
 fn main() -> anyhow::Result<()> {
     let mut secs = 15.0;
+    let mut flood_rate = None;
     let mut args = std::env::args().skip(1);
+    let positive = |v: Option<String>, flag: &str| v.and_then(|v| v.parse().ok()).filter(|v: &f64| *v > 0.0 && v.is_finite()).ok_or_else(|| anyhow::anyhow!("{flag} needs a positive number"));
     while let Some(a) = args.next() {
         match a.as_str() {
-            "--seconds" => secs = args.next().and_then(|v| v.parse().ok()).filter(|v: &f64| *v > 0.0).ok_or_else(|| anyhow::anyhow!("--seconds needs a positive number"))?,
-            _ => anyhow::bail!("unknown argument {a} (--seconds S)"),
+            "--seconds" => secs = positive(args.next(), "--seconds")?,
+            "--flood-rate" => flood_rate = Some(positive(args.next(), "--flood-rate")?),
+            _ => anyhow::bail!("unknown argument {a} (--seconds S, --flood-rate N)"),
         }
     }
-    println!("bench-insider: {secs} s per phase, InvertedPendulum-v5, 2 honest actors x 1 env, one flooding id (256-transition batches)");
-    one("per-id limits off (before)", &["--max-id-transitions", "0", "--max-id-mib", "0"], secs)?;
-    one("per-id limits on (defaults)", &[], secs)?;
-    one("per-id limit 2,000 transitions/s", &["--max-id-transitions", "2000"], secs)?;
+    let cap = flood_rate.map_or("as fast as it can".to_string(), |r| format!("at most {r} transitions/s"));
+    println!("bench-insider: {secs} s per phase, InvertedPendulum-v5, 2 honest actors x 1 env, one flooding id (256-transition batches, {cap})");
+    one("per-id limits off (before)", &["--max-id-transitions", "0", "--max-id-mib", "0"], secs, flood_rate)?;
+    one("per-id limits on (defaults)", &[], secs, flood_rate)?;
+    one("per-id limit 2,000 transitions/s", &["--max-id-transitions", "2000"], secs, flood_rate)?;
     Ok(())
 }
