@@ -142,6 +142,22 @@ pub fn actor_args(endpoint: &str, run: &str, id: &str, dir: &Path, extra: &[&str
     args
 }
 
+/// A policy of `learner train` on InvertedPendulum-v5 (hidden 64,64, 1000
+/// random steps, then `steps` in all, no evaluation) in `out`: its
+/// `policy.safetensors`. Panics with the learner's stderr on failure.
+pub fn train_inverted_pendulum(out: &Path, steps: u64) -> PathBuf {
+    let o = Command::new(bin_dir().join("learner"))
+        .args(["train", "--env", "InvertedPendulum-v5", "--start-steps", "1000", "--hidden", "64,64", "--eval-every", "0", "--eval-episodes", "1"])
+        .arg("--steps")
+        .arg(steps.to_string())
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("learner train");
+    assert!(o.status.success(), "learner train: {}", String::from_utf8_lossy(&o.stderr));
+    out.join("policy.safetensors")
+}
+
 /// Reads a learner's status.json, if written yet.
 pub fn learner_status(out: &Path) -> Option<Status> {
     serde_json::from_slice(&std::fs::read(out.join("status.json")).ok()?).ok()

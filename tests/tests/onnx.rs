@@ -9,7 +9,7 @@ use candle_core::{Device, Module, Tensor};
 use maxent_env::npz::{self, Array};
 use maxent_proto::policy::PolicyNet;
 use maxent_proto::EnvSpec;
-use maxent_tests::cluster::bin_dir;
+use maxent_tests::cluster::{bin_dir, train_inverted_pendulum};
 use maxent_tests::{repo_root, run_python, temp_dir};
 use rand::{Rng, SeedableRng};
 
@@ -22,14 +22,7 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 fn the_onnx_export_acts_as_the_candle_policy() {
     let dir = temp_dir("onnx");
     let out = dir.join("run");
-    let o = Command::new(bin_dir().join("learner"))
-        .args(["train", "--env", "InvertedPendulum-v5", "--steps", "3000", "--start-steps", "1000", "--hidden", "64,64", "--eval-every", "0", "--eval-episodes", "1"])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("learner train");
-    assert!(o.status.success(), "learner train: {}", String::from_utf8_lossy(&o.stderr));
-    let policy = out.join("policy.safetensors");
+    let policy = train_inverted_pendulum(&out, 3000);
     let onnx = dir.join("policy.onnx");
     let o = Command::new(bin_dir().join("learner")).arg("export").arg("--onnx").arg(&policy).arg(&onnx).arg("--distribution").output().expect("learner export");
     assert!(o.status.success(), "learner export: {}", String::from_utf8_lossy(&o.stderr));

@@ -7,7 +7,7 @@ use std::process::Command;
 use maxent_env::npz::{self, Array};
 use maxent_proto::policy::PolicyNet;
 use maxent_proto::EnvSpec;
-use maxent_tests::cluster::bin_dir;
+use maxent_tests::cluster::{bin_dir, train_inverted_pendulum};
 use maxent_tests::{repo_root, run_python, temp_dir};
 use rand::{Rng, SeedableRng};
 
@@ -21,14 +21,7 @@ fn the_python_policy_acts_and_scores_as_maxent() {
     let dir = temp_dir("python-policy");
     let out = dir.join("run");
     // A partly trained policy (returns ~70 of 1000: long enough episodes to compare).
-    let o = Command::new(bin_dir().join("learner"))
-        .args(["train", "--env", "InvertedPendulum-v5", "--steps", "8000", "--start-steps", "1000", "--hidden", "64,64", "--eval-every", "0", "--eval-episodes", "1"])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .expect("learner train");
-    assert!(o.status.success(), "learner train: {}", String::from_utf8_lossy(&o.stderr));
-    let policy = out.join("policy.safetensors");
+    let policy = train_inverted_pendulum(&out, 8000);
     let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
     let net = PolicyNet::load(&policy, &spec).unwrap();
 
