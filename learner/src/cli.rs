@@ -205,6 +205,9 @@ pub struct ServeArgs {
     /// Hellos and episode results per second one id may put (beyond: refused, `rate/episodes`; 0: no limit).
     #[arg(long, default_value_t = crate::id_rates::IdLimits::default().episodes_per_s)]
     pub max_id_episodes: f64,
+    /// Queries per second one id may ask of `info` and `policy/latest` together (beyond: unanswered, `rate/queries`; 0: no limit).
+    #[arg(long, default_value_t = crate::id_rates::IdLimits::default().queries_per_s)]
+    pub max_id_queries: f64,
 }
 
 impl ServeArgs {
@@ -218,7 +221,7 @@ impl ServeArgs {
         anyhow::ensure!(self.pause_grace >= 0.0 && self.pause_grace.is_finite(), "--pause-grace must be a non-negative number of seconds");
         anyhow::ensure!(self.max_abs_value > 0.0 && self.max_abs_value.is_finite(), "--max-abs-value must be a positive number");
         anyhow::ensure!(self.max_actors >= 1 && self.ingest_queue_mib >= 1, "--max-actors and --ingest-queue-mib must be at least 1");
-        for (flag, v) in [("--max-id-transitions", self.max_id_transitions), ("--max-id-mib", self.max_id_mib), ("--max-id-episodes", self.max_id_episodes)] {
+        for (flag, v) in [("--max-id-transitions", self.max_id_transitions), ("--max-id-mib", self.max_id_mib), ("--max-id-episodes", self.max_id_episodes), ("--max-id-queries", self.max_id_queries)] {
             anyhow::ensure!(v >= 0.0 && v.is_finite(), "{flag} must be a non-negative number (0: no limit), got {v}");
         }
         let mut zenoh = zenoh::Config::try_from(&self.zenoh)?;
@@ -275,6 +278,7 @@ impl ServeArgs {
                     transitions_per_s: self.max_id_transitions,
                     bytes_per_s: self.max_id_mib * (1 << 20) as f64,
                     episodes_per_s: self.max_id_episodes,
+                    queries_per_s: self.max_id_queries,
                 },
             },
             signer: match &self.zenoh.tls {

@@ -22,6 +22,9 @@ pub struct IdLimits {
     /// Messages per second one id may put on `episodes/<id>` or
     /// `evaluations/<id>` (hellos and episode results; `rate/episodes`).
     pub episodes_per_s: f64,
+    /// Queries per second one id may ask of `info/<id>` and
+    /// `policy/latest/<id>` together (`rate/queries`; beyond: unanswered).
+    pub queries_per_s: f64,
 }
 
 impl Default for IdLimits {
@@ -31,9 +34,11 @@ impl Default for IdLimits {
     /// one per episode of each env, and a random policy's InvertedPendulum
     /// episodes last a few steps (one actor of one env sent over 200 a
     /// second in the tests), so the bound is what a flood costs, not what
-    /// an honest actor sends.
+    /// an honest actor sends. Queries: an actor asks `info` every 200 ms at
+    /// most while it waits for the learner, and `policy/latest` when it
+    /// joins or lacks weights.
     fn default() -> IdLimits {
-        IdLimits { transitions_per_s: 100_000.0, bytes_per_s: 64.0 * (1 << 20) as f64, episodes_per_s: 20_000.0 }
+        IdLimits { transitions_per_s: 100_000.0, bytes_per_s: 64.0 * (1 << 20) as f64, episodes_per_s: 20_000.0, queries_per_s: 20.0 }
     }
 }
 

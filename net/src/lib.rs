@@ -379,14 +379,16 @@ pub fn actor_certificate(dir: &std::path::Path, id: Option<&str>, eval: bool) ->
 /// - `learner` (another learner process of the run, e.g. a standby): everything under `maxent/<run>/**`.
 /// - `actor-<id>` (one per id in `actor-ids.txt`): put on `transitions/<id>`
 ///   and `episodes/<id>`, a liveliness token on `alive/<id>`; subscribe to
-///   `policy` and `control`, query `info` and `policy/latest`, watch
-///   `alive/learner`. Its own keys only: it cannot speak for another id.
+///   `policy` and `control`, query `info/<id>` and `policy/latest/<id>`,
+///   watch `alive/learner`. Its own keys only: it cannot speak, or ask, for
+///   another id (zenoh's access control admits a query whose key a rule
+///   includes, so `info/*` is not `info/<id>`).
 /// - `evaluator-<id>` (one per id in `evaluator-ids.txt`): put on
 ///   `evaluations/<id>` (the only way an evaluation return reaches the
-///   learner), a token on `alive/<id>`, and the same subscriptions and queries.
+///   learner), a token on `alive/<id>`, queries on its own id, and the same subscriptions.
 /// - `actor` (the shared actor certificate, only made on an explicit
 ///   `learner certs --shared-actor-cert`): put on `transitions/*` and
-///   `episodes/*` and a token on `alive/*` for any id, but never on
+///   `episodes/*`, a token on `alive/*` and queries for any id, but never on
 ///   `evaluations/*`. Its holders can speak for each other (the ids are
 ///   checked against the key, not against a certificate).
 /// - `router` (a site router, `learner router`): what the actors and
@@ -414,14 +416,15 @@ pub fn learner_acl(keys: &Keys, actor_ids: &[&str], evaluator_ids: &[&str]) -> S
         rule("learner_out", &all, "egress", &[k(keys.everything())]),
         // What every actor and evaluator may ask for.
         rule("actor_subscribe", &["declare_subscriber"], "ingress", &[k(keys.policy()), k(keys.control())]),
-        rule("actor_query", &["query"], "ingress", &[k(keys.info()), k(keys.policy_latest())]),
+        // Queries name the asker's id (the learner limits each id's rate).
+        rule("any_actor_query", &["query"], "ingress", &[k(keys.info_all()), k(keys.policy_latest_all())]),
         rule("actor_watch_learner", &["declare_liveliness_subscriber", "liveliness_query"], "ingress", &[k(keys.alive_learner())]),
         // What the learner sends every actor.
         rule("to_actor_put", &["put"], "egress", &[k(keys.policy()), k(keys.control())]),
-        rule("to_actor_reply", &["reply"], "egress", &[k(keys.info()), k(keys.policy_latest()), k(keys.alive_learner())]),
+        rule("to_actor_reply", &["reply"], "egress", &[k(keys.info_all()), k(keys.policy_latest_all()), k(keys.alive_learner())]),
         rule("to_actor_token", &["liveliness_token"], "egress", &[k(keys.alive_learner())]),
         rule("to_actor_decl_sub", &["declare_subscriber"], "egress", &[k(keys.transitions_all()), k(keys.episodes_all()), k(keys.evaluations_all())]),
-        rule("to_actor_decl_qabl", &["declare_queryable"], "egress", &[k(keys.info()), k(keys.policy_latest())]),
+        rule("to_actor_decl_qabl", &["declare_queryable"], "egress", &[k(keys.info_all()), k(keys.policy_latest_all())]),
         rule("to_actor_decl_live", &["declare_liveliness_subscriber"], "egress", &[k(keys.alive_all())]),
         // Any id: the shared actor certificate and routers (the learner checks that key and payload agree).
         rule("any_actor_put", &["put"], "ingress", &[k(keys.transitions_all()), k(keys.episodes_all())]),
@@ -429,7 +432,7 @@ pub fn learner_acl(keys: &Keys, actor_ids: &[&str], evaluator_ids: &[&str]) -> S
         // Routers only: the evaluators behind them.
         rule("any_evaluation_put", &["put"], "ingress", &[k(keys.evaluations_all())]),
     ];
-    let common = ["actor_subscribe", "actor_query", "actor_watch_learner", "to_actor_put", "to_actor_reply", "to_actor_token", "to_actor_decl_sub", "to_actor_decl_qabl", "to_actor_decl_live"];
+    let common = ["actor_subscribe", "actor_watch_learner", "to_actor_put", "to_actor_reply", "to_actor_token", "to_actor_decl_sub", "to_actor_decl_qabl", "to_actor_decl_live"];
     let quote = |v: &[String]| v.iter().map(|r| format!("\"{r}\"")).collect::<Vec<_>>().join(", ");
     let with = |extra: &[String]| -> String {
         let mut v: Vec<String> = common.iter().map(|s| s.to_string()).collect();
@@ -441,23 +444,25 @@ pub fn learner_acl(keys: &Keys, actor_ids: &[&str], evaluator_ids: &[&str]) -> S
         format!("{{ id: \"actor\", cert_common_names: [\"{ACTOR_CN}\"] }}"),
         format!("{{ id: \"router\", cert_common_names: [\"{ROUTER_CN}\"] }}"),
     ];
-    let any = ["any_actor_put".to_string(), "any_actor_token".to_string()];
+    let any = ["any_actor_put".to_string(), "any_actor_token".to_string(), "any_actor_query".to_string()];
     let mut policies = vec![
         format!("{{ id: \"p_learner\", rules: [\"learner_in\", \"learner_out\"], subjects: [\"learner\"] }}"),
         format!("{{ id: \"p_actor\", rules: [{}], subjects: [\"actor\"] }}", with(&any)),
-        format!("{{ id: \"p_router\", rules: [{}], subjects: [\"router\"] }}", with(&[any[0].clone(), any[1].clone(), "any_evaluation_put".into()])),
+        format!("{{ id: \"p_router\", rules: [{}], subjects: [\"router\"] }}", with(&[any[0].clone(), any[1].clone(), any[2].clone(), "any_evaluation_put".into()])),
     ];
     for (i, id) in actor_ids.iter().enumerate() {
         rules.push(rule(&format!("own_put_{i}"), &["put"], "ingress", &[k(keys.transitions(id)), k(keys.episodes(id))]));
         rules.push(rule(&format!("own_token_{i}"), &["liveliness_token"], "ingress", &[k(keys.alive(id))]));
+        rules.push(rule(&format!("own_query_{i}"), &["query"], "ingress", &[k(keys.info(id)), k(keys.policy_latest(id))]));
         subjects.push(format!("{{ id: \"actor_{i}\", cert_common_names: [\"{}\"] }}", actor_cn(id)));
-        policies.push(format!("{{ id: \"p_actor_{i}\", rules: [{}], subjects: [\"actor_{i}\"] }}", with(&[format!("own_put_{i}"), format!("own_token_{i}")])));
+        policies.push(format!("{{ id: \"p_actor_{i}\", rules: [{}], subjects: [\"actor_{i}\"] }}", with(&[format!("own_put_{i}"), format!("own_token_{i}"), format!("own_query_{i}")])));
     }
     for (i, id) in evaluator_ids.iter().enumerate() {
         rules.push(rule(&format!("eval_put_{i}"), &["put"], "ingress", &[k(keys.evaluations(id))]));
         rules.push(rule(&format!("eval_token_{i}"), &["liveliness_token"], "ingress", &[k(keys.alive(id))]));
+        rules.push(rule(&format!("eval_query_{i}"), &["query"], "ingress", &[k(keys.info(id)), k(keys.policy_latest(id))]));
         subjects.push(format!("{{ id: \"evaluator_{i}\", cert_common_names: [\"{}\"] }}", evaluator_cn(id)));
-        policies.push(format!("{{ id: \"p_evaluator_{i}\", rules: [{}], subjects: [\"evaluator_{i}\"] }}", with(&[format!("eval_put_{i}"), format!("eval_token_{i}")])));
+        policies.push(format!("{{ id: \"p_evaluator_{i}\", rules: [{}], subjects: [\"evaluator_{i}\"] }}", with(&[format!("eval_put_{i}"), format!("eval_token_{i}"), format!("eval_query_{i}")])));
     }
     format!(
         "{{ enabled: true, default_permission: \"deny\", rules: [{}], subjects: [{}], policies: [{}] }}",

@@ -32,13 +32,23 @@ impl Keys {
     pub fn policy(&self) -> String {
         format!("maxent/{}/policy", self.run)
     }
-    /// Learner queryable: the latest [`crate::msg::PolicyWeights`], for late joiners.
-    pub fn policy_latest(&self) -> String {
-        format!("maxent/{}/policy/latest", self.run)
+    /// What actor `id` queries for the latest [`crate::msg::PolicyWeights`]
+    /// (late joiners). The id in the key is what the learner's access control
+    /// binds to the asker's certificate and its query rate limit counts by.
+    pub fn policy_latest(&self, id: &str) -> String {
+        format!("maxent/{}/policy/latest/{id}", self.run)
     }
-    /// Learner queryable: [`crate::msg::RunInfo`] (the env spec and the run's state).
-    pub fn info(&self) -> String {
-        format!("maxent/{}/info", self.run)
+    /// The learner's latest-policy queryable.
+    pub fn policy_latest_all(&self) -> String {
+        format!("maxent/{}/policy/latest/*", self.run)
+    }
+    /// What actor `id` queries for [`crate::msg::RunInfo`] (the env spec and the run's state).
+    pub fn info(&self, id: &str) -> String {
+        format!("maxent/{}/info/{id}", self.run)
+    }
+    /// The learner's info queryable.
+    pub fn info_all(&self) -> String {
+        format!("maxent/{}/info/*", self.run)
     }
     /// Actor `id` -> learner: its [`crate::msg::Hello`] and training [`crate::msg::EpisodeResult`]s.
     pub fn episodes(&self, id: &str) -> String {
@@ -70,10 +80,12 @@ impl Keys {
         self.id_in(key, "transitions")
     }
     /// The id a per-actor key `maxent/<run>/<family>/<id>` names (`family`:
-    /// `transitions`, `episodes`, `evaluations`, `alive`); None for any other key.
+    /// `transitions`, `episodes`, `evaluations`, `alive`, `info`,
+    /// `policy/latest`); None for any other key, and for an id with a
+    /// wildcard (`*`, `$`): a key names one id or none.
     pub fn id_in<'a>(&self, key: &'a str, family: &str) -> Option<&'a str> {
         let id = key.strip_prefix("maxent/")?.strip_prefix(self.run.as_str())?.strip_prefix('/')?.strip_prefix(family)?.strip_prefix('/')?;
-        (!id.is_empty() && !id.contains('/')).then_some(id)
+        (!id.is_empty() && !id.contains(['/', '*', '$'])).then_some(id)
     }
     /// The learner's liveliness token (actors watch it).
     pub fn alive_learner(&self) -> String {

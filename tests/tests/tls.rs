@@ -91,8 +91,8 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
         let keys = Keys::new(run).unwrap();
         let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
         let forged_info = info_msg(RunInfo { run: run.into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![8], seed: 0, epoch: 1 });
-        let qi = z.declare_queryable(keys.info()).await.unwrap();
-        let ql = z.declare_queryable(keys.policy_latest()).await.unwrap();
+        let qi = z.declare_queryable(keys.info_all()).await.unwrap();
+        let ql = z.declare_queryable(keys.policy_latest_all()).await.unwrap();
         // A well-formed policy of the real epoch with the highest version: if it
         // reached an actor, the actor would follow it and ignore the learner.
         let forged = policy_msg(epoch, u64::MAX, policy_file(&spec, &[8], 0.0, &[]));

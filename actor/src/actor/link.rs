@@ -27,7 +27,7 @@ async fn query_info(session: &zenoh::Session, keys: &Keys, sh: &Shared) -> Optio
     let refused: &Refusals = &sh.stats.refused;
     // Every reply, unconsolidated: a second answerer must not silently replace the learner's.
     let replies = session
-        .get(keys.info())
+        .get(keys.info(&sh.id))
         .consolidation(zenoh::query::ConsolidationMode::None)
         .target(zenoh::query::QueryTarget::All)
         .timeout(Duration::from_secs(2))
@@ -87,7 +87,7 @@ fn is_connect_failure(e: &str) -> bool {
 
 /// Asks `policy/latest` once and offers every reply.
 pub(super) async fn fetch_latest(session: &zenoh::Session, keys: &Keys, sh: &Shared) {
-    let get = session.get(keys.policy_latest()).consolidation(zenoh::query::ConsolidationMode::None).target(zenoh::query::QueryTarget::All);
+    let get = session.get(keys.policy_latest(&sh.id)).consolidation(zenoh::query::ConsolidationMode::None).target(zenoh::query::QueryTarget::All);
     // Long enough for a policy file over a slow WAN.
     if let Ok(replies) = get.timeout(Duration::from_secs(10)).await {
         while let Ok(reply) = replies.recv_async().await {

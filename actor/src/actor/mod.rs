@@ -310,6 +310,9 @@ struct Shared {
     /// The newest control accepted: (epoch, updates, inserted). With a
     /// verifier an older one is a replay (`sig/replayed`).
     newest_control: Arc<Mutex<(u64, u64, u64)>>,
+    /// This actor's id: its queries ask `info/<id>` and `policy/latest/<id>`
+    /// (the learner's access control and query limits go by it).
+    id: Arc<str>,
 }
 
 impl Shared {
@@ -391,6 +394,7 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         born: Instant::now(),
         verifier: cfg.verifier.clone().map(Arc::new),
         newest_control: Arc::new(Mutex::new((0, 0, 0))),
+        id: id.as_str().into(),
     };
     let stats = sh.stats.clone();
     // A client waits for the learner's endpoint, and then for its info: let a shutdown interrupt that.
@@ -638,6 +642,7 @@ mod tests {
             born: Instant::now(),
             verifier: verifier.map(Arc::new),
             newest_control: Arc::new(Mutex::new((0, 0, 0))),
+            id: "a".into(),
         }
     }
 

@@ -4,7 +4,8 @@
 //!
 //! ```text
 //!  actors ── transitions/<id> ──> tasks::transitions (zenoh callback: byte budget)
-//!                                   └─> tasks::ingest (crate::ingest gate) ──mpsc──> trainer (its own thread)
+//!                                   └─> tasks::ingest (crate::ingest gate) ──mpsc──> trainer (its own thread;
+//!                                                         fair_queue: per-id turns, acks on insert)
 //!  actors ── episodes/<id> ─────> tasks::episodes ──> stats (returns)                  │
 //!  evaluators ── evaluations/<id> ─> tasks::episodes ─> stats (evaluation returns)    │
 //!  actors ── alive/<id> ────────> tasks::alive ─────> stats (live ids), flow::Acks      │
@@ -42,6 +43,7 @@ use crate::checkpoint;
 use crate::ingest::{IngestConfig, QueueBudget};
 use crate::replay::ReplayBuffer;
 
+mod fair_queue;
 pub mod flow;
 pub mod stats;
 mod tasks;
@@ -186,16 +188,22 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let (transitions, raw) = tasks::transitions(&session, &keys, stats.clone(), budget.clone(), &cfg.ingest.id_limits, cfg.ingest.max_actors).await?;
     let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch, signer: cfg.signer.as_deref() };
     let episode_gate = || tasks::EpisodeGate { spec: spec.clone(), max_abs_value: cfg.ingest.max_abs_value, limits: cfg.ingest.id_limits, max_ids: cfg.ingest.max_actors, revoked: revoked.clone() };
+    let query_gate = Arc::new(tasks::QueryGate {
+        keys: keys.clone(),
+        rates: std::sync::Mutex::new(crate::id_rates::IdRates::new(cfg.ingest.id_limits.queries_per_s, 1.0, cfg.ingest.max_actors)),
+        revoked: revoked.clone(),
+        stats: stats.clone(),
+    });
     let spawned = [
-        tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()).with_revoked(revoked.clone()), batch_tx, stats.clone(), budget.clone(), acks.clone()),
+        tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()).with_revoked(revoked.clone()), batch_tx, stats.clone(), budget.clone()),
         tasks::episodes(&session, &keys, keys.episodes_all(), episode_gate(), stats.clone()).await?,
         tasks::episodes(&session, &keys, keys.evaluations_all(), episode_gate(), stats.clone()).await?,
         tasks::alive(&session, &keys, cfg.ingest.max_actors, stats.clone(), acks.clone(), revoked.clone()).await?,
         tasks::revocations(revoked, stats.clone(), acks.clone()),
-        tasks::info(&session, &keys, info).await?,
+        tasks::info(&session, &keys, info, query_gate.clone()).await?,
         tasks::policy_broadcast(&session, &keys, weights_rx.clone()).await?,
-        tasks::policy_latest(&session, &keys, weights_rx).await?,
-        flow::control(&session, &keys, control_rx, acks, flow::Window { error_buffer: cfg.error_buffer, updates_per_insert: cfg.updates_per_insert }, cfg.signer.clone()).await?,
+        tasks::policy_latest(&session, &keys, weights_rx, query_gate).await?,
+        flow::control(&session, &keys, control_rx, acks.clone(), flow::Window { error_buffer: cfg.error_buffer, updates_per_insert: cfg.updates_per_insert }, cfg.signer.clone()).await?,
     ];
 
     // The training thread.
@@ -214,6 +222,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         out: Outputs { weights: weights_tx, control: control_tx },
         stats,
         stop: stop.clone(),
+        acks,
     });
     let train = std::thread::Builder::new().name("train".into()).spawn(move || trainer.run())?;
     let train_done = tokio::task::spawn_blocking(move || train.join());

@@ -56,6 +56,9 @@ pub struct Status {
     /// Transitions of random actions that arrived after `--start-steps` were in the buffer (discarded).
     #[serde(default)]
     pub warmup_surplus: u64,
+    /// Admitted transitions waiting for the rate limiter (the fair queue, all ids).
+    #[serde(default)]
+    pub waiting: u64,
     pub received: u64,
     pub rejected: u64,
     pub lost_batches: u64,

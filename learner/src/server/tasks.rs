@@ -62,7 +62,7 @@ pub(super) async fn transitions(session: &zenoh::Session, keys: &Keys, stats: Ar
 
 /// The ingest task: each queued sample through the gate ([`crate::ingest`]),
 /// admitted batches to the training thread (never waits on training).
-pub(super) fn ingest(raw: flume::Receiver<Sample>, mut gate: TransitionGate, batches: mpsc::Sender<(TransitionBatch, usize)>, stats: Arc<Stats>, budget: Arc<QueueBudget>, acks: Arc<Acks>) -> JoinHandle<()> {
+pub(super) fn ingest(raw: flume::Receiver<Sample>, mut gate: TransitionGate, batches: mpsc::Sender<(TransitionBatch, usize)>, stats: Arc<Stats>, budget: Arc<QueueBudget>) -> JoinHandle<()> {
     tokio::spawn(async move {
         while let Ok(sample) = raw.recv_async().await {
             let n = sample.payload().len() + SAMPLE_OVERHEAD;
@@ -70,7 +70,6 @@ pub(super) fn ingest(raw: flume::Receiver<Sample>, mut gate: TransitionGate, bat
             match gate.admit(key, &sample.payload().to_bytes()) {
                 Ok(a) => {
                     stats.lost_batches.fetch_add(a.lost, Ordering::Relaxed);
-                    acks.record(&a.batch.actor_id, a.batch.incarnation, a.batch.seq);
                     if batches.send((a.batch, n)).is_err() {
                         budget.release(n);
                         break;
@@ -226,6 +225,37 @@ pub(super) struct RunInfoFor<'a> {
 /// beyond them is left unanswered (the asker asks again).
 const MAX_REPLIES_IN_FLIGHT: usize = 16;
 
+/// Who may be answered: a query names one id (`info/<id>`,
+/// `policy/latest/<id>`; with `--tls` the access control binds it to the
+/// asker's certificate), and each id gets `--max-id-queries` answers a
+/// second (beyond: `rate/queries`, unanswered). Revoked ids get nothing.
+pub(super) struct QueryGate {
+    pub keys: Keys,
+    pub rates: std::sync::Mutex<IdRates>,
+    pub revoked: Arc<Revoked>,
+    pub stats: Arc<Stats>,
+}
+
+impl QueryGate {
+    /// `family`: `info` or `policy/latest`.
+    fn admit(&self, q: &zenoh::query::Query, family: &str) -> bool {
+        let key = q.key_expr().as_str();
+        let Some(id) = self.keys.id_in(key, family) else {
+            self.stats.rejections.count("key/unknown", key, &"a query names one id");
+            return false;
+        };
+        if self.revoked.contains(id) {
+            self.stats.rejections.count("key/revoked", key, &"a revoked id");
+            return false;
+        }
+        if !self.rates.lock().unwrap_or_else(|e| e.into_inner()).take(id, 1.0, std::time::Instant::now()) {
+            self.stats.rejections.count("rate/queries", key, &"over --max-id-queries");
+            return false;
+        }
+        true
+    }
+}
+
 /// Answers `q` off the async runtime: zenoh sends a reply with the query's
 /// congestion control, which the asker chooses, and a blocking send waits
 /// on its reader in the sending thread itself. On the blocking pool, a peer
@@ -242,7 +272,7 @@ fn reply(q: zenoh::query::Query, payload: Vec<u8>, in_flight: &Arc<tokio::sync::
 }
 
 /// The info queryable: run name, env spec, algorithm, hidden sizes, seed, epoch.
-pub(super) async fn info(session: &zenoh::Session, keys: &Keys, i: RunInfoFor<'_>) -> anyhow::Result<JoinHandle<()>> {
+pub(super) async fn info(session: &zenoh::Session, keys: &Keys, i: RunInfoFor<'_>, gate: Arc<QueryGate>) -> anyhow::Result<JoinHandle<()>> {
     let info = codec::encode(&Message::RunInfo(RunInfo {
         run: i.run.to_string(),
         spec: i.spec.clone(),
@@ -255,11 +285,13 @@ pub(super) async fn info(session: &zenoh::Session, keys: &Keys, i: RunInfoFor<'_
         Some(s) => s.sign(info),
         None => info,
     };
-    let info_q = session.declare_queryable(keys.info()).await.map_err(zerr)?;
+    let info_q = session.declare_queryable(keys.info_all()).await.map_err(zerr)?;
     Ok(tokio::spawn(async move {
         let in_flight = Arc::new(tokio::sync::Semaphore::new(MAX_REPLIES_IN_FLIGHT));
         while let Ok(q) = info_q.recv_async().await {
-            reply(q, info.clone(), &in_flight);
+            if gate.admit(&q, "info") {
+                reply(q, info.clone(), &in_flight);
+            }
         }
     }))
 }
@@ -278,13 +310,13 @@ pub(super) async fn policy_broadcast(session: &zenoh::Session, keys: &Keys, mut 
 }
 
 /// The latest-policy queryable: late joiners ask for the newest weights.
-pub(super) async fn policy_latest(session: &zenoh::Session, keys: &Keys, weights: watch::Receiver<Option<Arc<Vec<u8>>>>) -> anyhow::Result<JoinHandle<()>> {
-    let latest_q = session.declare_queryable(keys.policy_latest()).await.map_err(zerr)?;
+pub(super) async fn policy_latest(session: &zenoh::Session, keys: &Keys, weights: watch::Receiver<Option<Arc<Vec<u8>>>>, gate: Arc<QueryGate>) -> anyhow::Result<JoinHandle<()>> {
+    let latest_q = session.declare_queryable(keys.policy_latest_all()).await.map_err(zerr)?;
     Ok(tokio::spawn(async move {
         let in_flight = Arc::new(tokio::sync::Semaphore::new(MAX_REPLIES_IN_FLIGHT));
         while let Ok(q) = latest_q.recv_async().await {
             let w = weights.borrow().clone();
-            if let Some(w) = w {
+            if let Some(w) = w.filter(|_| gate.admit(&q, "policy/latest")) {
                 reply(q, w.as_slice().to_vec(), &in_flight);
             }
         }

@@ -10,6 +10,8 @@ use maxent_proto::{codec, EnvSpec, Message};
 use rand_chacha::ChaCha8Rng;
 use tokio::sync::watch;
 
+use super::fair_queue::FairQueue;
+use super::flow::Acks;
 use super::{ServeConfig, Stats, Status};
 use crate::agent::Agent;
 use crate::checkpoint::{self, CheckpointMeta};
@@ -40,6 +42,8 @@ pub(super) struct TrainerParts {
     pub(super) out: Outputs,
     pub(super) stats: Arc<Stats>,
     pub(super) stop: Arc<AtomicBool>,
+    /// Flow control: a batch is acknowledged when it is inserted.
+    pub(super) acks: Arc<Acks>,
 }
 
 /// Take a finite snapshot of the variables at most this often, updates.
@@ -66,6 +70,8 @@ pub(super) struct Trainer {
     checkpoints: u64,
     best_eval: Option<f64>,
     last_control: Option<Control>,
+    /// Admitted batches waiting for the rate limiter, one queue per actor id.
+    waiting: FairQueue,
 }
 
 const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,charts/policy_version,charts/policy_lag,charts/actors,counters/received,counters/rejected,counters/lost_batches,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q";
@@ -73,6 +79,10 @@ const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,cha
 impl Trainer {
     pub(super) fn new(p: TrainerParts) -> Trainer {
         let limiter = RateLimiter { ratio: p.cfg.updates_per_insert, min_size: p.cfg.start_steps, error_buffer: p.cfg.error_buffer };
+        // What one id may have waiting: its share of the error buffer can
+        // never exceed the whole buffer, or the pause quota, plus one batch.
+        let per_id = (p.cfg.error_buffer / p.cfg.updates_per_insert.max(1e-9)).min(1e12) as u64;
+        let waiting = FairQueue::new(per_id.max(p.cfg.ingest.pause_quota) + maxent_proto::invalid::MAX_BATCH as u64);
         let updates = p.stats.updates.load(Ordering::Relaxed);
         let inserted = p.stats.inserted.load(Ordering::Relaxed);
         // The rate limiter counts from a baseline: the start of the run, or a
@@ -103,6 +113,7 @@ impl Trainer {
             checkpoints: 0,
             best_eval: None,
             last_control: None,
+            waiting,
             p,
         }
     }
@@ -120,13 +131,15 @@ impl Trainer {
                 break;
             }
             while let Ok(b) = self.p.batches.try_recv() {
-                self.insert(b);
+                self.enqueue(b);
             }
+            self.insert_waiting();
             let (ins, upd) = self.limiter_counts();
             if self.limiter.can_update(ins, upd) && !self.p.replay.is_empty() {
                 self.step(&mut batch);
             } else if let Ok(b) = self.p.batches.recv_timeout(Duration::from_millis(2)) {
-                self.insert(b);
+                self.enqueue(b);
+                self.insert_waiting();
             }
             if self.checkpoint_pending && self.checkpoint_retry.due() {
                 self.save();
@@ -197,6 +210,31 @@ impl Trainer {
     /// (inserted, updates) as the rate limiter counts them: from the baseline.
     fn limiter_counts(&self) -> (u64, u64) {
         (self.inserted - self.base.0, self.updates - self.base.1)
+    }
+
+    /// Queues an admitted batch behind its actor's earlier ones
+    /// ([`FairQueue`]); an id with its share already waiting loses it (`rate/share`).
+    fn enqueue(&mut self, b: (TransitionBatch, usize)) {
+        if let Err((b, bytes)) = self.waiting.push(b.0, b.1) {
+            self.p.budget.release(bytes);
+            self.p.stats.rejections.count("rate/share", &b.actor_id, &format_args!("{} transitions over its share of the insert budget", b.len()));
+        }
+    }
+
+    /// Inserts waiting batches, in fair order, while the rate limiter lets
+    /// the learner take data (it stops once inserts run ahead of updates by
+    /// the error buffer); each is acknowledged as it goes in.
+    fn insert_waiting(&mut self) {
+        loop {
+            let (ins, upd) = self.limiter_counts();
+            if self.limiter.should_pause_inserts(ins, upd) {
+                return;
+            }
+            let Some(b) = self.waiting.pop() else { return };
+            let (id, incarnation, seq) = (b.0.actor_id.clone(), b.0.incarnation, b.0.seq);
+            self.insert(b);
+            self.p.acks.record(&id, incarnation, seq);
+        }
     }
 
     /// Inserts an admitted batch (sizes and finiteness were checked at ingest).
@@ -354,6 +392,7 @@ impl Trainer {
             policy_version: self.p.version,
             actors_alive: alive,
             warmup_surplus: stats.warmup_surplus.load(Ordering::Relaxed),
+            waiting: self.waiting.queued(),
             received: stats.received.load(Ordering::Relaxed),
             rejected: stats.rejections.total(),
             lost_batches: stats.lost_batches.load(Ordering::Relaxed),
@@ -505,6 +544,7 @@ mod tests {
             out: Outputs { weights: wtx, control: ctx },
             stats: Arc::new(Stats::default()),
             stop: Arc::new(AtomicBool::new(false)),
+            acks: Arc::default(),
         };
         (Trainer::new(parts), wrx)
     }
@@ -639,6 +679,62 @@ mod tests {
         assert_eq!((t.inserted, t.p.replay.len()), (32, 32));
         assert!(t.control().paused, "22 owed updates > error buffer 10: pause");
         assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 48, "policy transitions are not surplus");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// One id that sends far more than the learner consumes (a flood) gets
+    /// a fair turn and no more: the honest id's batches go in at the same
+    /// rate as the flood's, no honest batch is refused, the flood loses what
+    /// does not fit its queue, and a batch is acknowledged only once inserted.
+    #[test]
+    fn a_flooding_id_takes_its_turn_and_the_honest_one_keeps_its_rate() {
+        let dir = std::env::temp_dir().join(format!("maxent-fair-{}", std::process::id()));
+        let (mut t, _w) = trainer(&dir);
+        let spec = t.p.spec.clone();
+        let batch = |id: &str, seq: u64, n: usize| {
+            let mut b = TransitionBatch::empty(id.into(), 1);
+            b.seq = seq;
+            b.obs = vec![0.1; n * spec.obs_dim];
+            b.next_obs = vec![0.1; n * spec.obs_dim];
+            b.actions = vec![0.0; n * spec.act_dim];
+            b.rewards = vec![1.0; n];
+            b.terminated = vec![false; n];
+            b.truncated = vec![false; n];
+            b.env_index = vec![0; n];
+            b.episode_step = (0..n as u32).collect();
+            b
+        };
+        let (mut honest_seq, mut flood_seq) = (0, 0);
+        let inserted_by = |t: &Trainer, id: &str| t.p.acks.snapshot().iter().find(|a| a.actor_id == id).map_or(0, |a| a.next_seq);
+        for _round in 0..200 {
+            // The flood: 20 batches of 16 per round; the honest actor keeps
+            // 2 batches of 4 in flight (its window), as the actor's flow control does.
+            for _ in 0..20 {
+                t.enqueue((batch("flood", flood_seq, 16), 0));
+                flood_seq += 1;
+            }
+            while honest_seq < inserted_by(&t, "honest") + 2 {
+                t.enqueue((batch("honest", honest_seq, 4), 0));
+                honest_seq += 1;
+            }
+            t.insert_waiting();
+            // The learner does 8 updates per round: it can take 8 transitions.
+            for _ in 0..8 {
+                t.updates += 1;
+            }
+        }
+        let honest = inserted_by(&t, "honest") * 4;
+        let flood = inserted_by(&t, "flood") * 16;
+        assert!(honest > 0 && flood > 0);
+        assert_eq!(t.inserted, t.p.replay.len().max(t.inserted as usize) as u64);
+        // 1600 updates + the error buffer: about 805 transitions each.
+        assert!(honest * 10 >= flood * 8, "honest {honest} transitions against the flood's {flood}");
+        let by = t.p.stats.rejections.by_reason();
+        assert!(by.get("rate/share").copied().unwrap_or(0) > 1000, "the flood beyond its queue is refused: {by:?}");
+        assert_eq!(t.waiting.queued() % 4, 0);
+        // Nothing of the honest id was refused: everything it sent is inserted or waiting.
+        assert!(honest_seq * 4 - honest <= 8, "honest sent {} inserted {honest}", honest_seq * 4);
+        assert!(!t.control().paused || t.limiter_counts().0 > 0);
         let _ = std::fs::remove_dir_all(&dir);
     }
 
