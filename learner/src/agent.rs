@@ -51,6 +51,16 @@ impl Algo {
         }
     }
 
+    /// The discount factor gamma.
+    pub fn gamma(&self) -> f32 {
+        match self {
+            Algo::Sac(c) => c.gamma,
+            Algo::SacV1(c) => c.gamma,
+            Algo::Tac(c) => c.base.gamma,
+            Algo::Reinforce(c) => c.gamma,
+        }
+    }
+
     /// Whether it learns from whole episodes of the current policy
     /// ([`Agent::update_episodes`]) rather than from replay ([`Agent::update`]).
     pub fn on_policy(&self) -> bool {

@@ -212,6 +212,9 @@ pub fn save(dir: &Path, agent: &Agent, replay: Option<&ReplayBuffer>, meta: &Che
             let json = serde_json::to_string(&rest).map_err(|e| CheckpointError::Meta(e.to_string()))?;
             m.insert("replay.returns".into(), json);
         }
+        if let Some(d) = r.discounts() {
+            tensors.push(("replay.discount".into(), vec![d.len()], d));
+        }
     }
     m.insert("format".into(), "maxent-checkpoint-v1".into());
     let bytes = tensors_to_bytes(&tensors, m.clone())?;
@@ -297,10 +300,21 @@ pub fn load(dir: &Path, asked: Option<&RunIdentity>, agent: &mut Agent, replay: 
                 }
                 None => None,
             };
-            // Checked above: restore_returns cannot fail after restore has
-            // succeeded, so an error leaves `replay` unchanged.
+            // n-step rows (`--n-step`): their discounts, checked like the rest.
+            let discount = tensors.get("replay.discount").map(|t| t.1.clone());
+            if let Some(d) = &discount {
+                if r.n_step() == 1 {
+                    return Err(CheckpointError::Meta("the checkpoint's buffer holds n-step transitions (replay.discount): resume with the run's --n-step".into()));
+                }
+                if d.len() as u64 != p[1] || !d.iter().all(|x| x.is_finite() && (0.0..=1.0).contains(x)) {
+                    return Err(CheckpointError::Meta(format!("bad replay.discount ({} values for {} transitions, each in [0, 1])", d.len(), p[1])));
+                }
+            }
+            // Checked above: restore_returns and restore_discounts cannot fail
+            // after restore has succeeded, so an error leaves `replay` unchanged.
             r.restore(arrays, p[0] as usize, p[1] as usize, p[2])?;
             r.restore_returns(returns)?;
+            r.restore_discounts(discount)?;
         }
     }
     *agent = next;

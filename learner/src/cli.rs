@@ -68,6 +68,14 @@ pub struct DataArgs {
     #[arg(long, visible_alias = "updates-per-insert", default_value_t = 1.0)]
     #[serde(default = "one_update_per_step")]
     pub updates_per_step: f64,
+    /// n-step returns: each stored transition sums the next N discounted
+    /// rewards and bootstraps from the state N steps on, with gamma^N
+    /// (shorter where the episode ends inside the window). 1: SAC's own
+    /// one-step target. The targets are biased off-policy (no importance
+    /// correction; see the README).
+    #[arg(long, default_value_t = 1)]
+    #[serde(default = "one_step")]
+    pub n_step: usize,
     /// Replay capacity, transitions.
     #[arg(long, default_value_t = 1_000_000)]
     pub buffer_size: usize,
@@ -100,6 +108,11 @@ fn every_update() -> u32 {
     1
 }
 
+/// `--n-step`'s default, also for runs recorded before it existed.
+fn one_step() -> usize {
+    1
+}
+
 /// `--updates-per-step`'s default, also for runs recorded before it existed.
 fn one_update_per_step() -> f64 {
     1.0
@@ -115,7 +128,9 @@ impl DataArgs {
         );
         if let crate::replay::Sampler::ReturnPrioritized(p) = self.sampler() {
             p.check(self.batch_size)?;
+            anyhow::ensure!(self.n_step == 1, "--n-step above 1 does not combine with --replay return-prioritized (its episode bookkeeping follows single steps)");
         }
+        anyhow::ensure!((1..=1000).contains(&self.n_step), "--n-step must be 1 to 1000, got {}", self.n_step);
         Ok(())
     }
 
@@ -256,6 +271,7 @@ impl ServeArgs {
             buffer_size: self.data.buffer_size,
             sampler: self.data.sampler(),
             updates_per_insert: self.data.updates_per_step,
+            n_step: self.data.n_step,
             error_buffer: self.error_buffer,
             weight_sync_period: self.weight_sync_period,
             broadcast_dtype: self.broadcast_dtype,
@@ -1100,6 +1116,7 @@ fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
     cfg.seed = t.data.seed;
     cfg.start_steps = t.data.start_steps;
     cfg.updates_per_step = t.data.updates_per_step;
+    cfg.n_step = t.data.n_step;
     cfg.batch_size = t.data.batch_size;
     cfg.buffer_size = t.data.buffer_size;
     cfg.sampler = t.data.sampler();

@@ -19,7 +19,7 @@
 //! `tsallis`, the Tsallis maths, is its test oracle), [`replay`], [`fpu`]
 //! (subnormal floats flushed on the training threads, `--denormals`).
 //! - [`agent`], [`checkpoint`]: the seam over engines and algorithms; checkpoints and policy exports.
-//! - [`replay`], [`rate_limiter`]: the replay buffer and the samples-per-insert limiter.
+//! - [`replay`], [`nstep`], [`rate_limiter`]: the replay buffer, its n-step adder and the samples-per-insert limiter.
 //! - [`train`], [`bench`], [`cli`], [`certs`]: `learner train`, `bench`, the command line, `certs`;
 //!   [`run_files`]: a train run's metrics.csv, timing.csv and provenance.jsonl;
 //!   [`provenance`]: the build, CPU and settings every run records;
@@ -37,6 +37,7 @@
 //! ```
 pub mod nn;
 pub mod fpu;
+pub mod nstep;
 pub mod replay;
 pub mod entropy;
 pub mod fast;

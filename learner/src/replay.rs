@@ -153,6 +153,9 @@ pub struct Batch {
     /// `[size]`, 1.0 where the episode terminated (no bootstrap), else 0.0.
     /// A time-limit truncation is 0.0: it bootstraps.
     pub terminated: Vec<f32>,
+    /// `[size]`: what each row's bootstrap is discounted by (`gamma^m` of
+    /// its n-step return, [`crate::nstep`]); empty: gamma (1-step returns).
+    pub discount: Vec<f32>,
     /// The buffer slots the rows came from (empty for a hand-made batch).
     pub rows: Vec<usize>,
 }
@@ -289,6 +292,12 @@ pub struct ReplayBuffer {
     inserted: u64,
     /// Episode returns, for the return-prioritised sampler.
     returns: Option<Returns>,
+    /// n-step returns (`--n-step`, n >= 2): the adder between the streams and the ring.
+    nstep: Option<crate::nstep::NStep>,
+    /// Per slot, what its bootstrap is discounted by (`gamma^m`); empty for 1-step returns.
+    discount: Vec<f32>,
+    /// What the adder let out, before it is stored.
+    emitted: Vec<crate::nstep::NStepTransition>,
 }
 
 impl ReplayBuffer {
@@ -325,7 +334,34 @@ impl ReplayBuffer {
             len: 0,
             inserted: 0,
             returns: None,
+            nstep: None,
+            discount: vec![],
+            emitted: vec![],
         })
+    }
+
+    /// The same buffer storing `n`-step transitions ([`crate::nstep`]) with
+    /// discount `gamma`; `n = 1` is the plain buffer. n-step returns and the
+    /// return-prioritised sampler do not combine (its episode bookkeeping
+    /// follows single steps): refused.
+    pub fn with_n_step(mut self, n: usize, gamma: f32) -> Result<ReplayBuffer, ReplayError> {
+        if n == 0 || n > 1000 {
+            return Err(ReplayError::Invalid("--n-step must be 1 to 1000"));
+        }
+        if n > 1 && self.returns.is_some() {
+            return Err(ReplayError::Invalid("--n-step above 1 does not combine with --replay return-prioritized"));
+        }
+        if !(gamma.is_finite() && (0.0..=1.0).contains(&gamma)) {
+            return Err(ReplayError::Invalid("the discount must be in [0, 1]"));
+        }
+        self.nstep = (n > 1).then(|| crate::nstep::NStep::new(n, gamma));
+        self.discount = if n > 1 { vec![gamma; self.len] } else { vec![] };
+        Ok(self)
+    }
+
+    /// n of the n-step returns (1: SAC's own target).
+    pub fn n_step(&self) -> usize {
+        self.nstep.as_ref().map_or(1, |a| a.n())
     }
 
     /// The same buffer drawing minibatches with `sampler`.
@@ -408,6 +444,11 @@ impl ReplayBuffer {
     #[allow(clippy::too_many_arguments)]
     pub fn push_from(&mut self, stream: u64, step: Option<u32>, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], terminated: bool) -> Result<(), ReplayError> {
         self.check(obs, action, reward, next_obs)?;
+        if let Some(adder) = &mut self.nstep {
+            adder.add(stream, step, obs, action, reward, next_obs, terminated, &mut self.emitted);
+            self.store_emitted();
+            return Ok(());
+        }
         if let (Some(st), Some(r)) = (step, &self.returns) {
             if st == 0 || r.open.get(&stream).is_some_and(|e| e.next_step != Some(st)) {
                 self.end_stream(stream);
@@ -431,6 +472,30 @@ impl ReplayBuffer {
                 r.prune(self.inserted, self.len as u64);
             }
         }
+        self.store(obs, action, reward, next_obs, t, None);
+        Ok(())
+    }
+
+    /// Stores what the n-step adder let out.
+    fn store_emitted(&mut self) {
+        let emitted = std::mem::take(&mut self.emitted);
+        for e in &emitted {
+            let t = if e.terminated { 1.0 } else { 0.0 };
+            self.store(&e.obs, &e.action, e.reward, &e.next_obs, t, Some(e.discount));
+        }
+        self.emitted = emitted;
+        self.emitted.clear();
+    }
+
+    /// Writes one transition at the head of the ring.
+    fn store(&mut self, obs: &[f32], action: &[f32], reward: f32, next_obs: &[f32], t: f32, discount: Option<f32>) {
+        if let Some(d) = discount {
+            if self.discount.len() < self.capacity {
+                self.discount.push(d);
+            } else {
+                self.discount[self.head] = d;
+            }
+        }
         if self.rewards.len() < self.capacity {
             self.obs.extend_from_slice(obs);
             self.actions.extend_from_slice(action);
@@ -449,25 +514,39 @@ impl ReplayBuffer {
         self.head = (self.head + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
         self.inserted += 1;
-        Ok(())
     }
 
     /// Ends stream 0's running episode (`learner train`): its transitions get
     /// `episode_return` (the env's, unstable steps included) as their `R(e)`.
     /// Nothing for the uniform sampler.
     pub fn end_episode(&mut self, episode_return: f64) {
+        self.flush_window(0);
         self.finish(0, Some(episode_return));
     }
 
     /// Ends stream `stream`'s running episode with the sum of the rewards
     /// it stored (the distributed learner: what arrived of the episode).
     pub fn end_stream(&mut self, stream: u64) {
+        self.flush_window(stream);
         self.finish(stream, None);
+    }
+
+    /// Ends `stream`'s n-step window (a truncation, a gap, an unstable
+    /// step): what it holds goes in with the returns it has.
+    pub fn flush_window(&mut self, stream: u64) {
+        if let Some(adder) = &mut self.nstep {
+            adder.flush(stream, &mut self.emitted);
+            self.store_emitted();
+        }
     }
 
     /// Ends every running episode where it stands, each with the return of
     /// its stored rewards (`learner train`'s resume restarts the env).
     pub fn abandon_episode(&mut self) {
+        if let Some(adder) = &mut self.nstep {
+            adder.flush_all(&mut self.emitted);
+            self.store_emitted();
+        }
         let streams: Vec<u64> = self.returns.as_ref().map(|r| r.open.keys().copied().collect()).unwrap_or_default();
         for s in streams {
             self.end_stream(s);
@@ -507,8 +586,11 @@ impl ReplayBuffer {
     fn gather(&self, rows: &[usize], out: &mut Batch) {
         let (o, a) = (self.obs_dim, self.act_dim);
         out.size = rows.len();
-        for v in [&mut out.obs, &mut out.actions, &mut out.rewards, &mut out.next_obs, &mut out.terminated] {
+        for v in [&mut out.obs, &mut out.actions, &mut out.rewards, &mut out.next_obs, &mut out.terminated, &mut out.discount] {
             v.clear();
+        }
+        if !self.discount.is_empty() {
+            out.discount.extend(rows.iter().map(|&i| self.discount[i]));
         }
         for &i in rows {
             out.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
@@ -522,6 +604,38 @@ impl ReplayBuffer {
     /// The raw arrays in ring order (for checkpoints): obs, actions, rewards, next_obs, terminated.
     pub fn arrays(&self) -> [&[f32]; 5] {
         [&self.obs, &self.actions, &self.rewards, &self.next_obs, &self.terminated]
+    }
+
+    /// Per slot, in ring order, the n-step discount (for checkpoints); None for 1-step returns.
+    pub fn discounts(&self) -> Option<&[f32]> {
+        self.nstep.is_some().then_some(&self.discount[..])
+    }
+
+    /// Restores [`ReplayBuffer::discounts`] (after [`ReplayBuffer::restore`]):
+    /// `None` is a checkpoint of 1-step transitions (each discounted by
+    /// gamma). n-step transitions into a 1-step buffer are refused: their
+    /// rewards are sums.
+    pub fn restore_discounts(&mut self, discount: Option<Vec<f32>>) -> Result<(), ReplayError> {
+        match (&self.nstep, discount) {
+            (None, None) => Ok(()),
+            (None, Some(_)) => Err(ReplayError::Invalid("the checkpoint's buffer holds n-step transitions: resume with its --n-step")),
+            (Some(a), None) => {
+                // 1-step rows: each discounted by gamma.
+                let gamma = a.gamma();
+                self.discount = vec![gamma; self.len];
+                Ok(())
+            }
+            (Some(_), Some(d)) => {
+                if d.len() != self.len {
+                    return Err(ReplayError::Shape { what: "replay.discount", got: d.len(), expected: self.len });
+                }
+                if !d.iter().all(|x| x.is_finite() && (0.0..=1.0).contains(x)) {
+                    return Err(ReplayError::Invalid("a discount outside [0, 1]"));
+                }
+                self.discount = d;
+                Ok(())
+            }
+        }
     }
 
     /// Ring position and counters (for checkpoints).
@@ -593,6 +707,8 @@ impl ReplayBuffer {
         }
         (self.obs, self.actions, self.rewards, self.next_obs, self.terminated) = (obs, actions, rewards, next_obs, terminated);
         (self.head, self.len, self.inserted) = (head, len, inserted);
+        // Discounts: gamma (1-step rows) until restore_discounts says otherwise.
+        self.discount = self.nstep.as_ref().map_or(vec![], |a| vec![a.gamma(); len]);
         // Episode returns unknown until restore_returns says otherwise.
         self.restore_returns(None)
 
@@ -603,6 +719,50 @@ impl ReplayBuffer {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    /// `--n-step 3`: the stored rows are the adder's (rewards summed, the
+    /// state 3 steps on, per-row discounts), a sampled batch carries the
+    /// discounts, and `n = 1` stores exactly what the plain buffer does.
+    #[test]
+    fn n_step_rows_carry_their_discounts_and_one_step_is_the_plain_buffer() {
+        let mut b = ReplayBuffer::new(16, 1, 1).unwrap().with_n_step(3, 0.5).unwrap();
+        for t in 0..4u32 {
+            b.push_from(9, Some(t), &[t as f32], &[0.0], 1.0, &[t as f32 + 1.0], t == 3).unwrap();
+        }
+        assert_eq!(b.len(), 4, "the termination flushed the window");
+        assert_eq!(b.discounts().unwrap(), &[0.125, 0.125, 0.25, 0.5]);
+        assert_eq!(&b.rewards[..], &[1.75, 1.75, 1.5, 1.0]);
+        assert_eq!(&b.next_obs[..], &[3.0, 4.0, 4.0, 4.0]);
+        assert_eq!(&b.terminated[..], &[0.0, 1.0, 1.0, 1.0]);
+        let mut batch = Batch::default();
+        b.sample_into(8, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1), &mut batch);
+        for k in 0..8 {
+            assert_eq!(batch.discount[k], b.discounts().unwrap()[batch.rows[k]]);
+        }
+        // A truncation: the caller ends the stream, the window goes in bootstrapping.
+        b.push_from(9, Some(0), &[10.0], &[0.0], 2.0, &[11.0], false).unwrap();
+        assert_eq!(b.len(), 4);
+        b.end_stream(9);
+        assert_eq!((b.len(), b.rewards[4], b.terminated[4], b.discounts().unwrap()[4]), (5, 2.0, 0.0, 0.5));
+        // n = 1: the plain buffer, bit for bit, with no discount column.
+        let mut plain = ReplayBuffer::new(16, 1, 1).unwrap();
+        let mut one = ReplayBuffer::new(16, 1, 1).unwrap().with_n_step(1, 0.99).unwrap();
+        for t in 0..5u32 {
+            plain.push_from(1, Some(t), &[t as f32], &[0.1], 0.3, &[t as f32 + 1.0], false).unwrap();
+            one.push_from(1, Some(t), &[t as f32], &[0.1], 0.3, &[t as f32 + 1.0], false).unwrap();
+        }
+        assert_eq!(plain, one);
+        assert!(one.discounts().is_none());
+        let (mut x, mut y) = (Batch::default(), Batch::default());
+        plain.sample_into(4, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2), &mut x);
+        one.sample_into(4, &mut rand_chacha::ChaCha8Rng::seed_from_u64(2), &mut y);
+        assert_eq!(x, y);
+        assert!(x.discount.is_empty());
+        // Refused: n = 0, and n-step with the return-prioritised sampler.
+        assert!(ReplayBuffer::new(4, 1, 1).unwrap().with_n_step(0, 0.99).is_err());
+        let rp = ReplayBuffer::new(4, 1, 1).unwrap().with_sampler(Sampler::ReturnPrioritized(ReturnPriority::default()));
+        assert!(rp.with_n_step(3, 0.99).is_err());
+    }
 
     #[test]
     fn restore_refuses_a_head_that_breaks_fifo_order() {

@@ -39,6 +39,8 @@ pub struct TrainConfig {
     /// Gradient updates per env step from `start_steps` on (fractional:
     /// `floor((steps since start_steps) x this)` updates in all).
     pub updates_per_step: f64,
+    /// n-step returns ([`crate::nstep`]; 1: one-step targets).
+    pub n_step: usize,
     /// Replay capacity, transitions.
     pub buffer_size: usize,
     /// How minibatches are drawn from the buffer (uniform, or by episode return).
@@ -79,6 +81,7 @@ impl TrainConfig {
             start_steps: 10_000,
             batch_size: 256,
             updates_per_step: 1.0,
+            n_step: 1,
             buffer_size: 1_000_000,
             sampler: crate::replay::Sampler::Uniform,
             eval_every: 10_000,
@@ -220,7 +223,7 @@ impl Trainer {
         }
         // An on-policy learner keeps no replay (a one-slot buffer stands in).
         let capacity = if cfg.algo.on_policy() { 1 } else { cfg.buffer_size };
-        let mut replay = ReplayBuffer::new(capacity, spec.obs_dim, spec.act_dim)?.with_sampler(cfg.sampler);
+        let mut replay = ReplayBuffer::new(capacity, spec.obs_dim, spec.act_dim)?.with_sampler(cfg.sampler).with_n_step(cfg.n_step, cfg.algo.gamma())?;
         let mut actor_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xac70_5eed);
         let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
         let (mut global_step, mut updates, mut wall_before) = (0, 0, 0.0);
@@ -307,8 +310,10 @@ impl Trainer {
         self.episode_length += 1;
         let on_policy = self.cfg.algo.on_policy();
         if s.unstable {
-            // MuJoCo reset the state: this transition is not physics; drop it.
+            // MuJoCo reset the state: this transition is not physics; drop it
+            // (and no n-step window spans the reset).
             self.unstable += 1;
+            self.replay.flush_window(0);
         } else if on_policy {
             self.episode.0.extend_from_slice(&self.obs);
             self.episode.1.extend_from_slice(&self.sample.u);

@@ -91,6 +91,7 @@ fn masking_batch() -> Batch {
         rewards: vec![1.5, 1.5],
         next_obs: vec![0.3, -0.2, 0.1, 0.0, 0.9, 0.3, -0.2, 0.1, 0.0, 0.9],
         terminated: vec![1.0, 0.0],
+        discount: vec![],
         rows: vec![],
     }
 }

@@ -105,3 +105,44 @@ fn updates_per_step_sets_the_update_to_data_ratio_and_one_is_todays_run() {
     assert_eq!(with(1.5, "one-and-a-half").updates, 301, "floor(201 x 1.5)");
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// n-step returns (`--n-step 3`) on both engines: a checkpoint with the
+/// buffer (its per-row discounts) written by the fast engine resumes on
+/// the candle engine, the oracle, with the same next updates as on the
+/// fast one, for SAC v2 and SAC v1; and n = 3 trains another policy than n = 1.
+#[test]
+fn n_step_targets_are_the_same_on_both_engines_and_survive_a_resume() {
+    let root = std::env::temp_dir().join(format!("maxent-nstep-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let hidden = vec![32, 32];
+    let algos = [Algo::Sac(SacV2Config { hidden: hidden.clone(), ..SacV2Config::default() }), Algo::SacV1(VSacConfig { hidden: hidden.clone(), ..VSacConfig::default() })];
+    for algo in &algos {
+        let dir = root.join(algo.name());
+        let with_n = |n: usize, engine: Engine, steps: u64, out: &str, resume: Option<PathBuf>| {
+            let mut c = config(algo, engine, steps, &dir.join(out), resume);
+            c.n_step = n;
+            run(c)
+        };
+        let first = with_n(3, Engine::Fast, 400, "ckpt", None);
+        let one = with_n(1, Engine::Fast, 400, "one", None);
+        assert_ne!(pi(&first), pi(&one), "{}: 3-step targets train another policy", algo.name());
+        let ckpt = Some(dir.join("ckpt"));
+        let same = with_n(3, Engine::Fast, 400 + MORE, "same", ckpt.clone());
+        let crossed = with_n(3, Engine::Candle, 400 + MORE, "crossed", ckpt.clone());
+        let (ps, pc) = (pi(&same), pi(&crossed));
+        let moved = pi(&first).iter().zip(&ps).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        let apart = ps.iter().zip(&pc).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(moved > 1e-3, "{}: the resumed runs trained (policy moved {moved})", algo.name());
+        assert!(apart < 1e-2 * moved, "{}: fast and candle 3-step updates differ by {apart} (they moved {moved})", algo.name());
+        let (ms, mc) = (same.last_metrics.named(), crossed.last_metrics.named());
+        for ((name, s), (_, c)) in ms.iter().zip(mc.iter()) {
+            assert!(s.is_finite() && (s - c).abs() <= 1e-3 * (1.0 + s.abs()), "{}: {name} {c} vs {s}", algo.name());
+        }
+        // The checkpoint's buffer holds n-step rows: a 1-step resume is refused, with the flag named.
+        let mut c = config(algo, Engine::Fast, 400 + MORE, &dir.join("refused"), ckpt);
+        c.n_step = 1;
+        let e = Trainer::new(c).err().map(|e| format!("{e:#}")).unwrap_or_default();
+        assert!(e.contains("--n-step"), "{}: {e}", algo.name());
+    }
+    std::fs::remove_dir_all(&root).ok();
+}

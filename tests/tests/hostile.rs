@@ -3,7 +3,7 @@
 //! sends every attack the trust issue measured or found by reading:
 //! a forged future epoch (hijack), bounds of +-3e38 and NaN / inverted
 //! log-std limits in policy files (crash), huge rewards (poison), forged
-//! pauses and an actor that ignores them (stall), a run info with a wrong
+//! pauses and an actor that ignores its flow-control window (stall), a run info with a wrong
 //! spec, long and ever-new actor ids, u64::MAX sequence numbers and
 //! key/payload id mismatches, one id flooding valid transitions and hellos
 //! beyond its per-id rate (issue 26, fair shares). Nothing may die, the actors must keep
@@ -102,12 +102,12 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
             let id = format!("ghost-{i}-{}", "y".repeat(60));
             z.put(keys.transitions("ghost").as_str(), transitions_msg(batch(&spec, &id, i, 0, 1))).await.unwrap();
         }
-        // An actor that ignores the pause: a flood of valid batches (which
-        // pauses the real actors), then, once the pause is older than the
-        // grace period, a second flood: beyond its quota it is refused. The
-        // first flood is 1400 updates beyond the error buffer, so the pause
-        // outlasts the 1 s wait on a fast host too (7 s at 200 updates/s; 3 s
-        // grace against 600 updates failed there).
+        // An actor that ignores its flow-control window: a flood of valid
+        // batches, then a second one. Its batches wait in its own queue of
+        // the learner's fair queue, which takes the real actors' batches in
+        // their turn (nobody is paused by it); beyond the 256 transitions its
+        // queue holds (--pause-quota here, above the error buffer of 200),
+        // they are refused (rate/share).
         for seq in 0..200 {
             z.put(keys.transitions("greedy").as_str(), transitions_msg(batch(&spec, "greedy", 7, seq, 8))).await.unwrap();
         }
@@ -158,7 +158,7 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
 
     // The learner refused the poison, counted by fixed reasons.
     eprintln!("learner rejections: {:#?}", after.rejections);
-    for code in ["invalid/out_of_bounds", "seq/overflow", "seq/duplicate", "key/actor_mismatch", "invalid/name", "rate/paused_quota", "rate/transitions", "rate/episodes"] {
+    for code in ["invalid/out_of_bounds", "seq/overflow", "seq/duplicate", "key/actor_mismatch", "invalid/name", "rate/share", "rate/transitions", "rate/episodes"] {
         assert!(after.rejections.get(code).copied().unwrap_or(0) >= 1, "{code}: {:?}", after.rejections);
     }
     assert!(after.rejections.len() <= 14, "reason codes stay a fixed set: {:?}", after.rejections);

@@ -104,8 +104,9 @@ impl CandleSacV2 {
     }
 
     /// The soft Q target (1812.05905 eq. 3 and 5), no gradient:
-    /// `y = r + gamma (1 - terminated) [min_j Qbar_j(s', a') - alpha log pi(a'|s')]`, `a' ~ pi(.|s')`.
-    pub fn next_q_value(&mut self, next_obs: &Tensor, rewards: &Tensor, terminated: &Tensor, alpha: f32) -> Result<Tensor, CandleError> {
+    /// `y = r + gamma (1 - terminated) [min_j Qbar_j(s', a') - alpha log pi(a'|s')]`, `a' ~ pi(.|s')`;
+    /// `discount`: each row's `gamma^m` for n-step rows ([`crate::nstep`]), None: `gamma`.
+    pub fn next_q_value(&mut self, next_obs: &Tensor, rewards: &Tensor, terminated: &Tensor, discount: Option<&Tensor>, alpha: f32) -> Result<Tensor, CandleError> {
         let eps = self.noise(next_obs.dim(0)?)?;
         let (next_a, next_log_pi_dims) = super::policy::sample(&self.pi.forward(next_obs)?.detach(), &eps)?;
         let next_log_pi = next_log_pi_dims.sum(1)?;
@@ -114,7 +115,11 @@ impl CandleSacV2 {
         let q2 = forward_params(&self.qf2_target, &next_sa)?.squeeze(1)?;
         let min_q_next_target = (q1.minimum(&q2)? - next_log_pi.affine(alpha as f64, 0.0)?)?;
         let not_done = terminated.affine(-1.0, 1.0)?;
-        Ok(((not_done.affine(self.cfg.gamma as f64, 0.0)? * min_q_next_target)? + rewards)?.detach())
+        let not_done_gamma = match discount {
+            None => not_done.affine(self.cfg.gamma as f64, 0.0)?,
+            Some(d) => (not_done * d)?,
+        };
+        Ok(((not_done_gamma * min_q_next_target)? + rewards)?.detach())
     }
 
     /// J_Q (1812.05905 eq. 5): `J_Q(phi_i) = E[1/2 (Q_i(s, a) - y)^2]` for each critic.
@@ -155,7 +160,8 @@ impl CandleSacV2 {
         let terminated = Tensor::from_slice(&b.terminated, n, &dev)?;
         let alpha = self.alpha()?;
 
-        let next_q_value = self.next_q_value(&next_obs, &rewards, &terminated, alpha)?;
+        let discount = (!b.discount.is_empty()).then(|| Tensor::from_slice(&b.discount, n, &dev)).transpose()?;
+        let next_q_value = self.next_q_value(&next_obs, &rewards, &terminated, discount.as_ref(), alpha)?;
         let (qf1_loss, qf2_loss, q1, q2) = self.critic_loss(&Tensor::cat(&[&obs, &actions], 1)?, &next_q_value)?;
         let grads = (&qf1_loss + &qf2_loss)?.backward()?;
         self.record("qf1", &self.qf1.vars().to_vec(), &grads)?;
@@ -369,14 +375,14 @@ mod tests {
         let b = batch(16, 9, true);
         let t = |v: &[f32], s: (usize, usize)| Tensor::from_slice(v, s, &Device::Cpu).unwrap();
         let y = cand
-            .next_q_value(&t(&b.next_obs, (16, OD)), &t(&b.rewards, (16, 1)).squeeze(1).unwrap(), &t(&b.terminated, (16, 1)).squeeze(1).unwrap(), 0.2)
+            .next_q_value(&t(&b.next_obs, (16, OD)), &t(&b.rewards, (16, 1)).squeeze(1).unwrap(), &t(&b.terminated, (16, 1)).squeeze(1).unwrap(), None, 0.2)
             .unwrap()
             .to_vec1::<f32>()
             .unwrap();
         assert_eq!(y, b.rewards);
         let b = batch(16, 9, false);
         let y = cand
-            .next_q_value(&t(&b.next_obs, (16, OD)), &t(&b.rewards, (16, 1)).squeeze(1).unwrap(), &t(&b.terminated, (16, 1)).squeeze(1).unwrap(), 0.2)
+            .next_q_value(&t(&b.next_obs, (16, OD)), &t(&b.rewards, (16, 1)).squeeze(1).unwrap(), &t(&b.terminated, (16, 1)).squeeze(1).unwrap(), None, 0.2)
             .unwrap()
             .to_vec1::<f32>()
             .unwrap();

@@ -16,7 +16,7 @@ pub fn batch(n: usize, obs_dim: usize, act_dim: usize, seed: u64, all_terminated
     let mut v = |k: usize, lo: f32, hi: f32| (0..k).map(|_| r.random_range(lo..hi)).collect::<Vec<f32>>();
     let (obs, actions, rewards, next_obs) = (v(n * obs_dim, -1.0, 1.0), v(n * act_dim, -1.0, 1.0), v(n, -1.0, 1.0), v(n * obs_dim, -1.0, 1.0));
     let terminated = (0..n).map(|k| if all_terminated || k % 5 == 0 { 1.0 } else { 0.0 }).collect();
-    Batch { size: n, obs, actions, rewards, next_obs, terminated, rows: vec![] }
+    Batch { size: n, obs, actions, rewards, next_obs, terminated, discount: vec![], rows: vec![] }
 }
 
 pub fn max_abs(v: &[f32]) -> f32 {

@@ -136,11 +136,15 @@ impl CandleVSac {
 
     /// The Q target (1801.01290 eq. 8), no gradient:
     /// `y = reward_scale * r + gamma (1 - terminated) Vbar(s')`. A time-limit
-    /// truncation is not `terminated`: it bootstraps.
-    pub fn next_q_value(&self, next_obs: &Tensor, rewards: &Tensor, terminated: &Tensor) -> Result<Tensor, CandleError> {
+    /// truncation is not `terminated`: it bootstraps. `discount`: each row's
+    /// `gamma^m` for n-step rows ([`crate::nstep`]), None: `gamma`.
+    pub fn next_q_value(&self, next_obs: &Tensor, rewards: &Tensor, terminated: &Tensor, discount: Option<&Tensor>) -> Result<Tensor, CandleError> {
         let v_next_target = forward_params(&self.vf_target, next_obs)?.squeeze(1)?;
         let not_done = terminated.affine(-1.0, 1.0)?;
-        let bootstrap = (not_done * v_next_target)?.affine(self.cfg.gamma as f64, 0.0)?;
+        let bootstrap = match discount {
+            None => (not_done * v_next_target)?.affine(self.cfg.gamma as f64, 0.0)?,
+            Some(d) => ((not_done * v_next_target)? * d)?,
+        };
         Ok((rewards.affine(self.cfg.reward_scale as f64, 0.0)? + bootstrap)?.detach())
     }
 
@@ -191,7 +195,8 @@ impl CandleVSac {
         let q2_pi = forward_params(&fixed(&self.qf2), &s_pi)?.squeeze(1)?;
         let actor_loss = self.actor_loss((&q1_pi, &q2_pi), &entropy)?;
         let vf_loss = self.value_loss(&obs, (&q1_pi, &q2_pi), &entropy)?;
-        let next_q_value = self.next_q_value(&next_obs, &rewards, &terminated)?;
+        let discount = (!b.discount.is_empty()).then(|| Tensor::from_slice(&b.discount, n, &dev)).transpose()?;
+        let next_q_value = self.next_q_value(&next_obs, &rewards, &terminated, discount.as_ref())?;
         let (qf1_loss, qf2_loss, q1, q2) = self.critic_loss(&Tensor::cat(&[&obs, &actions], 1)?, &next_q_value)?;
 
         let grads = (((&actor_loss + &vf_loss)? + &qf1_loss)? + &qf2_loss)?.backward()?;
@@ -392,7 +397,7 @@ mod tests {
         for all in [true, false] {
             let b = batch(16, 9, all);
             let next_obs = Tensor::from_slice(&b.next_obs, (16, OD), &Device::Cpu).unwrap();
-            let y = cand.next_q_value(&next_obs, &t(&b.rewards, 16), &t(&b.terminated, 16)).unwrap().to_vec1::<f32>().unwrap();
+            let y = cand.next_q_value(&next_obs, &t(&b.rewards, 16), &t(&b.terminated, 16), None).unwrap().to_vec1::<f32>().unwrap();
             for k in 0..16 {
                 assert_eq!(y[k] == 2.0 * b.rewards[k], b.terminated[k] == 1.0, "sample {k}: bootstraps unless terminated");
             }

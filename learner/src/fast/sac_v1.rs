@@ -149,13 +149,17 @@ impl VSac {
     }
 
     /// The Q target (1801.01290 eq. 8): `y = reward_scale * r + gamma (1 - terminated) Vbar(s')`.
-    /// A time-limit truncation is not `terminated`: it bootstraps.
+    /// A time-limit truncation is not `terminated`: it bootstraps. n-step
+    /// rows discount by their own `gamma^m` (`Batch::discount`).
     pub fn next_q_value(&mut self, b: &Batch) -> Vec<f32> {
         let (n, th) = (b.size, self.threads);
         let s = &mut self.scratch;
         self.value.forward(&self.vf_target, &b.next_obs, n, &mut s.cv, th);
         (0..n)
-            .map(|k| self.cfg.reward_scale * b.rewards[k] + (1.0 - b.terminated[k]) * self.cfg.gamma * s.cv.output()[k])
+            .map(|k| {
+                let gamma = if b.discount.is_empty() { self.cfg.gamma } else { b.discount[k] };
+                self.cfg.reward_scale * b.rewards[k] + (1.0 - b.terminated[k]) * gamma * s.cv.output()[k]
+            })
             .collect()
     }
 

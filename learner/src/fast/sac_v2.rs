@@ -139,7 +139,9 @@ impl SacV2 {
 
     /// The soft Q target (seed 004; 1812.05905 eq. 3 and 5):
     /// `y = r + gamma (1 - terminated) [min_j Qbar_j(s', a') - alpha log pi(a'|s')]`, `a' ~ pi(.|s')`.
-    /// A time-limit truncation is not `terminated`: it bootstraps.
+    /// A time-limit truncation is not `terminated`: it bootstraps. With
+    /// n-step returns ([`crate::nstep`]) `r` is the window's discounted sum,
+    /// `s'` the state m steps on, and `gamma` the row's `gamma^m` (`Batch::discount`).
     pub fn next_q_value(&mut self, b: &Batch, alpha: f32) -> Vec<f32> {
         let eps = self.policy.noise(b.size, &mut self.rng);
         self.policy.sample(&self.pi.params, &b.next_obs, b.size, &eps, &mut self.scratch.next_sample, self.threads);
@@ -158,7 +160,8 @@ impl SacV2 {
         (0..n)
             .map(|k| {
                 let min_qf_next_target = s.q1.cache.output()[k].min(s.q2.cache.output()[k]) - alpha * s.next_sample.log_pi[k];
-                b.rewards[k] + (1.0 - b.terminated[k]) * self.cfg.gamma * min_qf_next_target
+                let gamma = if b.discount.is_empty() { self.cfg.gamma } else { b.discount[k] };
+                b.rewards[k] + (1.0 - b.terminated[k]) * gamma * min_qf_next_target
             })
             .collect()
     }

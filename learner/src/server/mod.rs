@@ -77,6 +77,9 @@ pub struct ServeConfig {
     pub sampler: crate::replay::Sampler,
     /// The samples-per-insert rate limiter (its `min_size` is `start_steps`).
     pub updates_per_insert: f64,
+    /// n-step returns ([`crate::nstep`]): each actor env's stream goes
+    /// through its own window (1: one-step targets).
+    pub n_step: usize,
     /// Allowed drift of the update count, updates.
     pub error_buffer: f64,
     /// Broadcast the policy every this many updates (Acme's variable update period).
@@ -144,7 +147,7 @@ fn start(cfg: &ServeConfig) -> anyhow::Result<Start> {
     if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
         p.check(cfg.batch_size)?;
     }
-    let mut replay = ReplayBuffer::new(cfg.buffer_size, spec.obs_dim, spec.act_dim)?.with_sampler(cfg.sampler);
+    let mut replay = ReplayBuffer::new(cfg.buffer_size, spec.obs_dim, spec.act_dim)?.with_sampler(cfg.sampler).with_n_step(cfg.n_step, cfg.algo.gamma())?;
     let stats = Arc::new(Stats::default());
     let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
     let (mut version, mut resumed_from) = (0u64, 0u64);

@@ -79,10 +79,13 @@ const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,cha
 impl Trainer {
     pub(super) fn new(p: TrainerParts) -> Trainer {
         let limiter = RateLimiter { ratio: p.cfg.updates_per_insert, min_size: p.cfg.start_steps, error_buffer: p.cfg.error_buffer };
-        // What one id may have waiting: its share of the error buffer can
-        // never exceed the whole buffer, or the pause quota, plus one batch.
+        // What one id may have waiting: the whole error buffer (in
+        // transitions) or the pause quota, whichever is more (an honest
+        // actor holds at most its window, a share of the error buffer, and
+        // --max-unacked batches during the warm-up, which inserts at once);
+        // one batch of any size when it has nothing waiting.
         let per_id = (p.cfg.error_buffer / p.cfg.updates_per_insert.max(1e-9)).min(1e12) as u64;
-        let waiting = FairQueue::new(per_id.max(p.cfg.ingest.pause_quota) + maxent_proto::invalid::MAX_BATCH as u64);
+        let waiting = FairQueue::new(per_id.max(p.cfg.ingest.pause_quota));
         let updates = p.stats.updates.load(Ordering::Relaxed);
         let inserted = p.stats.inserted.load(Ordering::Relaxed);
         // The rate limiter counts from a baseline: the start of the run, or a
@@ -513,6 +516,7 @@ mod tests {
             buffer_size: 100,
             sampler: crate::replay::Sampler::Uniform,
             updates_per_insert: 1.0,
+            n_step: 1,
             error_buffer: 10.0,
             weight_sync_period: 1,
             broadcast_dtype: checkpoint::WireDtype::F32,
