@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # `docker compose -f deploy/compose.yaml "$@"`, or Compose v1's
 # `docker-compose` where the v2 plugin is not installed.
-#   deploy/compose.sh ps | logs -f learner | up -d --no-build --scale actor=4 | down
+#   deploy/compose.sh ps | logs -f learner | up -d --no-build actor-3 actor-4 | down
 set -euo pipefail
 file="$(cd "$(dirname "$0")" && pwd)/compose.yaml"
 if docker compose version >/dev/null 2>&1; then

@@ -10,13 +10,14 @@
 # --release of learner and actor (skipped when MAXENT_BIN_DIR names built
 # binaries: the cluster test's case), deploy/build.sh (stage the binaries,
 # import the base image maxent-base:local, build maxent-learner:local and
-# maxent-actor:local), then `up -d --scale actor=N` and it follows the
+# maxent-actor:local), then `up -d` of the learner and the actor services
+# actor-1 .. actor-N (N <= 8, each with its own certificate) and it follows the
 # learner's log (Ctrl-C stops following; the cluster keeps running). With
 # --foreground, `up` stays attached and Ctrl-C stops the cluster (the
 # learner checkpoints on the way out).
 #
 #   deploy/compose.sh ps                         # what runs
-#   deploy/compose.sh up -d --no-build --scale actor=4
+#   deploy/compose.sh up -d --no-build actor-3 actor-4   # two more actors
 #   deploy/compose.sh down                       # stop (keeps the volume: the next up resumes)
 #   deploy/compose.sh down -v                    # stop and delete checkpoints and metrics
 set -euo pipefail
@@ -36,6 +37,12 @@ while [ $# -gt 0 ]; do
   esac
 done
 case $actors in ''|*[!0-9]*) echo "cluster.sh: --actors takes a number" >&2; exit 2 ;; esac
+if [ "$actors" -lt 1 ] || [ "$actors" -gt 8 ]; then
+  echo "cluster.sh: --actors takes 1 to 8 (one service and certificate each); for more, the shared-certificate replicas: MAXENT_SHARED_ACTOR_CERT=1 deploy/compose.sh --profile shared-cert up -d --no-build --scale actor=N (docs/cluster.md)" >&2
+  exit 2
+fi
+services="learner"
+for n in $(seq 1 "$actors"); do services="$services actor-$n"; done
 
 t0=$(date +%s)
 scripts/setup.sh
@@ -52,8 +59,10 @@ echo "cluster.sh: built in $((t2 - t0)) s (cargo and set-up $((t1 - t0)) s, imag
 [ "$mode" = build ] && exit 0
 
 if [ "$mode" = foreground ]; then
-  exec deploy/compose.sh up --no-build --scale actor="$actors"
+  # shellcheck disable=SC2086 # a list of services
+  exec deploy/compose.sh up --no-build $services
 fi
-deploy/compose.sh up -d --no-build --scale actor="$actors"
+# shellcheck disable=SC2086 # a list of services
+deploy/compose.sh up -d --no-build $services
 echo "cluster.sh: up with $actors actors; following the learner's log (Ctrl-C stops following, not the cluster; deploy/compose.sh down stops it)" >&2
 exec deploy/compose.sh logs -f learner

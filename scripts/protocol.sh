@@ -151,6 +151,11 @@ case "${1:-}" in
   _drive)
     bin=$2
     echo $$ > "$home/driver.pid"
+    # setsid made a new session, so with the kernel's autogroup scheduling
+    # its nice 19 counts only against itself: two cells took 53% of a core
+    # each beside a nice-0 build that got 40%. Its autogroup gets nice 19
+    # too (inherited by every cell), where the kernel has autogroups.
+    if [ -w /proc/self/autogroup ]; then echo 19 > /proc/self/autogroup 2>/dev/null || true; fi
     # Hold no descriptor of whoever started us (a pipe kept open would keep `start | tail` waiting).
     for fd in /proc/$$/fd/*; do
       fd=${fd##*/}

@@ -52,8 +52,9 @@ pub struct ActorArgs {
     /// Run name: keys live under maxent/<run>/.
     #[arg(long, default_value = "default", env = "MAXENT_RUN")]
     pub run: String,
-    /// Actor id (default: host name and process id).
-    #[arg(long)]
+    /// Actor id (default: host name and process id). With `--tls`, the id
+    /// of this process's own certificate (`actor-<id>.pem`).
+    #[arg(long, env = "MAXENT_ACTOR_ID")]
     pub id: Option<String>,
     /// Envs stepped by this actor.
     #[arg(long, default_value_t = 1, env = "MAXENT_ACTOR_ENVS")]

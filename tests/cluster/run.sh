@@ -9,7 +9,8 @@
 #   build; up with 2 actors (mutual TLS + access control, credentials made
 #   by the one-shot certs service) and wait for training progress (learner
 #   updates > 0) and both actors on policy version >= 1; intruders on the
-#   compose network without valid credentials get nothing through; scale to 4 actors,
+#   compose network without valid credentials get nothing through; each
+#   actor container holds only its own certificate; 2 more actors (actor-3, actor-4),
 #   the learner sees 4; docker kill one actor, training continues; one
 #   actor off the compose network for 30 s, it recovers by itself (learner
 #   alive again, batches sent again); restart the learner container, it
@@ -41,9 +42,10 @@ outcome() { # name PASS|FAIL detail
 
 # --- reading state ---------------------------------------------------------
 learner_id() { compose ps -q learner 2>/dev/null | head -1; }
-actor_ids() { # running actor containers
+actor_ids() { # running actor containers (services actor-1 .. actor-8, and the shared-certificate actor)
   local id
-  for id in $(compose ps -q actor 2>/dev/null); do
+  for id in $(compose ps -q 2>/dev/null); do
+    case "$(docker inspect -f '{{index .Config.Labels "com.docker.compose.service"}}' "$id" 2>/dev/null)" in actor|actor-*) ;; *) continue ;; esac
     [ "$(docker inspect -f '{{.State.Running}}' "$id" 2>/dev/null)" = true ] && echo "$id"
   done
 }
@@ -91,7 +93,7 @@ fi
 
 # --- 1. up with 2 actors ---------------------------------------------------
 t_up=$(now)
-if ! compose up -d --no-build --scale actor=2; then
+if ! compose up -d --no-build; then
   outcome up FAIL "compose up failed"; exit 1
 fi
 min_actor_version() { # the smallest policy_version over the running actors
@@ -116,6 +118,23 @@ if wait_for 240 progress; then
   outcome up-2-actors PASS "updates>0 and both actors on policy >=1 after ${t_progress} s; both on policy >=2 ${first_v2:-never} s after up (learner updates $(L updates), policy $(L policy_version), actors_alive $(L 'len(actors_alive)'))"
 else
   outcome up-2-actors FAIL "after 240 s: learner updates '$(L updates)', min actor policy '$(min_actor_version)', actors running $(actor_ids | wc -l)"
+fi
+
+# --- 1a. one identity per actor container -----------------------------------
+# Each actor service holds its own certificate and key only (actor-aN),
+# and runs as that id; no shared actor certificate exists by default.
+own_keys=0
+for id in $(actor_ids); do
+  aid=$(A "$id" actor_id)
+  keys=$(docker exec "$id" sh -c 'ls /pki/*.key' 2>/dev/null | tr '\n' ' ')
+  say "actor $aid holds: $keys"
+  [ "$keys" = "/pki/actor-$aid.key " ] && own_keys=$((own_keys + 1))
+done
+shared_cert=$(docker exec "$(actor_ids | head -1)" sh -c 'ls /pki/actor.key 2>/dev/null' | wc -l)
+if [ "$own_keys" = 2 ] && [ "$shared_cert" = 0 ]; then
+  outcome own-identities PASS "each of the 2 actor containers holds only its own key (actor-<id>.key) and runs as that id; no shared actor certificate"
+else
+  outcome own-identities FAIL "$own_keys/2 actor containers hold only their own key; shared certificate present: $shared_cert"
 fi
 
 # --- 1b. intruders on the compose network -----------------------------------
@@ -175,7 +194,7 @@ fi
 
 # --- 2. scale to 4 ---------------------------------------------------------
 t=$(now)
-compose up -d --no-build --scale actor=4 >/dev/null 2>&1
+compose up -d --no-build actor-3 actor-4 >/dev/null 2>&1
 sees4() { [ "$(L 'len(actors_alive)')" = 4 ]; }
 if wait_for 120 sees4; then
   outcome scale-to-4 PASS "learner sees 4 actors after $(( $(now) - t )) s: $(L 'actors_alive')"
