@@ -199,10 +199,13 @@ pub struct ServeArgs {
     /// Refuse transitions holding an observation or reward with |value| above this.
     #[arg(long, default_value_t = maxent_proto::codec::DEFAULT_MAX_ABS_VALUE)]
     pub max_abs_value: f32,
-    /// Transitions each actor may insert while the rate limiter pauses the actors, per pause, counted from the pause's first transition (after --pause-grace, if given).
+    /// Transitions one actor id may have waiting in the learner's fair queue
+    /// (the error buffer in transitions, if that is more; beyond: `rate/share`).
+    /// Also the ingest gate's quota per pause, for a pause the learner
+    /// enforces (today's learner never pauses its actors: windows hold them back).
     #[arg(long, default_value_t = 4096)]
     pub pause_quota: u64,
-    /// Seconds after a pause begins during which batches are admitted without counting against the quota (0: the quota counts from the first transition).
+    /// Seconds after a pause begins during which batches are admitted without counting against the pause quota (0: it counts from the first transition).
     #[arg(long, default_value_t = 0.0)]
     pub pause_grace: f64,
     /// Actors tracked at once (sequence numbers, quotas, liveliness).

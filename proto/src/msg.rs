@@ -131,7 +131,9 @@ pub struct Control {
     pub epoch: u64,
     /// Act uniformly at random (the learner has not reached `start_steps`).
     pub warmup: bool,
-    /// The rate limiter asks actors to stop sending for now.
+    /// Asks actors to stop sending for now. Today's learner never sets it
+    /// (its fair queue and each actor's flow-control window hold actors
+    /// back, one id at a time); actors still obey it.
     pub paused: bool,
     /// Latest policy version.
     pub policy_version: u64,

@@ -73,6 +73,8 @@ pub struct Status {
     /// Refusals by reason code (a fixed set: `decode/*`, `invalid/*`, `key/*`, `seq/*`, `rate/*`, `queue/*`).
     pub rejections: BTreeMap<String, u64>,
     pub resumed_from_updates: u64,
+    /// The learner is behind its rate limiter: admitted batches wait in the
+    /// fair queue (the actors are not paused: their windows hold them back).
     pub paused: bool,
     pub warmup: bool,
     /// Updates rolled back because a loss or parameter was not finite.

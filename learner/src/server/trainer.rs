@@ -72,6 +72,8 @@ pub(super) struct Trainer {
     last_control: Option<Control>,
     /// Admitted batches waiting for the rate limiter, one queue per actor id.
     waiting: FairQueue,
+    /// The rate limiter holds inserts back (the learner is behind).
+    behind: bool,
 }
 
 const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,charts/policy_version,charts/policy_lag,charts/actors,counters/received,counters/rejected,counters/lost_batches,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q";
@@ -117,6 +119,7 @@ impl Trainer {
             best_eval: None,
             last_control: None,
             waiting,
+            behind: false,
             p,
         }
     }
@@ -327,13 +330,19 @@ impl Trainer {
         }
     }
 
-    /// The control message, sent when it changes; also sets the pause the ingest gate enforces.
+    /// The control message, sent when it changes. It never pauses the
+    /// actors: when the learner is behind, admitted batches wait in the
+    /// fair queue and each actor's flow-control window (acknowledged on
+    /// insert) holds it back, one id at a time. A pause for everyone would
+    /// let one id that ignores it take every turn while the others wait.
+    /// (`behind` is what status.json calls `paused`.)
     fn control(&mut self) -> Control {
         let (ins, upd) = self.limiter_counts();
+        self.behind = self.limiter.should_pause_inserts(ins, upd);
         let control = Control {
             epoch: self.p.epoch,
             warmup: self.inserted < self.p.cfg.start_steps,
-            paused: self.limiter.should_pause_inserts(ins, upd),
+            paused: false,
             policy_version: self.p.version,
             inserted: self.inserted,
             updates: self.updates,
@@ -409,7 +418,7 @@ impl Trainer {
             best_eval_return: self.best_eval,
             rejections: stats.rejections.by_reason(),
             resumed_from_updates: self.p.resumed_from,
-            paused: control.paused,
+            paused: self.behind,
             warmup: control.warmup,
             non_finite_updates: stats.non_finite_updates.load(Ordering::Relaxed),
             io_failures: stats.io_failures.snapshot(),
@@ -435,7 +444,7 @@ impl Trainer {
             status.lost_batches,
             fmt(status.recent_return),
             fmt(status.last_eval_return),
-            if control.warmup { " | warm-up" } else if control.paused { " | actors paused" } else { "" },
+            if control.warmup { " | warm-up" } else if self.behind { " | learner behind" } else { "" },
             io,
         );
     }
@@ -677,11 +686,13 @@ mod tests {
         }
         assert_eq!((t.inserted, t.p.replay.len()), (12, 12), "48 late random transitions are not inserted");
         assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 48);
-        assert!(!t.control().paused, "nor owed updates");
+        let _ = t.control();
+        assert!(!t.behind, "nor owed updates");
         // 20 transitions of a policy: 22 updates owed; beyond the error buffer, a pause.
         t.insert((batch(3, 20), 0));
         assert_eq!((t.inserted, t.p.replay.len()), (32, 32));
-        assert!(t.control().paused, "22 owed updates > error buffer 10: pause");
+        assert!(!t.control().paused, "the actors are never paused (their windows hold them back)");
+        assert!(t.behind, "22 owed updates > error buffer 10: behind, inserts wait");
         assert_eq!(t.p.stats.warmup_surplus.load(Ordering::Relaxed), 48, "policy transitions are not surplus");
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -738,7 +749,7 @@ mod tests {
         assert_eq!(t.waiting.queued() % 4, 0);
         // Nothing of the honest id was refused: everything it sent is inserted or waiting.
         assert!(honest_seq * 4 - honest <= 8, "honest sent {} inserted {honest}", honest_seq * 4);
-        assert!(!t.control().paused || t.limiter_counts().0 > 0);
+        assert!(!t.control().paused, "nobody is paused by the flood");
         let _ = std::fs::remove_dir_all(&dir);
     }
 
