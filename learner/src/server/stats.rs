@@ -59,6 +59,10 @@ pub struct Status {
     /// Admitted transitions waiting for the rate limiter (the fair queue, all ids).
     #[serde(default)]
     pub waiting: u64,
+    /// Transitions inserted per actor id (what each id's fair share came
+    /// to; at most `--max-actors` ids, the least recent forgotten).
+    #[serde(default)]
+    pub inserted_by_actor: BTreeMap<String, u64>,
     pub received: u64,
     pub rejected: u64,
     pub lost_batches: u64,

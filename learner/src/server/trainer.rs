@@ -74,6 +74,8 @@ pub(super) struct Trainer {
     waiting: FairQueue,
     /// The rate limiter holds inserts back (the learner is behind).
     behind: bool,
+    /// Transitions inserted per actor id, and when each id last inserted (for eviction).
+    inserted_by: std::collections::HashMap<String, (u64, u64)>,
 }
 
 const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,charts/policy_version,charts/policy_lag,charts/actors,counters/received,counters/rejected,counters/lost_batches,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q";
@@ -120,6 +122,7 @@ impl Trainer {
             last_control: None,
             waiting,
             behind: false,
+            inserted_by: std::collections::HashMap::new(),
             p,
         }
     }
@@ -237,10 +240,23 @@ impl Trainer {
                 return;
             }
             let Some(b) = self.waiting.pop() else { return };
-            let (id, incarnation, seq) = (b.0.actor_id.clone(), b.0.incarnation, b.0.seq);
+            let (id, incarnation, seq, n) = (b.0.actor_id.clone(), b.0.incarnation, b.0.seq, b.0.len() as u64);
             self.insert(b);
             self.p.acks.record(&id, incarnation, seq);
+            self.count_inserted(id, n);
         }
+    }
+
+    /// Adds `n` to `id`'s inserted transitions (bounded by `--max-actors` ids).
+    fn count_inserted(&mut self, id: String, n: u64) {
+        let now = self.inserted;
+        if !self.inserted_by.contains_key(&id) && self.inserted_by.len() >= self.p.cfg.ingest.max_actors.max(1) {
+            if let Some(oldest) = self.inserted_by.iter().min_by_key(|(_, v)| v.1).map(|(k, _)| k.clone()) {
+                self.inserted_by.remove(&oldest);
+            }
+        }
+        let e = self.inserted_by.entry(id).or_insert((0, now));
+        *e = (e.0.saturating_add(n), now);
     }
 
     /// Inserts an admitted batch (sizes and finiteness were checked at ingest).
@@ -405,6 +421,7 @@ impl Trainer {
             actors_alive: alive,
             warmup_surplus: stats.warmup_surplus.load(Ordering::Relaxed),
             waiting: self.waiting.queued(),
+            inserted_by_actor: self.inserted_by.iter().map(|(k, v)| (k.clone(), v.0)).collect(),
             received: stats.received.load(Ordering::Relaxed),
             rejected: stats.rejections.total(),
             lost_batches: stats.lost_batches.load(Ordering::Relaxed),
@@ -750,6 +767,7 @@ mod tests {
         // Nothing of the honest id was refused: everything it sent is inserted or waiting.
         assert!(honest_seq * 4 - honest <= 8, "honest sent {} inserted {honest}", honest_seq * 4);
         assert!(!t.control().paused, "nobody is paused by the flood");
+        assert_eq!(t.inserted_by.get("honest").map(|v| v.0), Some(honest), "status counts each id's inserts");
         let _ = std::fs::remove_dir_all(&dir);
     }
 

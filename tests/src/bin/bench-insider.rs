@@ -8,10 +8,12 @@
 //! --max-id-mib 0`: what the learner did before them) and on (the
 //! defaults, and a tight 2,000 transitions/s), it starts a learner on
 //! InvertedPendulum-v5 with two honest actors (one env each) on loopback,
-//! waits for the end of the warm-up, measures the honest actors' env steps
-//! per second for S seconds (default 15; each step is one transition the
-//! learner admitted and acknowledged, or the actor would stop on its flow
-//! window), then again for S seconds while one peer floods valid batches
+//! waits for the end of the warm-up, measures the honest actors'
+//! transitions the learner inserted per second (status.json's
+//! `inserted_by_actor`; their env steps are printed too, but they equal
+//! inserted transitions only while the flow-control window holds: an
+//! actor's window slides after 2 s without acknowledgements) for S seconds
+//! (default 15), then again for S seconds while one peer floods valid batches
 //! of 256 transitions under one id, as fast as it can put them. It prints
 //! the two rates, their ratio, what the flooder sent and what the learner
 //! refused. The flooder runs in this process: on a 2-core machine it also
@@ -31,10 +33,18 @@ fn honest_steps(dir: &std::path::Path) -> u64 {
     ["a1", "a2"].iter().filter_map(|id| actor_status(dir, id)).map(|a| a.env_steps).sum()
 }
 
+/// The honest actors' transitions the learner inserted (its status).
+fn honest_inserted(dir: &std::path::Path) -> u64 {
+    learner_status(dir).map_or(0, |s| ["a1", "a2"].iter().filter_map(|id| s.inserted_by_actor.get(*id)).sum())
+}
+
 fn measure(dir: &std::path::Path, secs: f64) -> f64 {
-    let (s0, t0) = (honest_steps(dir), Instant::now());
+    let (s0, i0, t0) = (honest_steps(dir), honest_inserted(dir), Instant::now());
     std::thread::sleep(Duration::from_secs_f64(secs));
-    (honest_steps(dir).saturating_sub(s0)) as f64 / t0.elapsed().as_secs_f64()
+    let dt = t0.elapsed().as_secs_f64();
+    let inserted = honest_inserted(dir).saturating_sub(i0) as f64 / dt;
+    eprintln!("    honest env steps {:.0}/s, honest transitions inserted {inserted:.0}/s", (honest_steps(dir).saturating_sub(s0)) as f64 / dt);
+    inserted
 }
 
 fn one(label: &str, extra: &[&str], secs: f64, flood_rate: Option<f64>) -> anyhow::Result<()> {
@@ -86,7 +96,7 @@ fn one(label: &str, extra: &[&str], secs: f64, flood_rate: Option<f64>) -> anyho
     let rej1 = learner_status(&dir).map(|s| s.rejections).unwrap_or_default();
     let refused: Vec<String> = rej1.iter().filter(|(k, &v)| v > rej0.get(*k).copied().unwrap_or(0)).map(|(k, v)| format!("{k} {}", v - rej0.get(k).copied().unwrap_or(0))).collect();
     println!(
-        "{label:<34} honest {before:>7.0} -> {during:>7.0} steps/s ({:>4.2}x); flooder put {:>9} transitions ({:>7.0}/s); refused: {}",
+        "{label:<34} honest {before:>7.0} -> {during:>7.0} inserted/s ({:>4.2}x); flooder put {:>9} transitions ({:>7.0}/s); refused: {}",
         during / before.max(1e-9),
         sent.load(Ordering::Relaxed),
         sent.load(Ordering::Relaxed) as f64 / secs,
