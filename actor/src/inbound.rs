@@ -119,7 +119,7 @@ mod tests {
     }
 
     fn info() -> RunInfo {
-        RunInfo { run: "r".into(), spec: spec(), algo: "sac".into(), hidden: vec![8], seed: 1, epoch: 7 }
+        RunInfo { run: "r".into(), spec: spec(), algo: "sac".into(), hidden: vec![8], seed: 1, epoch: 7, lockstep: None }
     }
 
     #[test]

@@ -9,6 +9,8 @@
 //!   termination rules;
 //! - [`numpy`]: numpy-exact arithmetic (pairwise sums);
 //! - [`vec_env`]: [`VecEnv`], E envs stepped on worker threads;
+//! - [`lockstep`]: how the envs of a deterministic run act and report
+//!   (the actors of `learner --lockstep` and `learner train --envs K`);
 //! - [`record`]: trajectory recordings (`.npz`) and replay with differences;
 //!   [`npz`]: the `.npz` reader/writer behind them.
 //!
@@ -32,6 +34,7 @@
 //!   counted ([`Env::unstable_episodes`]); gymnasium would carry on silently
 //!   from MuJoCo's reset state.
 //! - Stepping a finished episode without `reset` is an error.
+pub mod lockstep;
 pub mod npz;
 pub mod numpy;
 pub mod record;

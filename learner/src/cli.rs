@@ -226,6 +226,23 @@ pub struct ServeArgs {
     /// Queries per second one id may ask of `info` and `policy/latest` together (beyond: unanswered, `rate/queries`; 0: no limit).
     #[arg(long, default_value_t = crate::id_rates::IdLimits::default().queries_per_s)]
     pub max_id_queries: f64,
+    /// Deterministic training: the actors' ids, comma-separated, in index
+    /// order (actor a steps envs a·E .. a·E + E - 1). The learner inserts
+    /// each tick's transitions in order (actor, then env) once every actor's
+    /// batch of that tick is in, runs `learner train`'s update schedule,
+    /// and publishes every --sync-ticks ticks; the actors act with the
+    /// policy version of their tick. Same seed: the weights of `learner
+    /// train --envs N·E`, bit for bit, whatever the network does. A missing
+    /// batch stalls the run (status.json says whose); it never changes it.
+    #[arg(long, value_delimiter = ',')]
+    pub lockstep: Vec<String>,
+    /// Envs per actor of a lockstep run (each actor's --envs).
+    #[arg(long, default_value_t = 1)]
+    pub lockstep_envs: u32,
+    /// A lockstep run's weight-sync period, in ticks (vector steps):
+    /// the actors act with the policy taken every this many ticks.
+    #[arg(long, default_value_t = 1)]
+    pub sync_ticks: u64,
 }
 
 impl ServeArgs {
@@ -263,7 +280,9 @@ impl ServeArgs {
         if matches!(&algo, crate::agent::Algo::Tac(c) if c.schedule.is_some()) && self.max_updates.is_none() {
             anyhow::bail!("--q-schedule needs --max-updates in the distributed learner: the schedule ramps q over that many updates");
         }
+        let lockstep = self.lockstep_schedule()?;
         Ok(crate::server::ServeConfig {
+            lockstep,
             zenoh,
             run: self.run.clone(),
             env,
@@ -305,6 +324,32 @@ impl ServeArgs {
                 None => None,
             },
         })
+    }
+}
+
+impl ServeArgs {
+    /// `--lockstep`'s schedule (checked as the actors will check it), or
+    /// `None` for a free-running run.
+    fn lockstep_schedule(&self) -> anyhow::Result<Option<maxent_proto::msg::Lockstep>> {
+        if self.lockstep.is_empty() {
+            anyhow::ensure!(self.sync_ticks == 1 && self.lockstep_envs == 1, "--sync-ticks and --lockstep-envs are options of a lockstep run (--lockstep ID,...)");
+            return Ok(None);
+        }
+        let l = maxent_proto::msg::Lockstep { actors: self.lockstep.clone(), envs: self.lockstep_envs, sync_ticks: self.sync_ticks, start_steps: self.data.start_steps };
+        let probe = maxent_proto::msg::RunInfo {
+            run: self.run.clone(),
+            spec: maxent_proto::EnvSpec::lookup(self.env.as_deref().unwrap_or_default())?,
+            algo: String::new(),
+            hidden: vec![1],
+            seed: 0,
+            epoch: 0,
+            lockstep: Some(l.clone()),
+        };
+        maxent_proto::codec::validate_run_info(&probe).map_err(|e| anyhow::anyhow!("--lockstep {}: {e} (ids of 1 to {} distinct actors, --lockstep-envs 1..=4096, --sync-ticks 1..=1000000)", self.lockstep.join(","), maxent_proto::codec::MAX_LOCKSTEP_ACTORS))?;
+        anyhow::ensure!(self.broadcast_dtype == crate::checkpoint::WireDtype::F32, "--lockstep: the actors must act on the learner's exact weights (--broadcast-dtype f32)");
+        anyhow::ensure!(self.resume.is_none(), "--lockstep with --resume: the actors' env states are not in the learner's checkpoint yet, so a lockstep run cannot resume");
+        anyhow::ensure!(!matches!(self.data.sampler(), crate::replay::Sampler::ReturnPrioritized(_)), "--lockstep with return-prioritised replay: not supported");
+        Ok(Some(l))
     }
 }
 
@@ -819,6 +864,28 @@ pub struct TrainArgs {
     /// Model XML instead of gymnasium's.
     #[arg(long)]
     pub xml: Option<PathBuf>,
+    /// Envs stepped together, a tick (one step of each) at a time; the
+    /// updates due after each tick follow it (`--updates-per-step` per env
+    /// step). 1: the single-env loop. K ≥ 2: the envs act as the actors of
+    /// `learner --lockstep` do (env g: its own action RNG, first reset with
+    /// seed + g, the broadcast policy's f32 forward pass), so K = N x E
+    /// equals a lockstep run of N actors with E envs each, bit for bit.
+    #[arg(long, default_value_t = 1)]
+    #[serde(default = "one_env")]
+    pub envs: usize,
+    /// With --envs ≥ 2: the envs act with a copy of the policy taken every
+    /// this many ticks (the weight-sync period of `learner --lockstep`).
+    #[arg(long, default_value_t = 1)]
+    #[serde(default = "one_tick")]
+    pub sync_ticks: u64,
+}
+
+fn one_env() -> usize {
+    1
+}
+
+fn one_tick() -> u64 {
+    1
 }
 
 /// `--engine` and `--device`, shared by the learner's commands.
@@ -1120,6 +1187,8 @@ fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
     cfg.start_steps = t.data.start_steps;
     cfg.updates_per_step = t.data.updates_per_step;
     cfg.n_step = t.data.n_step;
+    cfg.envs = t.envs;
+    cfg.sync_ticks = t.sync_ticks;
     cfg.batch_size = t.data.batch_size;
     cfg.buffer_size = t.data.buffer_size;
     cfg.sampler = t.data.sampler();

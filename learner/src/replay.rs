@@ -436,6 +436,25 @@ impl ReplayBuffer {
         self.push_from(0, None, obs, action, reward, next_obs, terminated)
     }
 
+    /// Inserts a batch of an actor's transitions in order (the distributed
+    /// learner's, and `learner train --envs K`'s, one rule): transition `k`
+    /// belongs to stream `stream_of(env_index[k])` at its `episode_step`,
+    /// and a terminated or truncated one ends its stream's episode. Returns
+    /// the transitions taken (one failing validation is skipped).
+    pub fn push_batch(&mut self, b: &maxent_proto::msg::TransitionBatch, stream_of: impl Fn(u16) -> u64) -> usize {
+        let (o, a) = (self.obs_dim, self.act_dim);
+        let mut taken = 0;
+        for k in 0..b.len() {
+            let stream = stream_of(b.env_index[k]);
+            let pushed = self.push_from(stream, Some(b.episode_step[k]), &b.obs[k * o..(k + 1) * o], &b.actions[k * a..(k + 1) * a], b.rewards[k], &b.next_obs[k * o..(k + 1) * o], b.terminated[k]);
+            taken += usize::from(pushed.is_ok());
+            if b.terminated[k] || b.truncated[k] {
+                self.end_stream(stream);
+            }
+        }
+        taken
+    }
+
     /// [`ReplayBuffer::push`] for a transition of stream `stream` (an env
     /// of an actor) at step `step` of its episode. A step 0, or a step that
     /// does not follow the stream's last one (batches were lost, or the

@@ -41,6 +41,14 @@ pub struct TrainConfig {
     pub updates_per_step: f64,
     /// n-step returns ([`crate::nstep`]; 1: one-step targets).
     pub n_step: usize,
+    /// Envs stepped together, one tick (vector step) at a time. 1: the
+    /// single-env loop of every earlier run. K ≥ 2: the envs act as the
+    /// actors of a lockstep run do ([`maxent_env::lockstep`]), so K = N x E
+    /// equals `learner --lockstep` with N actors of E envs, bit for bit.
+    pub envs: usize,
+    /// With `envs` ≥ 2: the envs act with a copy of the policy taken every
+    /// this many ticks (the lockstep learner's weight-sync period).
+    pub sync_ticks: u64,
     /// Replay capacity, transitions.
     pub buffer_size: usize,
     /// How minibatches are drawn from the buffer (uniform, or by episode return).
@@ -82,6 +90,8 @@ impl TrainConfig {
             batch_size: 256,
             updates_per_step: 1.0,
             n_step: 1,
+            envs: 1,
+            sync_ticks: 1,
             buffer_size: 1_000_000,
             sampler: crate::replay::Sampler::Uniform,
             eval_every: 10_000,
@@ -180,6 +190,36 @@ pub struct Trainer {
     steps_at_start: u64,
     updates_at_start: u64,
     unstable: u64,
+    /// `envs` ≥ 2: the envs and how they act.
+    many: Option<ManyEnvs>,
+}
+
+/// `learner train --envs K` (K ≥ 2): the envs, their action RNGs and each
+/// one's step in its episode, the policy copy they act with, the tick's batch.
+struct ManyEnvs {
+    venv: maxent_env::VecEnv,
+    group: maxent_env::lockstep::EnvGroup,
+    episode_step: Vec<u32>,
+    obs: Vec<f32>,
+    policy: Option<maxent_proto::policy::PolicyNet>,
+    batch: maxent_proto::msg::TransitionBatch,
+}
+
+/// Updates due after `global_step` env steps: `floor((global_step -
+/// start_steps + 1) x updates_per_step)` (one per step from `start_steps`
+/// on at the default 1). `learner train` and the lockstep learner keep this
+/// schedule, at most `ceil(updates_per_step x envs)` updates a tick.
+pub fn updates_due(global_step: u64, start_steps: u64, updates_per_step: f64) -> u64 {
+    let steps = (global_step + 1).saturating_sub(start_steps);
+    if updates_per_step == 1.0 {
+        return steps;
+    }
+    (steps as f64 * updates_per_step).floor() as u64
+}
+
+/// Whether a multiple of `every` lies in `(before, now]` (0: never).
+fn crossed(before: u64, now: u64, every: u64) -> bool {
+    every > 0 && now / every > before / every
 }
 
 use crate::run_files::{self, Row, METRICS_HEADER, TIMING_HEADER};
@@ -213,6 +253,13 @@ fn open_run_files(cfg: &TrainConfig, global_step: u64) -> anyhow::Result<(std::f
 impl Trainer {
     /// Builds the envs, the agent and the buffer (and loads `cfg.resume`).
     pub fn new(cfg: TrainConfig) -> anyhow::Result<Trainer> {
+        anyhow::ensure!((1..=4096).contains(&cfg.envs), "--envs must be in 1..=4096 (got {})", cfg.envs);
+        anyhow::ensure!((1..=1_000_000).contains(&cfg.sync_ticks), "--sync-ticks must be in 1..=1000000 (got {})", cfg.sync_ticks);
+        if cfg.envs > 1 {
+            anyhow::ensure!(!cfg.algo.on_policy(), "--envs: REINFORCE learns from one env's whole episodes");
+            anyhow::ensure!(cfg.resume.is_none(), "--resume with --envs {}: the checkpoint does not hold the envs' states yet (resume a run of one env)", cfg.envs);
+            anyhow::ensure!(!matches!(cfg.sampler, crate::replay::Sampler::ReturnPrioritized(_)), "--envs with return-prioritised replay: not supported (it ranks one stream's episodes)");
+        }
         let opts = EnvOptions { id: cfg.env.clone(), model: cfg.model.clone() };
         let mut env = Env::make_with(&opts)?;
         let eval_env = Env::make_with(&opts)?;
@@ -232,6 +279,9 @@ impl Trainer {
             let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
             let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
             let get = |k: &str| meta.entries.get(k).cloned().ok_or_else(|| anyhow::anyhow!("checkpoint lacks {k}"));
+            if let Some(k) = meta.entries.get("train.envs").filter(|k| k.as_str() != "1") {
+                anyhow::bail!("{}: a run of {k} envs (--envs); its envs' states are not in the checkpoint, so it cannot resume yet", dir.display());
+            }
             // Counters checked like wire data (a poisoned u64::MAX would overflow the run's arithmetic).
             global_step = checkpoint::counter(&meta, "global_step").map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
             updates = checkpoint::counter(&meta, "updates").map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
@@ -251,7 +301,23 @@ impl Trainer {
             Some(r) => r,
             None => RunningEpisode { obs: env.reset(Some(cfg.seed.wrapping_add(global_step))).iter().map(|&x| x as f32).collect(), ..Default::default() },
         };
+        let many = match cfg.envs {
+            1 => None,
+            k => {
+                let venv = maxent_env::VecEnv::new(&cfg.env, &cfg.model, k, 1, cfg.seed)?;
+                let obs = venv.obs().iter().map(|&x| x as f32).collect();
+                Some(ManyEnvs {
+                    venv,
+                    group: maxent_env::lockstep::EnvGroup::new(cfg.seed, 0, k, k as u64),
+                    episode_step: vec![0; k],
+                    obs,
+                    policy: None,
+                    batch: maxent_proto::msg::TransitionBatch::empty(String::new(), 0),
+                })
+            }
+        };
         Ok(Trainer {
+            many,
             spec,
             agent,
             replay,
@@ -300,6 +366,9 @@ impl Trainer {
 
     /// One env step, its transition into the buffer, and one update once learning has started.
     pub fn step(&mut self) -> anyhow::Result<()> {
+        if self.many.is_some() {
+            return self.step_many();
+        }
         let a = self.select_action();
         let mut scaled = Vec::with_capacity(a.len());
         scale_action(&a, &self.spec, &mut scaled);
@@ -374,14 +443,53 @@ impl Trainer {
         Ok(())
     }
 
-    /// Updates due by now: `floor((global_step - start_steps + 1) x
-    /// updates_per_step)` (one per step from `start_steps` on at the default 1).
+    /// Updates due by now ([`updates_due`]).
     fn updates_due(&self) -> u64 {
-        let steps = (self.global_step + 1).saturating_sub(self.cfg.start_steps);
-        if self.cfg.updates_per_step == 1.0 {
-            return steps;
+        updates_due(self.global_step, self.cfg.start_steps, self.cfg.updates_per_step)
+    }
+
+    /// One tick of `--envs K`: each env acts as a lockstep actor's does
+    /// ([`maxent_env::lockstep::EnvGroup::act`], with the policy copy of
+    /// the last multiple of `sync_ticks`), the tick's transitions go in env
+    /// by env (stream = env index), then the updates due.
+    fn step_many(&mut self) -> anyhow::Result<()> {
+        let Some(m) = self.many.as_mut() else { return Ok(()) };
+        let k = m.venv.len() as u64;
+        let tick = self.global_step / k;
+        let sync = self.cfg.sync_ticks.max(1);
+        if tick % sync == 0 {
+            // The copy the lockstep learner would broadcast now (f32, the same bytes).
+            m.policy = None;
+            if m.group.needs_policy(tick + sync - 1, self.cfg.start_steps) {
+                let bytes = checkpoint::policy_to_bytes_as(&self.agent, &self.spec.id, &self.spec.act_low, &self.spec.act_high, checkpoint::WireDtype::F32)?;
+                m.policy = Some(maxent_proto::policy::PolicyNet::for_env(&bytes, &self.spec)?);
+            }
         }
-        (steps as f64 * self.cfg.updates_per_step).floor() as u64
+        let acts = m.group.act(tick, self.cfg.start_steps, m.policy.as_ref(), &self.spec, &m.obs);
+        let step = m.venv.step(&acts.scaled)?;
+        m.batch = maxent_proto::msg::TransitionBatch::empty(String::new(), 0);
+        maxent_env::lockstep::record_step(&m.obs, &acts.unit, &step, &mut m.episode_step, &self.spec, &mut m.batch);
+        self.unstable += step.steps.iter().filter(|s| s.unstable).count() as u64;
+        self.replay.push_batch(&m.batch, u64::from);
+        m.obs.clear();
+        m.obs.extend(step.obs.iter().map(|&x| x as f32));
+        self.global_step += k;
+        for &(_, ret, len) in &step.episodes {
+            self.recent_returns.push(ret);
+            let mut row = Row::new(METRICS_HEADER, self.global_step);
+            row.set("charts/episodic_return", ret).set("charts/episodic_length", f64::from(len));
+            self.write_row(METRICS_HEADER, &row.line(), false)?;
+        }
+        if self.global_step >= self.cfg.start_steps && !self.replay.is_empty() {
+            self.agent.set_progress(self.global_step as f32 / self.cfg.total_steps.max(1) as f32);
+            let due = self.updates_due().min(self.updates + (self.cfg.updates_per_step * k as f64).ceil() as u64);
+            for _ in self.updates..due {
+                self.replay.sample_into(self.cfg.batch_size, &mut self.replay_rng, &mut self.batch);
+                self.last_metrics = self.agent.update(&self.batch)?;
+                self.updates += 1;
+            }
+        }
+        Ok(())
     }
 
     /// Saves a checkpoint (and the exported policy) into `out_dir`.
@@ -402,7 +510,8 @@ impl Trainer {
         if let Some(args) = &self.cfg.recorded_args {
             e.insert("train.args".into(), args.get().to_string());
         }
-        if !self.cfg.algo.on_policy() {
+        e.insert("train.envs".into(), self.cfg.envs.to_string());
+        if !self.cfg.algo.on_policy() && self.many.is_none() {
             // Where the env and its episode stand, so a resume goes on exactly.
             let r = RunningEpisode { obs: self.obs.clone(), episode_return: self.episode_return, episode_length: self.episode_length, recent_returns: self.recent_returns.clone() };
             r.to_meta(&mut meta, &self.env)?;
@@ -491,16 +600,18 @@ impl Trainer {
             self.bar = Some(progress_bar(self.cfg.total_steps, self.global_step));
         }
         while self.global_step < self.cfg.total_steps && !shutdown.load(Ordering::Relaxed) {
+            let before = self.global_step;
             self.step()?;
             let st = self.global_step;
-            if let (Some(bar), true) = (&self.bar, st % 100 == 0) {
+            if let (Some(bar), true) = (&self.bar, crossed(before, st, 100)) {
                 bar.set_position(st);
             }
-            let eval = if self.cfg.eval_every > 0 && st % self.cfg.eval_every == 0 { Some(self.eval()) } else { None };
-            if st % self.cfg.log_every == 0 || eval.is_some() {
+            // With K envs a tick moves K steps: what falls due within it is done after it.
+            let eval = if crossed(before, st, self.cfg.eval_every) { Some(self.eval()) } else { None };
+            if crossed(before, st, self.cfg.log_every) || eval.is_some() {
                 self.log(eval)?;
             }
-            if self.cfg.checkpoint_every > 0 && st % self.cfg.checkpoint_every == 0 {
+            if crossed(before, st, self.cfg.checkpoint_every) {
                 self.checkpoint()?;
             }
         }

@@ -14,7 +14,8 @@ pub const MAGIC: [u8; 4] = *b"MXNT";
 /// The wire protocol version; a peer with another version is rejected.
 /// 5: per-id `episodes/<id>` and `evaluations/<id>` keys; the learner's
 /// signature trailer on `policy`, `control` and `info` ([`crate::sign`]).
-pub const PROTOCOL_VERSION: u16 = 5;
+/// 6: the run info's lockstep schedule ([`crate::msg::Lockstep`]).
+pub const PROTOCOL_VERSION: u16 = 6;
 /// The largest payload accepted, bytes.
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
@@ -170,6 +171,9 @@ pub fn validate(msg: &Message, spec: &EnvSpec, max_abs: f32) -> Result<(), Inval
     }
 }
 
+/// The most actors a lockstep schedule may name.
+pub const MAX_LOCKSTEP_ACTORS: usize = 1024;
+
 /// A run info is valid only when its spec is exactly the spec table's row
 /// for its env id (sizes and bounds never come from the wire).
 pub fn validate_run_info(i: &RunInfo) -> Result<(), Invalid> {
@@ -180,6 +184,20 @@ pub fn validate_run_info(i: &RunInfo) -> Result<(), Invalid> {
     }
     if i.hidden.is_empty() || i.hidden.len() > 16 || i.hidden.iter().any(|&h| h == 0 || h > 65_536) {
         return Err(Invalid::Name("run info's hidden widths are out of range".into()));
+    }
+    if let Some(l) = &i.lockstep {
+        let bad = |m: &str| Err(Invalid::Name(format!("run info's lockstep schedule: {m}")));
+        if l.actors.is_empty() || l.actors.len() > MAX_LOCKSTEP_ACTORS {
+            return bad("1 to 1024 actors");
+        }
+        if l.envs == 0 || l.envs > 4096 || l.sync_ticks == 0 || l.sync_ticks > 1_000_000 {
+            return bad("envs in 1..=4096 and sync_ticks in 1..=1000000");
+        }
+        for (k, id) in l.actors.iter().enumerate() {
+            if crate::keys::check_actor_id(id).is_err() || l.actors[..k].contains(id) {
+                return bad("actor ids must be valid and distinct");
+            }
+        }
     }
     Ok(())
 }
@@ -213,7 +231,16 @@ mod tests {
         let spec = EnvSpec::lookup("Hopper-v5").unwrap();
         let msgs = vec![
             Message::Hello(Hello { actor_id: "x".into(), n_envs: 4, eval: false }),
-            Message::RunInfo(RunInfo { run: "r".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![256, 256], seed: 1, epoch: 5 }),
+            Message::RunInfo(RunInfo { run: "r".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![256, 256], seed: 1, epoch: 5, lockstep: None }),
+            Message::RunInfo(RunInfo {
+                run: "r".into(),
+                spec: spec.clone(),
+                algo: "sac".into(),
+                hidden: vec![256, 256],
+                seed: 1,
+                epoch: 5,
+                lockstep: Some(crate::msg::Lockstep { actors: vec!["a1".into(), "a2".into()], envs: 2, sync_ticks: 1, start_steps: 100 }),
+            }),
             Message::Transitions(batch(&spec, 7)),
             Message::Policy(PolicyWeights { epoch: 11, version: 1, updates: 5, published_us: 7, safetensors: vec![1, 2, 3] }),
             Message::Episode(EpisodeResult { actor_id: "x".into(), episode_return: 12.5, length: 100, eval: true, policy_version: 3 }),
@@ -298,7 +325,7 @@ mod tests {
     #[test]
     fn run_info_must_be_the_spec_tables_row() {
         let spec = EnvSpec::lookup("Hopper-v5").unwrap();
-        let good = RunInfo { run: "r".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![256, 256], seed: 1, epoch: 5 };
+        let good = RunInfo { run: "r".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![256, 256], seed: 1, epoch: 5, lockstep: None };
         assert!(validate_run_info(&good).is_ok());
         let mut wide = good.clone();
         wide.spec.act_high = vec![3e38; 3];
@@ -309,9 +336,20 @@ mod tests {
         let mut unknown = good.clone();
         unknown.spec.id = "Nope-v0".into();
         assert!(validate_run_info(&unknown).is_err());
-        let mut huge = good;
+        let mut huge = good.clone();
         huge.hidden = vec![1 << 30];
         assert!(validate_run_info(&huge).is_err());
+        let schedule = |actors: &[&str], envs: u32, sync_ticks: u64| {
+            let mut i = good.clone();
+            i.lockstep = Some(crate::msg::Lockstep { actors: actors.iter().map(|a| a.to_string()).collect(), envs, sync_ticks, start_steps: 0 });
+            validate_run_info(&i).is_ok()
+        };
+        assert!(schedule(&["a1", "a2"], 2, 1));
+        assert!(!schedule(&[], 2, 1), "no actor");
+        assert!(!schedule(&["a1", "a1"], 2, 1), "an actor twice");
+        assert!(!schedule(&["a/1"], 2, 1), "not an actor id");
+        assert!(!schedule(&["a1"], 0, 1), "no env");
+        assert!(!schedule(&["a1"], 1, 0), "no sync period");
     }
 
     #[test]

@@ -29,6 +29,26 @@ pub struct RunInfo {
     /// from this reply whenever the learner's liveliness token returns, so a
     /// forged future epoch cannot lock them out of the real learner.
     pub epoch: u64,
+    /// A deterministic run (`learner --lockstep`): who steps which envs and
+    /// when the policy changes. `None`: actors run free.
+    pub lockstep: Option<Lockstep>,
+}
+
+/// The schedule of a lockstep run: actor `a` (its place in `actors`) steps
+/// envs `a·envs .. a·envs + envs - 1` of `actors.len() · envs`, sends one
+/// batch per tick (vector step) with `seq` = the tick, and acts at tick `t`
+/// with policy version `⌊t / sync_ticks⌋ · sync_ticks + 1`
+/// (`maxent_env::lockstep`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Lockstep {
+    /// The actors' ids, in index order.
+    pub actors: Vec<String>,
+    /// Envs per actor.
+    pub envs: u32,
+    /// The weight-sync period, in ticks.
+    pub sync_ticks: u64,
+    /// Env steps (of the whole run) of uniform-random actions.
+    pub start_steps: u64,
 }
 
 /// Actor -> learner, on `transitions/<actor_id>`: a batch of transitions.

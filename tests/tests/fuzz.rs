@@ -71,7 +71,7 @@ fn a_million_random_and_mutated_messages_never_panic_the_gates() {
     let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
     let keys = Keys::new("fuzz").unwrap();
     let epoch = 42;
-    let info = RunInfo { run: "fuzz".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![4], seed: 1, epoch };
+    let info = RunInfo { run: "fuzz".into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![4], seed: 1, epoch, lockstep: None };
     let seeds: Vec<Vec<u8>> = vec![
         transitions_msg(batch(&spec, "a1", 1, 0, 3)),
         codec::encode(&Message::Hello(Hello { actor_id: "a1".into(), n_envs: 2, eval: false })),

@@ -52,7 +52,7 @@ fn a_hostile_peer_cannot_crash_hijack_poison_or_stall_a_run() {
         let mut bad_spec = spec.clone();
         bad_spec.act_dim = 3;
         bad_spec.act_high = vec![3e38; 3];
-        let forged_info = info_msg(RunInfo { run: run.into(), spec: bad_spec, algo: "sac".into(), hidden: vec![8], seed: 0, epoch: u64::MAX });
+        let forged_info = info_msg(RunInfo { run: run.into(), spec: bad_spec, algo: "sac".into(), hidden: vec![8], seed: 0, epoch: u64::MAX, lockstep: None });
         let q = z.declare_queryable(keys.info_all()).await.unwrap();
         let info_task = tokio::spawn(async move {
             while let Ok(query) = q.recv_async().await {

@@ -90,7 +90,7 @@ fn only_certificate_holders_connect_and_an_actor_certificate_cannot_speak_for_th
         let z = zenoh::open(client(&ep, &pki, Some((&pki, "actor")))).await.expect("the actor certificate opens a session");
         let keys = Keys::new(run).unwrap();
         let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
-        let forged_info = info_msg(RunInfo { run: run.into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![8], seed: 0, epoch: 1 });
+        let forged_info = info_msg(RunInfo { run: run.into(), spec: spec.clone(), algo: "sac".into(), hidden: vec![8], seed: 0, epoch: 1, lockstep: None });
         let qi = z.declare_queryable(keys.info_all()).await.unwrap();
         let ql = z.declare_queryable(keys.policy_latest_all()).await.unwrap();
         // A well-formed policy of the real epoch with the highest version: if it

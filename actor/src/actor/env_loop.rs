@@ -5,8 +5,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use maxent_env::lockstep::{policy_version_for, EnvGroup};
 use maxent_env::VecEnv;
-use maxent_proto::msg::{Control, EpisodeResult};
+use maxent_proto::msg::{Control, EpisodeResult, Lockstep};
 use maxent_proto::EnvSpec;
 
 use super::outbox::{Outbox, OUTBOX_HIGH_WATER};
@@ -77,7 +78,10 @@ pub(super) struct EnvLoop {
     pub cfg: ActorConfig,
     pub spec: EnvSpec,
     pub id: String,
+    /// The seed of this actor's envs (env `i` resets first with `seed + i`).
     pub seed: u64,
+    /// The run's seed (a lockstep actor's action RNGs are the run's).
+    pub seed_of_run: u64,
     pub stop: Arc<AtomicBool>,
     pub stats: Arc<ActorStats>,
     pub outbox: Arc<Outbox>,
@@ -86,6 +90,29 @@ pub(super) struct EnvLoop {
     pub wake: Arc<Wake>,
     pub learner_alive: Arc<AtomicBool>,
     pub episodes: tokio::sync::mpsc::UnboundedSender<EpisodeResult>,
+    /// A lockstep run's schedule and this actor's place in it.
+    pub lockstep: Option<(Lockstep, usize)>,
+}
+
+/// A lockstep actor's plan: its envs' action RNGs and the next tick.
+struct Plan {
+    schedule: Lockstep,
+    group: EnvGroup,
+    tick: u64,
+}
+
+impl Plan {
+    fn new(schedule: Lockstep, index: usize, seed: u64) -> Plan {
+        let e = schedule.envs as u64;
+        let total = schedule.actors.len() as u64 * e;
+        let group = EnvGroup::new(seed, index as u64 * e, schedule.envs as usize, total);
+        Plan { schedule, group, tick: 0 }
+    }
+
+    /// The policy version this tick must act with, if it acts with one.
+    fn version_needed(&self) -> Option<u64> {
+        self.group.needs_policy(self.tick, self.schedule.start_steps).then(|| policy_version_for(self.tick, self.schedule.sync_ticks))
+    }
 }
 
 /// The env loop's state between steps.
@@ -94,6 +121,7 @@ struct Loop {
     flow: FlowControl,
     /// The evaluator's last evaluated policy (epoch, version).
     evaluated_version: (u64, u64),
+    plan: Option<Plan>,
 }
 
 impl Loop {
@@ -108,6 +136,13 @@ impl Loop {
         if c.paused {
             // Until the control or the weights change (the stop flag: within 100 ms).
             return Some(Duration::from_millis(100));
+        }
+        if let Some(need) = self.plan.as_ref().and_then(Plan::version_needed) {
+            if actor.applied().1 < need {
+                // A lockstep tick acts with its policy version, never an older one.
+                l.stats.lockstep_waits.fetch_add(1, Ordering::Relaxed);
+                return Some(Duration::from_millis(100));
+            }
         }
         if l.cfg.max_unacked > 0 && self.flow.full(actor.made(), c, &l.cfg, &l.stats, l.learner_alive.load(Ordering::Relaxed)) {
             // Until the next control (its acknowledgements), or 100 ms.
@@ -126,6 +161,9 @@ impl Loop {
 
     /// One step of every env; episodes reported, the batch queued when full.
     fn step(&mut self, actor: &mut Actor, venv: &mut VecEnv, c: &Control) -> anyhow::Result<()> {
+        if self.plan.is_some() {
+            return self.lockstep_step(actor, venv);
+        }
         let l = &self.l;
         let (unit, scaled) = actor.select_action(c.warmup && !l.cfg.eval, l.cfg.eval);
         let step = venv.step(&scaled)?;
@@ -148,13 +186,54 @@ impl Loop {
     }
 }
 
+impl Loop {
+    /// One lockstep tick: every env acts as [`EnvGroup::act`] says, with the
+    /// policy version of the tick (checked: a newer one means this actor's
+    /// trajectory is no longer the run's), and the tick's batch (sequence
+    /// number = the tick, empty if every step was unstable) is queued.
+    fn lockstep_step(&mut self, actor: &mut Actor, venv: &mut VecEnv) -> anyhow::Result<()> {
+        let Some(plan) = self.plan.as_mut() else { return Ok(()) };
+        let l = &self.l;
+        let need = plan.version_needed();
+        if let Some(v) = need {
+            anyhow::ensure!(
+                actor.applied().1 == v,
+                "lockstep: tick {} acts with policy version {v} but version {} is applied (the learner is ahead of this actor: it restarted or another process holds this id)",
+                plan.tick,
+                actor.applied().1
+            );
+        }
+        let policy = need.and(actor.policy.as_ref());
+        let acts = plan.group.act(plan.tick, plan.schedule.start_steps, policy, &l.spec, &actor.obs);
+        if acts.failed > 0 {
+            actor.stats.refused.count("policy/failed_to_act", "policy", &format_args!("{} envs acted at random at tick {}", acts.failed, plan.tick));
+        }
+        actor.random = acts.random;
+        let step = venv.step(&acts.scaled)?;
+        l.stats.env_steps.fetch_add(venv.len() as u64, Ordering::Relaxed);
+        for &(_, ret, len) in &step.episodes {
+            l.stats.episodes.fetch_add(1, Ordering::Relaxed);
+            l.stats.last_episode_return.store(ret.to_bits(), Ordering::Relaxed);
+            let _ = l.episodes.send(EpisodeResult { actor_id: l.id.clone(), episode_return: ret, length: len, eval: false, policy_version: actor.applied().1 });
+        }
+        if let Some(b) = actor.observe(&acts.unit, &step, 0) {
+            let dropped = l.outbox.push(b);
+            l.stats.batches_dropped.fetch_add(dropped as u64, Ordering::Relaxed);
+        }
+        plan.tick += 1;
+        l.stats.lockstep_tick.store(plan.tick, Ordering::Relaxed);
+        Ok(())
+    }
+}
+
 /// Runs the env loop until the stop flag is set or an env fails.
 pub(super) fn run(l: EnvLoop) -> anyhow::Result<()> {
     let n = if l.cfg.eval { 1 } else { l.cfg.envs };
     let mut venv = VecEnv::new(&l.spec.id, &l.cfg.model, n, l.cfg.env_threads, l.seed)?;
     let mut actor = Actor::new(l.id.clone(), l.spec.clone(), n, l.seed, l.slot.clone(), l.stats.clone());
     actor.observe_first(venv.obs());
-    let mut lp = Loop { l, flow: FlowControl::default(), evaluated_version: (0, 0) };
+    let plan = l.lockstep.clone().map(|(schedule, index)| Plan::new(schedule, index, l.seed_of_run));
+    let mut lp = Loop { l, flow: FlowControl::default(), evaluated_version: (0, 0), plan };
     while !lp.l.stop.load(Ordering::Relaxed) {
         let seen = lp.l.wake.generation();
         actor.update();

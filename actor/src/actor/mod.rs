@@ -234,31 +234,16 @@ impl Actor {
     }
 
     /// Records the transitions of one vector step (actions in [-1, 1]);
-    /// returns an encoded batch when `batch_size` transitions are pending.
+    /// returns an encoded batch when `batch_size` transitions are pending
+    /// (0: every step's, even an empty one: a lockstep tick).
     pub fn observe(&mut self, action: &[f32], step: &VecStep, batch_size: usize) -> Option<Vec<u8>> {
-        let (od, ad) = (self.spec.obs_dim, self.spec.act_dim);
-        for (i, s) in step.steps.iter().enumerate() {
-            let t = self.episode_step[i];
-            self.episode_step[i] = if s.terminated || s.truncated { 0 } else { t + 1 };
-            if s.unstable {
-                continue; // MuJoCo reset the state: not a transition of the task.
-            }
-            let p = &mut self.pending;
-            if p.is_empty() {
-                // 0: uniformly random actions (what the learner counts as warm-up).
-                p.policy_version = if self.random { 0 } else { self.gate.applied().1 };
-            }
-            p.obs.extend_from_slice(&self.obs[i * od..(i + 1) * od]);
-            p.actions.extend_from_slice(&action[i * ad..(i + 1) * ad]);
-            p.rewards.push(s.reward as f32);
-            p.next_obs.extend(step.next_obs[i * od..(i + 1) * od].iter().map(|&x| x as f32));
-            p.terminated.push(s.terminated);
-            p.truncated.push(s.truncated && !s.terminated);
-            p.env_index.push(i.min(u16::MAX as usize) as u16);
-            p.episode_step.push(t);
+        if self.pending.is_empty() {
+            // 0: uniformly random actions (what the learner counts as warm-up).
+            self.pending.policy_version = if self.random { 0 } else { self.gate.applied().1 };
         }
+        maxent_env::lockstep::record_step(&self.obs, action, step, &mut self.episode_step, &self.spec, &mut self.pending);
         self.observe_first(&step.obs);
-        if self.pending.len() < batch_size {
+        if self.pending.len() < batch_size || (batch_size > 0 && self.pending.is_empty()) {
             return None;
         }
         let mut b = std::mem::replace(
@@ -270,6 +255,20 @@ impl Actor {
         self.seq += 1;
         Some(codec::encode(&Message::Transitions(b)))
     }
+}
+
+/// This actor's place in a lockstep run (its id's index in the schedule),
+/// or `None` for a free-running run or an evaluator (which is not part of
+/// the trajectory). A schedule without this id, or with another env count,
+/// is an error: the run would stall without it or go another way with it.
+fn lockstep_place(info: &RunInfo, id: &str, cfg: &ActorConfig) -> anyhow::Result<Option<(maxent_proto::msg::Lockstep, usize)>> {
+    let Some(l) = info.lockstep.as_ref().filter(|_| !cfg.eval) else { return Ok(None) };
+    let index = l.actors.iter().position(|a| a == id).ok_or_else(|| {
+        anyhow::anyhow!("run {} is a lockstep run of actors {}: this actor's id {id} is not one of them (start it with --id <one of them>)", info.run, l.actors.join(","))
+    })?;
+    anyhow::ensure!(cfg.envs == l.envs as usize, "run {} is a lockstep run of {} envs per actor: start this actor with --envs {} (not {})", info.run, l.envs, l.envs, cfg.envs);
+    anyhow::ensure!(cfg.seed.is_none(), "--seed: a lockstep run's seeds are the learner's (run seed + env index)");
+    Ok(Some((l.clone(), index)))
 }
 
 fn default_id() -> String {
@@ -403,7 +402,12 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         _ = &mut shutdown => return Ok(stats),
     };
     let spec = info.spec.clone();
-    let seed = cfg.seed.unwrap_or_else(|| info.seed ^ hash(&id));
+    let lockstep = lockstep_place(&info, &id, &cfg)?;
+    let seed = match &lockstep {
+        // Env g of the run resets first with the run's seed + g.
+        Some((l, a)) => info.seed.wrapping_add(*a as u64 * u64::from(l.envs)),
+        None => cfg.seed.unwrap_or_else(|| info.seed ^ hash(&id)),
+    };
     tracing::info!(actor = %id, env = %spec.id, seed, envs = cfg.envs, eval = cfg.eval, epoch = info.epoch, "joined run {}", info.run);
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -421,6 +425,8 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
             wake: sh.wake.clone(),
             learner_alive: sh.learner_alive.clone(),
             episodes: ep_tx,
+            seed_of_run: info.seed,
+            lockstep,
         };
         std::thread::Builder::new().name("env-loop".into()).spawn(move || env_loop::run(l))?
     };

@@ -54,6 +54,12 @@ pub struct ActorStatus {
     /// apply latency (the rest is waiting for the env loop, and the load).
     #[serde(default)]
     pub recent_receive_latency_us: Vec<u64>,
+    /// A lockstep run: the ticks (vector steps) done, and how often the env
+    /// loop waited for a tick's policy version.
+    #[serde(default)]
+    pub lockstep_tick: u64,
+    #[serde(default)]
+    pub lockstep_waits: u64,
 }
 
 /// Counters of one actor (shared with the network tasks).
@@ -86,6 +92,10 @@ pub struct ActorStats {
     pub weights_received: AtomicU64,
     /// Publication-to-receipt latencies of the last [`RECENT_LATENCIES`] weights received, microseconds, oldest first.
     pub recent_receive_latency_us: Mutex<VecDeque<u64>>,
+    /// Lockstep ticks done.
+    pub lockstep_tick: AtomicU64,
+    /// Times the env loop waited for a lockstep tick's policy version.
+    pub lockstep_waits: AtomicU64,
 }
 
 /// Keeps the last [`RECENT_LATENCIES`] values, oldest first.
@@ -126,6 +136,8 @@ impl ActorStatus {
             ack_timeouts: stats.ack_timeouts.load(Ordering::Relaxed),
             weights_received: stats.weights_received.load(Ordering::Relaxed),
             recent_receive_latency_us: recent(&stats.recent_receive_latency_us),
+            lockstep_tick: stats.lockstep_tick.load(Ordering::Relaxed),
+            lockstep_waits: stats.lockstep_waits.load(Ordering::Relaxed),
         }
     }
 

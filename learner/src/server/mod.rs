@@ -44,19 +44,22 @@ use crate::ingest::{IngestConfig, QueueBudget};
 use crate::replay::ReplayBuffer;
 
 mod fair_queue;
+mod lockstep;
 pub mod flow;
 pub mod stats;
 mod tasks;
 mod trainer;
 
 pub use flow::{Acks, ACK_PERIOD, MAX_ACKS};
-pub use stats::{Stats, Status};
+pub use stats::{LockstepStatus, Stats, Status};
 pub use trainer::episode_stream;
 use trainer::{Outputs, Trainer, TrainerParts};
 
 /// Configuration of the distributed learner.
 #[derive(Debug, Clone)]
 pub struct ServeConfig {
+    /// A deterministic run's schedule (`--lockstep`), or `None`: actors run free.
+    pub lockstep: Option<maxent_proto::msg::Lockstep>,
     /// The zenoh session's configuration.
     pub zenoh: zenoh::Config,
     /// Run name: every key is under `maxent/<run>/`.
@@ -189,7 +192,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
     let revoked = Arc::new(cfg.ingest.revoked.clone().map(crate::revoked::Revoked::from_file).unwrap_or_default());
 
     let (transitions, raw) = tasks::transitions(&session, &keys, stats.clone(), budget.clone(), &cfg.ingest.id_limits, cfg.ingest.max_actors).await?;
-    let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch, signer: cfg.signer.as_deref() };
+    let info = tasks::RunInfoFor { run: &cfg.run, spec: &spec, algo: &cfg.algo, sizes: agent.policy_arch().mlp.sizes(), seed: cfg.seed, epoch, lockstep: cfg.lockstep.as_ref(), signer: cfg.signer.as_deref() };
     let episode_gate = || tasks::EpisodeGate { spec: spec.clone(), max_abs_value: cfg.ingest.max_abs_value, limits: cfg.ingest.id_limits, max_ids: cfg.ingest.max_actors, revoked: revoked.clone() };
     let query_gate = Arc::new(tasks::QueryGate {
         keys: keys.clone(),

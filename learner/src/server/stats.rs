@@ -44,11 +44,25 @@ pub struct Stats {
 /// Episode returns kept for the status.
 pub const RECENT_RETURNS: usize = 100;
 
+/// Where a lockstep run stands (`status.json`'s `lockstep`).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
+pub struct LockstepStatus {
+    /// The next tick (vector step of every env) to go in.
+    pub tick: u64,
+    /// Env steps gone in (ticks x envs).
+    pub global_step: u64,
+    /// The actors whose batch of `tick` has not come: the run waits for them.
+    pub waiting_on: Vec<String>,
+}
+
 /// The learner's `status.json`: what tests and operators read.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize, PartialEq)]
 pub struct Status {
     pub run: String,
     pub env: String,
+    /// A lockstep run: the next tick to go in and whose batch of it has not come.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lockstep: Option<LockstepStatus>,
     pub updates: u64,
     pub inserted: u64,
     pub policy_version: u64,

@@ -217,6 +217,8 @@ pub(super) struct RunInfoFor<'a> {
     pub sizes: &'a [usize],
     pub seed: u64,
     pub epoch: u64,
+    /// A lockstep run's schedule.
+    pub lockstep: Option<&'a maxent_proto::msg::Lockstep>,
     /// Signs the reply.
     pub signer: Option<&'a maxent_proto::sign::Signer>,
 }
@@ -280,6 +282,7 @@ pub(super) async fn info(session: &zenoh::Session, keys: &Keys, i: RunInfoFor<'_
         hidden: i.sizes[1..i.sizes.len() - 1].iter().map(|&h| h as u32).collect(),
         seed: i.seed,
         epoch: i.epoch,
+        lockstep: i.lockstep.cloned(),
     }));
     let info = match i.signer {
         Some(s) => s.sign(info),

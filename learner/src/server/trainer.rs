@@ -12,6 +12,7 @@ use tokio::sync::watch;
 
 use super::fair_queue::FairQueue;
 use super::flow::Acks;
+use super::lockstep::Assembler;
 use super::{ServeConfig, Stats, Status};
 use crate::agent::Agent;
 use crate::checkpoint::{self, CheckpointMeta};
@@ -76,6 +77,8 @@ pub(super) struct Trainer {
     behind: bool,
     /// Transitions inserted per actor id, and when each id last inserted (for eviction).
     inserted_by: std::collections::HashMap<String, (u64, u64)>,
+    /// A lockstep run: the batches held for the coming ticks, and the env steps gone in.
+    lockstep: Option<(Assembler, u64)>,
 }
 
 const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,charts/policy_version,charts/policy_lag,charts/actors,counters/received,counters/rejected,counters/lost_batches,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q";
@@ -123,6 +126,7 @@ impl Trainer {
             waiting,
             behind: false,
             inserted_by: std::collections::HashMap::new(),
+            lockstep: p.cfg.lockstep.clone().map(|l| (Assembler::new(l), 0)),
             p,
         }
     }
@@ -142,13 +146,14 @@ impl Trainer {
             while let Ok(b) = self.p.batches.try_recv() {
                 self.enqueue(b);
             }
-            self.insert_waiting();
-            let (ins, upd) = self.limiter_counts();
-            if self.limiter.can_update(ins, upd) && !self.p.replay.is_empty() {
-                self.step(&mut batch);
-            } else if let Ok(b) = self.p.batches.recv_timeout(Duration::from_millis(2)) {
-                self.enqueue(b);
-                self.insert_waiting();
+            if self.lockstep.is_some() {
+                if !self.lockstep_tick(&mut batch) {
+                    if let Ok(b) = self.p.batches.recv_timeout(Duration::from_millis(2)) {
+                        self.enqueue(b);
+                    }
+                }
+            } else {
+                self.free_running_step(&mut batch);
             }
             if self.checkpoint_pending && self.checkpoint_retry.due() {
                 self.save();
@@ -189,6 +194,19 @@ impl Trainer {
         Ok(status)
     }
 
+    /// A free-running learner's turn: inserts what the rate limiter lets
+    /// in, then one update if it allows one, else waits up to 2 ms for a batch.
+    fn free_running_step(&mut self, batch: &mut Batch) {
+        self.insert_waiting();
+        let (ins, upd) = self.limiter_counts();
+        if self.limiter.can_update(ins, upd) && !self.p.replay.is_empty() {
+            self.step(batch);
+        } else if let Ok(b) = self.p.batches.recv_timeout(Duration::from_millis(2)) {
+            self.enqueue(b);
+            self.insert_waiting();
+        }
+    }
+
     /// One learner step: sample, update, guard, and publish / checkpoint when due.
     fn step(&mut self, batch: &mut Batch) {
         self.p.replay.sample_into(self.p.cfg.batch_size, &mut self.p.replay_rng, batch);
@@ -207,7 +225,8 @@ impl Trainer {
         self.updates += 1;
         self.p.stats.updates.store(self.updates, Ordering::Relaxed);
         self.guard();
-        if self.updates % self.p.cfg.weight_sync_period.max(1) == 0 {
+        // A lockstep run publishes at tick boundaries ([`Trainer::lockstep_tick`]).
+        if self.lockstep.is_none() && self.updates % self.p.cfg.weight_sync_period.max(1) == 0 {
             self.p.version += 1;
             self.publish();
         }
@@ -224,10 +243,60 @@ impl Trainer {
     /// Queues an admitted batch behind its actor's earlier ones
     /// ([`FairQueue`]); an id with its share already waiting loses it (`rate/share`).
     fn enqueue(&mut self, b: (TransitionBatch, usize)) {
+        if let Some((asm, _)) = self.lockstep.as_mut() {
+            // A lockstep run holds batches for their tick (bounded per actor
+            // by lockstep::MAX_AHEAD), outside the ingest byte budget.
+            self.p.budget.release(b.1);
+            if let Err((why, b)) = asm.push(b.0) {
+                let detail = format!("batch {} of incarnation {}: {why:?}; the run stalls without it", b.seq, b.incarnation);
+                tracing::warn!(actor = %b.actor_id, "lockstep: {detail}");
+                self.p.stats.rejections.count(why.code(), &b.actor_id, &detail);
+            }
+            return;
+        }
         if let Err((b, bytes)) = self.waiting.push(b.0, b.1) {
             self.p.budget.release(bytes);
             self.p.stats.rejections.count("rate/share", &b.actor_id, &format_args!("{} transitions over its share of the insert budget", b.len()));
         }
+    }
+
+    /// A lockstep run's next tick, if every actor's batch of it is in: its
+    /// transitions in actor then env order (stream = the env's global
+    /// index), `learner train`'s update schedule, and every `sync_ticks`
+    /// ticks the policy the actors act with next (version = the next tick
+    /// + 1). Returns whether a tick went in.
+    fn lockstep_tick(&mut self, batch: &mut Batch) -> bool {
+        let Some((tick, batches, total, sync)) = self.lockstep.as_mut().and_then(|(asm, _)| {
+            let (total, sync) = (asm.total_envs(), asm.sync_ticks());
+            asm.pop_ready().map(|(t, b)| (t, b, total, sync))
+        }) else {
+            return false;
+        };
+        for (first, b) in batches {
+            self.inserted += self.p.replay.push_batch(&b, |e| first + u64::from(e)) as u64;
+            self.p.acks.record(&b.actor_id, b.incarnation, b.seq);
+            self.count_inserted(b.actor_id.clone(), b.len() as u64);
+        }
+        self.p.stats.inserted.store(self.inserted, Ordering::Relaxed);
+        let global_step = match self.lockstep.as_mut() {
+            Some((_, steps)) => {
+                *steps += total;
+                *steps
+            }
+            None => return false,
+        };
+        let (start, ups) = (self.p.cfg.start_steps, self.p.cfg.updates_per_insert);
+        if global_step >= start && !self.p.replay.is_empty() {
+            let due = crate::train::updates_due(global_step, start, ups).min(self.updates + (ups * total as f64).ceil() as u64);
+            while self.updates < due {
+                self.step(batch);
+            }
+        }
+        if (tick + 1) % sync == 0 {
+            self.p.version = tick + 2;
+            self.publish();
+        }
+        true
     }
 
     /// Inserts waiting batches, in fair order, while the rate limiter lets
@@ -261,24 +330,13 @@ impl Trainer {
 
     /// Inserts an admitted batch (sizes and finiteness were checked at ingest).
     fn insert(&mut self, (b, bytes): (TransitionBatch, usize)) {
-        let (o, a) = (self.p.spec.obs_dim, self.p.spec.act_dim);
         if b.policy_version == 0 && self.inserted - self.base.0 >= self.p.cfg.start_steps {
             self.p.stats.warmup_surplus.fetch_add(b.len() as u64, Ordering::Relaxed);
             self.p.budget.release(bytes);
             return;
         }
-        for k in 0..b.len() {
-            // Each env of each actor incarnation is one stream of episodes.
-            let stream = episode_stream(&b.actor_id, b.incarnation, b.env_index[k]);
-            let step = Some(b.episode_step[k]);
-            let pushed = self.p.replay.push_from(stream, step, &b.obs[k * o..(k + 1) * o], &b.actions[k * a..(k + 1) * a], b.rewards[k], &b.next_obs[k * o..(k + 1) * o], b.terminated[k]);
-            if pushed.is_ok() {
-                self.inserted += 1;
-            }
-            if b.terminated[k] || b.truncated[k] {
-                self.p.replay.end_stream(stream);
-            }
-        }
+        // Each env of each actor incarnation is one stream of episodes.
+        self.inserted += self.p.replay.push_batch(&b, |env| episode_stream(&b.actor_id, b.incarnation, env)) as u64;
         self.p.budget.release(bytes);
         let s = &self.p.stats;
         if b.policy_version > 0 {
@@ -413,6 +471,7 @@ impl Trainer {
         let mut alive: Vec<String> = stats.alive.lock().unwrap_or_else(|e| e.into_inner()).iter().cloned().collect();
         alive.sort();
         Status {
+            lockstep: self.lockstep.as_ref().map(|(asm, steps)| super::LockstepStatus { tick: asm.tick(), global_step: *steps, waiting_on: asm.waiting_on() }),
             run: self.p.cfg.run.clone(),
             env: self.p.cfg.env.clone(),
             updates: self.updates,
@@ -461,7 +520,13 @@ impl Trainer {
             status.lost_batches,
             fmt(status.recent_return),
             fmt(status.last_eval_return),
-            if control.warmup { " | warm-up" } else if self.behind { " | learner behind" } else { "" },
+            match &status.lockstep {
+                Some(l) if !l.waiting_on.is_empty() => format!(" | lockstep tick {} waits for {}", l.tick, l.waiting_on.join(",")),
+                Some(l) => format!(" | lockstep tick {}", l.tick),
+                None if control.warmup => " | warm-up".into(),
+                None if self.behind => " | learner behind".into(),
+                None => String::new(),
+            },
             io,
         );
     }
@@ -532,6 +597,7 @@ mod tests {
     fn trainer_with(dir: &std::path::Path, algo: Algo, max_updates: Option<u64>) -> (Trainer, watch::Receiver<Option<Arc<Vec<u8>>>>) {
         let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
         let cfg = ServeConfig {
+            lockstep: None,
             zenoh: zenoh::Config::default(),
             run: "t".into(),
             env: spec.id.clone(),

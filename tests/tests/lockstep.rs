@@ -1,0 +1,115 @@
+//! `learner --lockstep`: a distributed run of 2 actors x 2 envs ends with
+//! the weights, optimiser state, RNGs and replay buffer of `learner train
+//! --envs 4` with the same seed, bit for bit, and an actor that joins late
+//! changes when ticks go in, never what goes in.
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use maxent_tests::cluster::{actor, bin_dir, free_port, learner, learner_status, wait_for};
+
+/// The settings both sides share: Hopper, small networks, 401 random env
+/// steps (so that 2000 updates end on a tick of 4 envs: env step 2400).
+const SHARED: [&str; 12] = ["--env", "Hopper-v5", "--hidden", "64,64", "--batch-size", "64", "--start-steps", "401", "--seed", "3", "--threads", "1"];
+const UPDATES: u64 = 2000;
+const STEPS: u64 = 2400;
+
+/// Every tensor and every number of a checkpoint that is the learner's
+/// state: the variables and Adam moments, the scalars, the agent's and the
+/// replay's RNG positions, the replay arrays.
+fn learner_state(dir: &Path) -> (BTreeMap<String, Vec<u8>>, BTreeMap<String, String>) {
+    let bytes = std::fs::read(dir.join("learner.safetensors")).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).expect("a safetensors checkpoint");
+    let tensors = st.tensors().into_iter().map(|(name, v)| (name, v.data().to_vec())).collect();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).expect("metadata");
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let numbers = meta.into_iter().filter(|(k, _)| k.starts_with("scalar.") || k == "rng.agent" || k == "rng.replay" || k == "replay.position").collect();
+    (tensors, numbers)
+}
+
+fn train_with_four_envs(out: &Path, extra: &[&str]) {
+    let o = Command::new(bin_dir().join("learner"))
+        .arg("train")
+        .args(SHARED)
+        .args(["--envs", "4", "--steps", &STEPS.to_string(), "--eval-every", "0", "--eval-episodes", "1", "--checkpoint-buffer"])
+        .args(extra)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .expect("learner train");
+    assert!(o.status.success(), "learner train --envs 4: {}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// A lockstep run of actors a1, a2 (2 envs each) until `UPDATES`; `a2_late`
+/// seconds pass before a2 starts. Returns the learner's out dir.
+fn lockstep_run(dir: &Path, a2_late: u64) -> std::path::PathBuf {
+    let port = free_port();
+    let out = dir.join("learner");
+    let run = format!("lockstep{}", std::process::id());
+    let mut args: Vec<&str> = SHARED.to_vec();
+    let max = UPDATES.to_string();
+    args.extend(["--lockstep", "a1,a2", "--lockstep-envs", "2", "--max-updates", &max, "--checkpoint-buffer", "--checkpoint-every", "0"]);
+    let mut l = learner(port, &run, &out, &args);
+    let mut a1 = actor(port, &run, "a1", dir, &["--envs", "2"]);
+    if a2_late > 0 {
+        // a1 runs ahead by its flow-control window, then waits: the run waits on a2.
+        let st = wait_for("the learner waits for a2", Duration::from_secs(60), dir, || learner_status(&out).filter(|s| s.lockstep.as_ref().is_some_and(|l| l.waiting_on == ["a2"])));
+        assert_eq!(st.inserted, 0, "nothing goes in before every actor's tick 0");
+        std::thread::sleep(Duration::from_secs(a2_late));
+    }
+    let mut a2 = actor(port, &run, "a2", dir, &["--envs", "2"]);
+    wait_for("the learner stops at --max-updates", Duration::from_secs(240), dir, || (!l.alive()).then_some(()));
+    a1.kill();
+    a2.kill();
+    let st = learner_status(&out).expect("status.json");
+    assert_eq!(st.updates, UPDATES);
+    assert_eq!(st.lockstep.as_ref().map(|l| l.global_step), Some(STEPS), "{st:?}");
+    assert!(st.rejections.keys().all(|k| !k.starts_with("lockstep/")), "{:?}", st.rejections);
+    out
+}
+
+#[test]
+fn two_actors_of_two_envs_equal_learner_train_with_four_envs_bit_for_bit() {
+    let dir = maxent_tests::temp_dir("lockstep");
+    let train = dir.join("train");
+    train_with_four_envs(&train, &[]);
+    let expected = learner_state(&train);
+    assert!(expected.0.keys().any(|k| k.starts_with("replay.")) && expected.0.len() > 10, "{:?}", expected.0.keys());
+    // The comparison can fail: the policy copied every 2 ticks instead of every tick is another run.
+    let other = dir.join("train-sync-2");
+    train_with_four_envs(&other, &["--sync-ticks", "2"]);
+    let different = learner_state(&other);
+    assert_eq!(different.0.keys().collect::<Vec<_>>(), expected.0.keys().collect::<Vec<_>>());
+    assert!(different.0.iter().any(|(k, v)| expected.0[k] != *v), "--sync-ticks 2 made no difference");
+
+    let on_time = lockstep_run(&dir.join("on-time"), 0);
+    let got = learner_state(&on_time);
+    assert_eq!(got.1, expected.1, "scalars, RNGs and the replay position");
+    assert_eq!(got.0.keys().collect::<Vec<_>>(), expected.0.keys().collect::<Vec<_>>());
+    for (name, bytes) in &expected.0 {
+        assert!(got.0[name] == *bytes, "tensor {name} differs from learner train --envs 4's");
+    }
+
+    // An actor 3 s late: the same run.
+    let late = lockstep_run(&dir.join("late"), 3);
+    assert!(learner_state(&late) == expected, "a late actor changed the lockstep run");
+}
+
+#[test]
+fn an_actor_missing_from_the_schedule_is_told_why() {
+    let dir = maxent_tests::temp_dir("lockstep-who");
+    let port = free_port();
+    let out = dir.join("learner");
+    let run = format!("lockstepwho{}", std::process::id());
+    let mut args: Vec<&str> = SHARED.to_vec();
+    args.extend(["--lockstep", "a1,a2", "--lockstep-envs", "2"]);
+    let mut l = learner(port, &run, &out, &args);
+    let mut stranger = actor(port, &run, "a3", &dir, &["--envs", "2"]);
+    let mut wrong_envs = actor(port, &run, "a1", &dir, &["--envs", "3"]);
+    wait_for("both actors exit", Duration::from_secs(60), &dir, || (!stranger.alive() && !wrong_envs.alive()).then_some(()));
+    let log = |id: &str| std::fs::read_to_string(dir.join(format!("{id}.log"))).unwrap_or_default();
+    assert!(log("a3").contains("is not one of them"), "{}", log("a3"));
+    assert!(log("a1").contains("--envs 2"), "{}", log("a1"));
+    l.kill();
+}
