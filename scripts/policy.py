@@ -15,12 +15,14 @@ Command line:
     python scripts/policy.py act POLICY --obs OBS.npy [--eps EPS.npy]   # prints the actions as JSON
                                                   # (or --obs IN.npz holding `obs` and `eps`)
 
-The file (maxent-policy-v1, see learner/src/checkpoint.rs): `l{i}.weight`
+The file (maxent-policy-v1 or -v2, see proto/src/policy.rs): `l{i}.weight`
 `[out, in]` and `l{i}.bias` `[out]` for each layer of an MLP with ReLU
 between layers; the last layer's output is `[mu (act_dim) | log_std
 (act_dim)]`, log_std clamped to [log_std_min, log_std_max]; metadata:
-env_id, obs_dim, act_dim, hidden, log_std_min/max, act_low/high. Every
-computation is in float32, as in maxent's actors.
+env_id, obs_dim, act_dim, hidden, log_std_min/max, act_low/high. A v2
+file (`--normalize-obs`) also holds `obs_norm.mean` and `obs_norm.std`
+[obs_dim] and `obs_clip`: its input is clip((obs - mean) / std, -obs_clip,
+obs_clip). Every computation is in float32, as in maxent's actors.
 
 `eval` seeds the first reset with --seed and lets later resets continue the
 env's generator. maxent's envs draw their reset noise from their own
@@ -42,8 +44,9 @@ from safetensors import safe_open
 class Policy:
     """A tanh-Gaussian MLP policy loaded from a maxent policy file."""
 
-    def __init__(self, layers, meta):
+    def __init__(self, layers, meta, obs_norm=None):
         self.layers = layers  # [(weight [out, in], bias [out])] float32
+        self.obs_norm = obs_norm  # (mean [obs_dim], std [obs_dim], clip) float32, or None
         self.env_id = meta["env_id"]
         self.obs_dim = int(meta["obs_dim"])
         self.act_dim = int(meta["act_dim"])
@@ -60,17 +63,26 @@ class Policy:
     def load(cls, path):
         with safe_open(str(path), framework="numpy") as f:
             meta = f.metadata() or {}
-            if meta.get("format") != "maxent-policy-v1":
-                raise ValueError(f"{path} is not a maxent-policy-v1 file (format {meta.get('format')!r})")
+            fmt = meta.get("format")
+            if fmt not in ("maxent-policy-v1", "maxent-policy-v2"):
+                raise ValueError(f"{path} is not a maxent-policy-v1 or -v2 file (format {fmt!r})")
             n = len([k for k in f.keys() if k.endswith(".weight")])
             layers = [(f.get_tensor(f"l{i}.weight").astype(np.float32), f.get_tensor(f"l{i}.bias").astype(np.float32)) for i in range(n)]
-        return cls(layers, meta)
+            obs_norm = None
+            if fmt == "maxent-policy-v2":
+                mean = f.get_tensor("obs_norm.mean").astype(np.float32)
+                std = f.get_tensor("obs_norm.std").astype(np.float32)
+                obs_norm = (mean, std, np.float32(float(meta["obs_clip"])))
+        return cls(layers, meta, obs_norm)
 
     def head(self, obs):
         """`obs` [n, obs_dim] (or [obs_dim]) -> (mu, log_std), each [n, act_dim], float32."""
         x = np.atleast_2d(np.asarray(obs, dtype=np.float32))
         if x.shape[1] != self.obs_dim:
             raise ValueError(f"observations of {x.shape[1]} values; the policy takes {self.obs_dim}")
+        if self.obs_norm is not None:
+            mean, std, clip = self.obs_norm
+            x = np.clip((x - mean) / std, -clip, clip).astype(np.float32)
         for i, (w, b) in enumerate(self.layers):
             x = x @ w.T + b
             if i + 1 < len(self.layers):
@@ -115,6 +127,9 @@ class Policy:
 
             def forward(self, obs):
                 x = obs
+                if policy.obs_norm is not None:
+                    mean, std, clip = policy.obs_norm
+                    x = ((x - torch.from_numpy(mean)) / torch.from_numpy(std)).clamp(-float(clip), float(clip))
                 for i, lin in enumerate(self.layers):
                     x = lin(x)
                     if i + 1 < len(self.layers):

@@ -16,6 +16,7 @@ use crate::replay::Batch;
 use crate::fast::sac_v1::{VSac, VSacConfig};
 use crate::fast::sac_v2::{SacV2, SacV2Config};
 use crate::tac::{Tac, TacConfig};
+use crate::obs_norm::ObsNorm;
 
 /// Which algorithm, with its hyperparameters.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -69,38 +70,52 @@ impl Algo {
 }
 
 /// A learner of any algorithm on either engine: one [`Learner`] behind the
-/// seam. `Clone` is a deep copy.
+/// seam, and the observation normalisation its networks see
+/// (`--normalize-obs`, [`crate::obs_norm`]). `Clone` is a deep copy.
 #[derive(Debug)]
-pub struct Agent(Box<dyn Learner>);
+pub struct Agent {
+    learner: Box<dyn Learner>,
+    obs_norm: Option<ObsNorm>,
+    /// A minibatch with normalised observations (reused between updates).
+    normalised: Batch,
+}
 
 impl Clone for Agent {
     fn clone(&self) -> Agent {
-        Agent(self.0.boxed_clone())
+        Agent { learner: self.learner.boxed_clone(), obs_norm: self.obs_norm.clone(), normalised: Batch::default() }
+    }
+}
+
+impl From<Box<dyn Learner>> for Agent {
+    fn from(learner: Box<dyn Learner>) -> Agent {
+        Agent { learner, obs_norm: None, normalised: Batch::default() }
     }
 }
 
 impl Agent {
     /// Fresh networks for `obs_dim -> act_dim` on the fast engine (REINFORCE: candle on the CPU), initialised from `seed`.
     pub fn new(algo: &Algo, obs_dim: usize, act_dim: usize, seed: u64) -> Agent {
-        Agent(match algo {
+        let learner: Box<dyn Learner> = match algo {
             Algo::Sac(c) => Box::new(SacV2::new(obs_dim, act_dim, c.clone(), seed)),
             Algo::SacV1(c) => Box::new(VSac::new(obs_dim, act_dim, c.clone(), seed)),
             Algo::Tac(c) => Box::new(Tac::new(obs_dim, act_dim, c, seed)),
             Algo::Reinforce(c) => Box::new(CandleReinforce::new(obs_dim, act_dim, c.clone(), seed, &candle_core::Device::Cpu).expect("candle on the CPU")),
-        })
+        };
+        Agent::from(learner)
     }
 
     /// Fresh networks on `engine` (`device`: the candle engine's; the fast engine runs on the CPU).
     /// Both engines start from the same values for the same seed.
     pub fn with_engine(engine: Engine, device: DeviceSpec, algo: &Algo, obs_dim: usize, act_dim: usize, seed: u64) -> Result<Agent, CandleError> {
-        Ok(Agent(match (engine, algo) {
+        let learner: Box<dyn Learner> = match (engine, algo) {
             // REINFORCE exists in candle only, whichever engine is asked for.
             (_, Algo::Reinforce(c)) => Box::new(CandleReinforce::new(obs_dim, act_dim, c.clone(), seed, &device.open()?)?),
             (Engine::Fast, _) => return Ok(Agent::new(algo, obs_dim, act_dim, seed)),
             (Engine::Candle, Algo::Sac(c)) => Box::new(CandleSacV2::new(obs_dim, act_dim, c.clone(), seed, &device.open()?)?),
             (Engine::Candle, Algo::SacV1(c)) => Box::new(CandleVSac::new(obs_dim, act_dim, c.clone(), seed, &device.open()?)?),
             (Engine::Candle, Algo::Tac(c)) => Box::new(candle_tac(obs_dim, act_dim, c, seed, &device.open()?)?),
-        }))
+        };
+        Ok(Agent::from(learner))
     }
 
     /// Fresh networks as `compute` says: its engine and device, matmuls and threads.
@@ -113,22 +128,67 @@ impl Agent {
 
     /// The learner behind the seam.
     pub fn learner(&self) -> &dyn Learner {
-        self.0.as_ref()
+        self.learner.as_ref()
     }
 
     /// The engine this learner runs on.
     pub fn engine(&self) -> Engine {
-        self.0.engine()
+        self.learner.engine()
     }
 
-    /// One gradient step on every loss.
+    /// One gradient step on every loss (on normalised observations with
+    /// `--normalize-obs`: the statistics of this moment, for the whole step).
     pub fn update(&mut self, b: &Batch) -> Result<Metrics, CandleError> {
-        self.0.step(b)
+        let Some(norm) = &self.obs_norm else { return self.learner.step(b) };
+        let n = norm.snapshot();
+        self.normalised.clone_from(b);
+        n.apply_in_place(&mut self.normalised.obs);
+        n.apply_in_place(&mut self.normalised.next_obs);
+        self.learner.step(&self.normalised)
+    }
+
+    /// Normalises observations from now on (`--normalize-obs`), statistics
+    /// starting from nothing seen, normalised values clipped to `clip`.
+    pub fn normalize_obs(&mut self, obs_dim: usize, clip: f32) {
+        self.obs_norm = Some(ObsNorm::new(obs_dim, clip));
+    }
+
+    /// The observation statistics (with `--normalize-obs`).
+    pub fn obs_norm(&self) -> Option<&ObsNorm> {
+        self.obs_norm.as_ref()
+    }
+
+    /// Replaces the statistics (a checkpoint's); sizes and values checked.
+    pub fn set_obs_norm(&mut self, norm: ObsNorm) -> Result<(), String> {
+        let d = self.learner.policy_arch().mlp.sizes()[0];
+        norm.check(d)?;
+        self.obs_norm = Some(norm);
+        Ok(())
+    }
+
+    /// Counts inserted observations (`[n, obs_dim]`) into the statistics (no-op without `--normalize-obs`).
+    pub fn observe_inserted(&mut self, obs: &[f32]) {
+        if let Some(n) = &mut self.obs_norm {
+            n.update(obs);
+        }
+    }
+
+    /// What the policy network takes for these raw observations: the
+    /// normalised values with `--normalize-obs`, else the observations.
+    pub fn policy_input<'a>(&self, obs: &'a [f32]) -> Cow<'a, [f32]> {
+        match &self.obs_norm {
+            Some(n) => {
+                let mut v = Vec::with_capacity(obs.len());
+                n.snapshot().apply(obs, &mut v);
+                Cow::Owned(v)
+            }
+            None => Cow::Borrowed(obs),
+        }
     }
 
     /// One on-policy gradient step on whole episodes of the current policy (REINFORCE).
     pub fn update_episodes(&mut self, e: &Episodes) -> Result<Metrics, CandleError> {
-        match self.0.as_any_mut().downcast_mut::<CandleReinforce>() {
+        match self.learner.as_any_mut().downcast_mut::<CandleReinforce>() {
             Some(r) => r.update(e),
             None => Err(CandleError::Msg("only REINFORCE learns from whole episodes; this learner samples replay".into())),
         }
@@ -136,44 +196,44 @@ impl Agent {
 
     /// Tells the learner how far training is (0..1), for TAC's q schedule.
     pub fn set_progress(&mut self, progress: f32) {
-        self.0.set_progress(progress)
+        self.learner.set_progress(progress)
     }
 
     /// Matmul threads.
     pub fn set_threads(&mut self, t: Threads) {
-        self.0.set_threads(t)
+        self.learner.set_threads(t)
     }
 
     /// How the fast engine's matmuls run (fp32, or bf16 operands on AMX or
     /// emulated); the candle engine always runs fp32 and ignores it.
     pub fn set_matmul(&mut self, m: crate::nn::bf16::Matmul) {
-        self.0.set_matmul(m)
+        self.learner.set_matmul(m)
     }
 
     /// The policy architecture and its parameters.
     pub fn policy(&self) -> Result<(&GaussianPolicy, Cow<'_, [f32]>), CandleError> {
-        self.0.policy()
+        self.learner.policy()
     }
 
     /// The policy architecture.
     pub fn policy_arch(&self) -> &GaussianPolicy {
-        self.0.policy_arch()
+        self.learner.policy_arch()
     }
 
     /// The update RNG (noise of the losses).
     pub fn rng(&self) -> &LearnerRng {
-        self.0.rng()
+        self.learner.rng()
     }
 
     /// The update RNG, mutable (restored from checkpoints).
     pub fn rng_mut(&mut self) -> &mut LearnerRng {
-        self.0.rng_mut()
+        self.learner.rng_mut()
     }
 
     /// Every variable by name: parameters, targets, Adam moments and step
     /// counts, the temperature, the RNG position. A checkpoint is exactly this.
     pub fn variables(&self) -> Variables {
-        self.0.variables()
+        self.learner.variables()
     }
 
     /// Whether every variable is finite (what may be broadcast or saved).
@@ -183,6 +243,6 @@ impl Agent {
 
     /// Restores what [`Agent::variables`] gave (sizes checked, nothing changed on error).
     pub fn load_variables(&mut self, vars: &Variables) -> Result<(), StateError> {
-        self.0.load_variables(vars)
+        self.learner.load_variables(vars)
     }
 }

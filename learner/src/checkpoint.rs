@@ -200,6 +200,10 @@ pub fn save(dir: &Path, agent: &Agent, replay: Option<&ReplayBuffer>, meta: &Che
         }
     }
     m.insert("rng.agent".into(), rng_state(agent.rng()));
+    if let Some(n) = agent.obs_norm() {
+        // f64s as JSON numbers: serde_json writes the shortest text that reads back exactly.
+        m.insert("obs_norm".into(), serde_json::to_string(n).map_err(|e| CheckpointError::Meta(e.to_string()))?);
+    }
     if let Some(r) = replay {
         let names = ["replay.obs", "replay.actions", "replay.rewards", "replay.next_obs", "replay.terminated"];
         for (n, a) in names.iter().zip(r.arrays()) {
@@ -279,6 +283,17 @@ pub fn load(dir: &Path, asked: Option<&RunIdentity>, agent: &mut Agent, replay: 
     let mut next = agent.clone();
     next.load_variables(&vars)?;
     *next.rng_mut() = rng;
+    // --normalize-obs: the statistics go on from the checkpoint's (a run and
+    // its checkpoint must agree on whether observations are normalised).
+    match (meta.get("obs_norm"), agent.obs_norm().is_some()) {
+        (Some(text), true) => {
+            let n: crate::obs_norm::ObsNorm = serde_json::from_str(text).map_err(|e| CheckpointError::Meta(format!("bad obs_norm: {e}")))?;
+            next.set_obs_norm(n).map_err(|e| CheckpointError::Meta(format!("bad obs_norm: {e}")))?;
+        }
+        (None, false) => {}
+        (Some(_), false) => return Err(CheckpointError::Meta("the checkpoint's networks take normalised observations: resume with --normalize-obs".into())),
+        (None, true) => return Err(CheckpointError::Meta("the checkpoint's networks take raw observations: resume without --normalize-obs".into())),
+    }
     if let Some(r) = replay {
         if let Some(pos) = meta.get("replay.position") {
             let p: Vec<u64> = pos.split(':').map(|x| x.parse().unwrap_or(u64::MAX)).collect();
@@ -353,6 +368,7 @@ pub fn policy_to_bytes_as(agent: &Agent, env_id: &str, act_low: &[f32], act_high
         log_std_max: LOG_STD_MAX,
         act_low: act_low.to_vec(),
         act_high: act_high.to_vec(),
+        obs_norm: agent.obs_norm().map(crate::obs_norm::ObsNorm::snapshot),
     };
     let layers: Vec<(&[f32], &[f32])> = (0..mlp.n_layers())
         .map(|l| {

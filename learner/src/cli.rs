@@ -76,6 +76,19 @@ pub struct DataArgs {
     #[arg(long, default_value_t = 1)]
     #[serde(default = "one_step")]
     pub n_step: usize,
+    /// Normalise observations (SB3's VecNormalize for off-policy): running
+    /// mean and variance of the inserted transitions' observations, each
+    /// minibatch normalised with the statistics of its update, the buffer
+    /// raw. The statistics are in the checkpoint and in every policy file
+    /// (maxent-policy-v2), so actors, `actor rollout`, scripts/policy.py and
+    /// the ONNX export act on the same input.
+    #[arg(long)]
+    #[serde(default)]
+    pub normalize_obs: bool,
+    /// With --normalize-obs: the bound of a normalised value (SB3's clip_obs).
+    #[arg(long, default_value_t = crate::obs_norm::DEFAULT_CLIP)]
+    #[serde(default = "default_obs_clip")]
+    pub obs_clip: f32,
     /// Replay capacity, transitions.
     #[arg(long, default_value_t = 1_000_000)]
     pub buffer_size: usize,
@@ -113,12 +126,21 @@ fn one_step() -> usize {
     1
 }
 
+fn default_obs_clip() -> f32 {
+    crate::obs_norm::DEFAULT_CLIP
+}
+
 /// `--updates-per-step`'s default, also for runs recorded before it existed.
 fn one_update_per_step() -> f64 {
     1.0
 }
 
 impl DataArgs {
+    /// `--normalize-obs`'s clip, or `None` for raw observations.
+    pub fn normalize_obs(&self) -> Option<f32> {
+        self.normalize_obs.then_some(self.obs_clip)
+    }
+
     fn check(&self) -> anyhow::Result<()> {
         anyhow::ensure!(self.batch_size > 0 && self.buffer_size > 0, "--batch-size and --buffer-size must be positive");
         anyhow::ensure!(
@@ -131,6 +153,7 @@ impl DataArgs {
             anyhow::ensure!(self.n_step == 1, "--n-step above 1 does not combine with --replay return-prioritized (its episode bookkeeping follows single steps)");
         }
         anyhow::ensure!((1..=1000).contains(&self.n_step), "--n-step must be 1 to 1000, got {}", self.n_step);
+        anyhow::ensure!(self.obs_clip.is_finite() && self.obs_clip > 0.0, "--obs-clip must be a positive number, got {}", self.obs_clip);
         Ok(())
     }
 
@@ -283,6 +306,7 @@ impl ServeArgs {
         let lockstep = self.lockstep_schedule()?;
         Ok(crate::server::ServeConfig {
             lockstep,
+            normalize_obs: self.data.normalize_obs(),
             zenoh,
             run: self.run.clone(),
             env,
@@ -1188,6 +1212,7 @@ fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
     cfg.updates_per_step = t.data.updates_per_step;
     cfg.n_step = t.data.n_step;
     cfg.envs = t.envs;
+    cfg.normalize_obs = t.data.normalize_obs();
     cfg.sync_ticks = t.sync_ticks;
     cfg.batch_size = t.data.batch_size;
     cfg.buffer_size = t.data.buffer_size;

@@ -38,6 +38,7 @@
 pub mod nn;
 pub mod fpu;
 pub mod nstep;
+pub mod obs_norm;
 pub mod replay;
 pub mod entropy;
 pub mod fast;

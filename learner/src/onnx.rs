@@ -3,7 +3,9 @@
 //! (onnxruntime, TensorRT, OpenVINO, Unity Sentis).
 //!
 //! The graph (opset 13, IR version 8; only `Gemm`, `Relu`, `Slice`,
-//! `Tanh`, `Add`, `Mul`, `Clip`, `Identity`), for `obs: float32[batch, obs_dim]`:
+//! `Tanh`, `Add`, `Mul`, `Clip`, `Identity`, and `Sub`, `Div` for a policy
+//! that normalises observations), for `obs: float32[batch, obs_dim]`:
+//! a normalising policy's `clip((obs - mean) / std, -clip, clip)` first, then
 //! `head = MLP(obs)` (`Gemm` with `transB = 1` on the file's `[out, in]`
 //! weights, `Relu` between), `mu = head[:, :act_dim]`, and the
 //! deterministic action scaled to the env's bounds,
@@ -168,6 +170,17 @@ pub fn policy_model(cfg: &PolicyConfig, layers: &[(Vec<f32>, Vec<f32>)], outputs
     let mut nodes: Vec<Vec<u8>> = Vec::new();
     let mut inits: Vec<Vec<u8>> = Vec::new();
     let mut x = "obs".to_string();
+    if let Some(n) = &cfg.obs_norm {
+        // clip((obs - mean) / std, -clip, clip): PolicyNet::act's normalisation, in f32.
+        inits.push(f32_tensor("obs_norm.mean", &[cfg.obs_dim], &n.mean));
+        inits.push(f32_tensor("obs_norm.std", &[cfg.obs_dim], &n.std));
+        inits.push(f32_tensor("obs_norm.low", &[], &[-n.clip]));
+        inits.push(f32_tensor("obs_norm.high", &[], &[n.clip]));
+        nodes.push(node("Sub", "obs_minus_mean", &["obs", "obs_norm.mean"], &["obs_centred"], &[]));
+        nodes.push(node("Div", "obs_over_std", &["obs_centred", "obs_norm.std"], &["obs_scaled"], &[]));
+        nodes.push(node("Clip", "obs_clip", &["obs_scaled", "obs_norm.low", "obs_norm.high"], &["obs_normalised"], &[]));
+        x = "obs_normalised".to_string();
+    }
     for (i, (w, b)) in layers.iter().enumerate() {
         let (inp, out) = (sizes[i], sizes[i + 1]);
         if w.len() != inp * out || b.len() != out {
@@ -292,6 +305,7 @@ mod tests {
             log_std_max: 2.0,
             act_low: vec![-1.0],
             act_high: vec![1.0],
+            obs_norm: None,
         };
         let ok = vec![(vec![0.0; 12], vec![0.0; 4]), (vec![0.0; 8], vec![0.0; 2])];
         assert!(policy_model(&cfg, &ok, OnnxOutputs { distribution: true }).is_ok());

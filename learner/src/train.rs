@@ -49,6 +49,8 @@ pub struct TrainConfig {
     /// With `envs` ≥ 2: the envs act with a copy of the policy taken every
     /// this many ticks (the lockstep learner's weight-sync period).
     pub sync_ticks: u64,
+    /// Normalise observations ([`crate::obs_norm`]), clipping normalised values to this; `None`: raw.
+    pub normalize_obs: Option<f32>,
     /// Replay capacity, transitions.
     pub buffer_size: usize,
     /// How minibatches are drawn from the buffer (uniform, or by episode return).
@@ -92,6 +94,7 @@ impl TrainConfig {
             n_step: 1,
             envs: 1,
             sync_ticks: 1,
+            normalize_obs: None,
             buffer_size: 1_000_000,
             sampler: crate::replay::Sampler::Uniform,
             eval_every: 10_000,
@@ -133,7 +136,7 @@ pub fn evaluate(agent: &Agent, env: &mut Env, episodes: u32, seed: u64) -> f64 {
     for ep in 0..episodes {
         let mut obs: Vec<f32> = env.reset(Some(seed.wrapping_add(ep as u64))).iter().map(|&x| x as f32).collect();
         loop {
-            let a = policy.mean_action(&params, &obs, 1, &mut cache);
+            let a = policy.mean_action(&params, &agent.policy_input(&obs), 1, &mut cache);
             scale_action(&a, &spec, &mut scaled);
             let s = match env.step(&scaled) {
                 Ok(s) => s,
@@ -265,6 +268,10 @@ impl Trainer {
         let eval_env = Env::make_with(&opts)?;
         let spec = env.spec().clone();
         let mut agent = Agent::for_compute(&cfg.compute, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
+        if let Some(clip) = cfg.normalize_obs {
+            anyhow::ensure!(!cfg.algo.on_policy(), "--normalize-obs: REINFORCE keeps no replay to take the statistics from");
+            agent.normalize_obs(spec.obs_dim, clip);
+        }
         if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
             p.check(cfg.batch_size)?;
         }
@@ -360,7 +367,7 @@ impl Trainer {
         }
         let Ok((policy, params)) = self.agent.policy() else { return vec![0.0; ad] };
         let eps = policy.noise(1, &mut self.actor_rng);
-        policy.sample(&params, &self.obs, 1, &eps, &mut self.sample, Threads::One);
+        policy.sample(&params, &self.agent.policy_input(&self.obs), 1, &eps, &mut self.sample, Threads::One);
         self.sample.a.clone()
     }
 
@@ -389,6 +396,7 @@ impl Trainer {
             self.episode.2.push(s.reward as f32);
         } else {
             self.replay.push(&self.obs, &a, s.reward as f32, &next_obs, s.terminated)?;
+            self.agent.observe_inserted(&self.obs);
         }
         if s.terminated || s.truncated {
             if s.unstable {
@@ -471,6 +479,7 @@ impl Trainer {
         maxent_env::lockstep::record_step(&m.obs, &acts.unit, &step, &mut m.episode_step, &self.spec, &mut m.batch);
         self.unstable += step.steps.iter().filter(|s| s.unstable).count() as u64;
         self.replay.push_batch(&m.batch, u64::from);
+        self.agent.observe_inserted(&m.batch.obs);
         m.obs.clear();
         m.obs.extend(step.obs.iter().map(|&x| x as f32));
         self.global_step += k;

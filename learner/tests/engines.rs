@@ -146,3 +146,46 @@ fn n_step_targets_are_the_same_on_both_engines_and_survive_a_resume() {
     }
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// `--normalize-obs`: the statistics grow with the inserted observations,
+/// survive a resume (a run resumed from a checkpoint ends with the
+/// statistics and policy of the unbroken run, bit for bit), reach the policy
+/// file (v2), and the candle engine follows the fast one on normalised
+/// minibatches; a checkpoint of one kind does not resume into the other.
+#[test]
+fn observation_statistics_survive_a_resume_and_both_engines_follow_them() {
+    let root = std::env::temp_dir().join(format!("maxent-obsnorm-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let algo = Algo::Sac(SacV2Config { hidden: vec![32, 32], ..SacV2Config::default() });
+    let normalised = |engine: Engine, steps: u64, out: &str, resume: Option<PathBuf>| {
+        let mut c = config(&algo, engine, steps, &root.join(out), resume);
+        c.normalize_obs = Some(5.0);
+        run(c)
+    };
+    let unbroken = normalised(Engine::Fast, 400 + MORE, "unbroken", None);
+    let first = normalised(Engine::Fast, 400, "ckpt", None);
+    let resumed = normalised(Engine::Fast, 400 + MORE, "resumed", Some(root.join("ckpt")));
+    let stats = |t: &Trainer| t.agent.obs_norm().cloned().expect("statistics");
+    assert!((stats(&first).count - 400.0).abs() < 1e-3, "one count per inserted transition: {}", stats(&first).count);
+    assert_eq!(stats(&resumed), stats(&unbroken), "the statistics went on from the checkpoint's");
+    assert_eq!(pi(&resumed), pi(&unbroken), "the resumed run is the unbroken one");
+    let raw = run(config(&algo, Engine::Fast, 400, &root.join("raw"), None));
+    assert_ne!(pi(&raw), pi(&first), "normalised observations train another policy");
+    // The policy file carries the statistics; the actors' policy acts on normalised input.
+    let file = std::fs::read(root.join("unbroken/policy.safetensors")).unwrap();
+    let net = maxent_proto::policy::PolicyNet::from_safetensors(&file).unwrap();
+    assert_eq!(net.cfg.obs_norm, Some(stats(&unbroken).snapshot()));
+    // Candle from the same checkpoint: the same next updates (within float error).
+    let crossed = normalised(Engine::Candle, 400 + MORE, "crossed", Some(root.join("ckpt")));
+    let moved = pi(&first).iter().zip(pi(&resumed)).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    let apart = pi(&resumed).iter().zip(pi(&crossed)).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(moved > 1e-3 && apart < 1e-2 * moved, "fast and candle on normalised batches: moved {moved}, apart {apart}");
+    // A raw resume of a normalising checkpoint (and the reverse) is refused, naming the flag.
+    for (dir, norm) in [("ckpt", None), ("raw", Some(5.0))] {
+        let mut c = config(&algo, Engine::Fast, 400 + MORE, &root.join(format!("refused-{dir}")), Some(root.join(dir)));
+        c.normalize_obs = norm;
+        let e = Trainer::new(c).err().map(|e| format!("{e:#}")).unwrap_or_default();
+        assert!(e.contains("--normalize-obs"), "{e}");
+    }
+    std::fs::remove_dir_all(&root).ok();
+}

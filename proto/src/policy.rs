@@ -8,6 +8,11 @@
 //! `obs_dim`, `act_dim`, `hidden` (comma-separated widths), `log_std_min`,
 //! `log_std_max`, `act_low`, `act_high` (JSON arrays of f32). Tensors are
 //! f32, or f16 in a broadcast that asks for half the bytes ([`WireDtype`]).
+//! A policy that normalises its observations (`--normalize-obs`) is
+//! `format = maxent-policy-v2`: also tensors `obs_norm.mean` and
+//! `obs_norm.std` `[obs_dim]` (always f32) and metadata `obs_clip`; its input
+//! is `clamp((obs - mean) / std, -obs_clip, obs_clip)` in f32
+//! ([`ObsNormalization::apply`]), wherever it acts.
 //! [`to_safetensors`] writes it (the learner's policy export and broadcast),
 //! [`PolicyNet::from_safetensors`] reads it.
 use candle_core::{DType, Device, Module, Tensor};
@@ -57,6 +62,9 @@ impl std::str::FromStr for WireDtype {
 /// beyond f16's range (never stored as an infinity).
 pub fn to_safetensors(cfg: &PolicyConfig, layers: &[(&[f32], &[f32])], dtype: WireDtype) -> Result<Vec<u8>, PolicyError> {
     check_config(cfg)?;
+    if let Some(n) = &cfg.obs_norm {
+        n.check(cfg.obs_dim)?;
+    }
     let mut sizes = vec![cfg.obs_dim];
     sizes.extend_from_slice(&cfg.hidden);
     sizes.push(2 * cfg.act_dim);
@@ -91,8 +99,15 @@ pub fn to_safetensors(cfg: &PolicyConfig, layers: &[(&[f32], &[f32])], dtype: Wi
     }
     let json = |v: &[f32]| serde_json::to_string(v).unwrap_or_default();
     let hidden: Vec<String> = cfg.hidden.iter().map(|h| h.to_string()).collect();
-    let meta: std::collections::HashMap<String, String> = [
-        ("format", "maxent-policy-v1".to_string()),
+    let mut norm_views = Vec::new();
+    if let Some(n) = &cfg.obs_norm {
+        for (name, v) in [("obs_norm.mean", &n.mean), ("obs_norm.std", &n.std)] {
+            norm_views.push((name.to_string(), vec![v.len()], v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>()));
+        }
+    }
+    let format = if cfg.obs_norm.is_some() { "maxent-policy-v2" } else { "maxent-policy-v1" };
+    let mut meta: std::collections::HashMap<String, String> = [
+        ("format", format.to_string()),
         ("env_id", cfg.env_id.clone()),
         ("obs_dim", cfg.obs_dim.to_string()),
         ("act_dim", cfg.act_dim.to_string()),
@@ -105,6 +120,9 @@ pub fn to_safetensors(cfg: &PolicyConfig, layers: &[(&[f32], &[f32])], dtype: Wi
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
     .collect();
+    if let Some(n) = &cfg.obs_norm {
+        meta.insert("obs_clip".into(), n.clip.to_string());
+    }
     let st_dtype = match dtype {
         WireDtype::F32 => safetensors::Dtype::F32,
         WireDtype::F16 => safetensors::Dtype::F16,
@@ -112,6 +130,7 @@ pub fn to_safetensors(cfg: &PolicyConfig, layers: &[(&[f32], &[f32])], dtype: Wi
     let views = raw
         .iter()
         .map(|(n, s, b)| safetensors::tensor::TensorView::new(st_dtype, s.clone(), b).map(|v| (n.clone(), v)))
+        .chain(norm_views.iter().map(|(n, s, b)| safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b).map(|v| (n.clone(), v))))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| PolicyError::Format(e.to_string()))?;
     safetensors::serialize(views, Some(meta)).map_err(|e| PolicyError::Format(e.to_string()))
@@ -128,6 +147,49 @@ pub struct PolicyConfig {
     pub log_std_max: f32,
     pub act_low: Vec<f32>,
     pub act_high: Vec<f32>,
+    /// The observation normalisation the network was trained with (`None`: raw observations).
+    pub obs_norm: Option<ObsNormalization>,
+}
+
+/// What a policy does to an observation before its first layer: `clamp((obs
+/// - mean) / std, -clip, clip)`, element by element in f32 (the learner, the
+/// actors, the Python loader and the ONNX graph all compute exactly this).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ObsNormalization {
+    /// `[obs_dim]`
+    pub mean: Vec<f32>,
+    /// `[obs_dim]`, each > 0.
+    pub std: Vec<f32>,
+    /// The bound of a normalised value (> 0).
+    pub clip: f32,
+}
+
+impl ObsNormalization {
+    /// Normalises `obs` (rows of `mean.len()` values) into `out`.
+    pub fn apply(&self, obs: &[f32], out: &mut Vec<f32>) {
+        out.clear();
+        let d = self.mean.len().max(1);
+        out.extend(obs.iter().enumerate().map(|(k, &o)| ((o - self.mean[k % d]) / self.std[k % d]).clamp(-self.clip, self.clip)));
+    }
+
+    /// Normalises `obs` in place.
+    pub fn apply_in_place(&self, obs: &mut [f32]) {
+        let d = self.mean.len().max(1);
+        for (k, o) in obs.iter_mut().enumerate() {
+            *o = ((*o - self.mean[k % d]) / self.std[k % d]).clamp(-self.clip, self.clip);
+        }
+    }
+
+    fn check(&self, obs_dim: usize) -> Result<(), PolicyError> {
+        if self.mean.len() != obs_dim || self.std.len() != obs_dim {
+            return Err(PolicyError::Format(format!("obs_norm has {} means and {} stds for {obs_dim} observations", self.mean.len(), self.std.len())));
+        }
+        let finite_positive = self.std.iter().all(|s| s.is_finite() && *s > 0.0) && self.clip.is_finite() && self.clip > 0.0;
+        if !finite_positive || !self.mean.iter().all(|m| m.is_finite()) {
+            return Err(PolicyError::Format("obs_norm must be finite, with std and obs_clip > 0".into()));
+        }
+        Ok(())
+    }
 }
 
 /// The candle policy network.
@@ -156,8 +218,9 @@ impl PolicyNet {
         let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| PolicyError::Format(e.to_string()))?;
         let m = meta.metadata().clone().unwrap_or_default();
         let get = |k: &str| m.get(k).cloned().ok_or_else(|| PolicyError::Format(format!("metadata lacks {k}")));
-        if get("format")? != "maxent-policy-v1" {
-            return Err(PolicyError::Format("not a maxent-policy-v1 file".into()));
+        let format = get("format")?;
+        if format != "maxent-policy-v1" && format != "maxent-policy-v2" {
+            return Err(PolicyError::Format("not a maxent-policy-v1 or -v2 file".into()));
         }
         let num = |k: &str| -> Result<usize, PolicyError> { get(k)?.parse().map_err(|_| PolicyError::Format(format!("bad {k}"))) };
         let f = |k: &str| -> Result<f32, PolicyError> { get(k)?.parse().map_err(|_| PolicyError::Format(format!("bad {k}"))) };
@@ -176,13 +239,26 @@ impl PolicyNet {
             log_std_max: f("log_std_max")?,
             act_low: arr("act_low")?,
             act_high: arr("act_high")?,
+            obs_norm: None,
         };
         check_config(&cfg)?;
         // The tensor data is read once, and each tensor copied once (an actor
         // does this on every broadcast); safetensors 0.8 has no accessor for
         // the metadata of a deserialized file, so its small header is parsed
         // twice (above and in `checked_tensors`).
-        let vb = VarBuilder::from_tensors(checked_tensors(bytes)?, DType::F32, &Device::Cpu);
+        let mut tensors = checked_tensors(bytes)?;
+        let mut cfg = cfg;
+        let norm = (tensors.remove("obs_norm.mean"), tensors.remove("obs_norm.std"));
+        cfg.obs_norm = match (format.as_str(), norm) {
+            ("maxent-policy-v1", (None, None)) => None,
+            ("maxent-policy-v2", (Some(mean), Some(std))) => {
+                let n = ObsNormalization { mean: mean.to_vec1()?, std: std.to_vec1()?, clip: f("obs_clip")? };
+                n.check(cfg.obs_dim)?;
+                Some(n)
+            }
+            _ => return Err(PolicyError::Format("a v2 policy has obs_norm.mean, obs_norm.std and obs_clip; a v1 policy none of them".into())),
+        };
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
         Ok(PolicyNet::new(cfg, vb)?)
     }
 
@@ -229,6 +305,16 @@ impl PolicyNet {
         if obs.len() != n * od {
             return Err(PolicyError::Obs { got: obs.len(), expected: n * od });
         }
+        let normalised;
+        let obs = match &self.cfg.obs_norm {
+            Some(norm) => {
+                let mut v = Vec::with_capacity(obs.len());
+                norm.apply(obs, &mut v);
+                normalised = v;
+                &normalised[..]
+            }
+            None => obs,
+        };
         let x = Tensor::from_slice(obs, (n, od), &Device::Cpu)?;
         let head = self.forward(&x)?;
         debug_assert_eq!(head.dims(), &[n, 2 * ad]);
@@ -343,7 +429,7 @@ mod tests {
     #[test]
     fn the_writer_round_trips_through_the_reader_and_refuses_what_it_cannot_hold() {
         let spec = crate::EnvSpec::lookup("InvertedPendulum-v5").unwrap();
-        let cfg = PolicyConfig { env_id: spec.id.clone(), obs_dim: 4, act_dim: 1, hidden: vec![3], log_std_min: -5.0, log_std_max: 2.0, act_low: spec.act_low.clone(), act_high: spec.act_high.clone() };
+        let cfg = PolicyConfig { env_id: spec.id.clone(), obs_dim: 4, act_dim: 1, hidden: vec![3], log_std_min: -5.0, log_std_max: 2.0, act_low: spec.act_low.clone(), act_high: spec.act_high.clone(), obs_norm: None };
         let (w0, b0, w1, b1): (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) = ((0..12).map(|k| k as f32 * 0.1 - 0.5).collect(), vec![0.1, -0.2, 0.3], (0..6).map(|k| 0.25 - k as f32 * 0.1).collect(), vec![0.05, -1.0]);
         let layers = [(&w0[..], &b0[..]), (&w1[..], &b1[..])];
         let obs = [0.1f32, -0.2, 0.3, 0.05];
@@ -362,6 +448,27 @@ mod tests {
         assert!(to_safetensors(&cfg, &[(&w0[..], &big[..]), layers[1]], WireDtype::F16).is_err(), "beyond f16's range");
         assert_eq!("f16".parse::<WireDtype>(), Ok(WireDtype::F16));
         assert!("bf16".parse::<WireDtype>().is_err());
+    }
+
+    #[test]
+    fn a_normalising_policy_is_v2_and_acts_on_normalised_observations() {
+        let spec = crate::EnvSpec::lookup("InvertedPendulum-v5").unwrap();
+        let raw = PolicyConfig { env_id: spec.id.clone(), obs_dim: 4, act_dim: 1, hidden: vec![3], log_std_min: -5.0, log_std_max: 2.0, act_low: spec.act_low.clone(), act_high: spec.act_high.clone(), obs_norm: None };
+        let norm = ObsNormalization { mean: vec![1.0, -2.0, 0.5, 0.0], std: vec![2.0, 0.5, 1.0, 4.0], clip: 3.0 };
+        let cfg = PolicyConfig { obs_norm: Some(norm.clone()), ..raw.clone() };
+        let (w0, b0, w1, b1): (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) = ((0..12).map(|k| k as f32 * 0.1 - 0.5).collect(), vec![0.1, -0.2, 0.3], (0..6).map(|k| 0.25 - k as f32 * 0.1).collect(), vec![0.05, -1.0]);
+        let layers = [(&w0[..], &b0[..]), (&w1[..], &b1[..])];
+        let file = to_safetensors(&cfg, &layers, WireDtype::F16).unwrap();
+        let p = PolicyNet::from_safetensors(&file).unwrap();
+        assert_eq!(p.cfg.obs_norm.as_ref(), Some(&norm), "the statistics travel in f32, also in an f16 broadcast");
+        let obs = [3.0f32, -2.0, 100.0, -1.0];
+        let mut normalised = Vec::new();
+        norm.apply(&obs, &mut normalised);
+        assert_eq!(normalised, vec![1.0, 0.0, 3.0, -0.25], "(obs - mean) / std, clipped to 3");
+        let plain = PolicyNet::from_safetensors(&to_safetensors(&raw, &layers, WireDtype::F16).unwrap()).unwrap();
+        assert_eq!(p.act(&obs, 1, None).unwrap(), plain.act(&normalised, 1, None).unwrap());
+        let bad = PolicyConfig { obs_norm: Some(ObsNormalization { std: vec![1.0, 0.0, 1.0, 1.0], ..norm }), ..raw };
+        assert!(to_safetensors(&bad, &layers, WireDtype::F32).is_err(), "a zero std");
     }
 
     /// A policy file for InvertedPendulum-v5 (obs 4, act 1, hidden [3]), weights `w`, metadata overridden.

@@ -146,8 +146,14 @@ pub fn actor_args(endpoint: &str, run: &str, id: &str, dir: &Path, extra: &[&str
 /// random steps, then `steps` in all, no evaluation) in `out`: its
 /// `policy.safetensors`. Panics with the learner's stderr on failure.
 pub fn train_inverted_pendulum(out: &Path, steps: u64) -> PathBuf {
+    train_inverted_pendulum_with(out, steps, &[])
+}
+
+/// [`train_inverted_pendulum`] with more flags (e.g. `--normalize-obs`).
+pub fn train_inverted_pendulum_with(out: &Path, steps: u64, extra: &[&str]) -> PathBuf {
     let o = Command::new(bin_dir().join("learner"))
         .args(["train", "--env", "InvertedPendulum-v5", "--start-steps", "1000", "--hidden", "64,64", "--eval-every", "0", "--eval-episodes", "1"])
+        .args(extra)
         .arg("--steps")
         .arg(steps.to_string())
         .arg("--out")
@@ -192,4 +198,18 @@ pub fn wait_for<T>(what: &str, timeout: Duration, dir: &Path, mut f: impl FnMut(
         }
         std::thread::sleep(Duration::from_millis(200));
     }
+}
+
+/// Every tensor and every number of a checkpoint in `dir` that is the
+/// learner's state: the variables and Adam moments, the scalars, the
+/// agent's and the replay's RNG positions, the replay arrays and position
+/// (what two runs must share to be the same run).
+pub fn learner_state(dir: &Path) -> (std::collections::BTreeMap<String, Vec<u8>>, std::collections::BTreeMap<String, String>) {
+    let bytes = std::fs::read(dir.join("learner.safetensors")).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    let st = safetensors::SafeTensors::deserialize(&bytes).expect("a safetensors checkpoint");
+    let tensors = st.tensors().into_iter().map(|(name, v)| (name, v.data().to_vec())).collect();
+    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).expect("metadata");
+    let meta = meta.metadata().clone().unwrap_or_default();
+    let numbers = meta.into_iter().filter(|(k, _)| k.starts_with("scalar.") || k == "rng.agent" || k == "rng.replay" || k == "replay.position").collect();
+    (tensors, numbers)
 }

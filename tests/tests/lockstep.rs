@@ -2,31 +2,17 @@
 //! the weights, optimiser state, RNGs and replay buffer of `learner train
 //! --envs 4` with the same seed, bit for bit, and an actor that joins late
 //! changes when ticks go in, never what goes in.
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use maxent_tests::cluster::{actor, bin_dir, free_port, learner, learner_status, wait_for};
+use maxent_tests::cluster::{actor, bin_dir, free_port, learner, learner_state, learner_status, wait_for};
 
 /// The settings both sides share: Hopper, small networks, 401 random env
 /// steps (so that 2000 updates end on a tick of 4 envs: env step 2400).
 const SHARED: [&str; 12] = ["--env", "Hopper-v5", "--hidden", "64,64", "--batch-size", "64", "--start-steps", "401", "--seed", "3", "--threads", "1"];
 const UPDATES: u64 = 2000;
 const STEPS: u64 = 2400;
-
-/// Every tensor and every number of a checkpoint that is the learner's
-/// state: the variables and Adam moments, the scalars, the agent's and the
-/// replay's RNG positions, the replay arrays.
-fn learner_state(dir: &Path) -> (BTreeMap<String, Vec<u8>>, BTreeMap<String, String>) {
-    let bytes = std::fs::read(dir.join("learner.safetensors")).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
-    let st = safetensors::SafeTensors::deserialize(&bytes).expect("a safetensors checkpoint");
-    let tensors = st.tensors().into_iter().map(|(name, v)| (name, v.data().to_vec())).collect();
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).expect("metadata");
-    let meta = meta.metadata().clone().unwrap_or_default();
-    let numbers = meta.into_iter().filter(|(k, _)| k.starts_with("scalar.") || k == "rng.agent" || k == "rng.replay" || k == "replay.position").collect();
-    (tensors, numbers)
-}
 
 fn train_with_four_envs(out: &Path, extra: &[&str]) {
     let o = Command::new(bin_dir().join("learner"))

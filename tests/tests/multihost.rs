@@ -12,6 +12,11 @@
 //!   no route to A. The learner lists the actors behind the router, and the
 //!   run learns.
 //!
+//! - `lockstep`: a lockstep run (`learner --lockstep`) of actors on hosts
+//!   B and C across the WAN ends with the state of `learner train --envs
+//!   4`, bit for bit: delay, jitter and loss change when ticks go in, not
+//!   what goes in.
+//!
 //! Needs root (to make namespaces) and /dev/net/tun; fails, never skips,
 //! without them. Run one at a time (they share 2 cores).
 use std::path::{Path, PathBuf};
@@ -20,7 +25,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use maxent_learner::router::RouterStatus;
-use maxent_tests::cluster::{actor_args, actor_status, bin_dir, learner_args, learner_status, wait_for, Proc};
+use maxent_tests::cluster::{actor_args, actor_status, bin_dir, learner_args, learner_state, learner_status, wait_for, Proc};
 use maxent_tests::netns::Lab;
 use maxent_tests::temp_dir;
 
@@ -281,4 +286,49 @@ fn actors_behind_a_site_router_reach_the_learner_only_through_it_and_learn() {
     assert!(x1.batches_sent > 0 && x2.batches_sent > 0 && x1.weights_applied > 0 && x2.weights_applied > 0);
     assert!(lost > 0, "the WAN emulator lost nothing");
     assert_eq!(s.rejected, 0, "nothing from behind the router was rejected: {:?}", s.rejections);
+}
+
+#[test]
+fn a_lockstep_run_across_the_lossy_wan_equals_learner_train_bit_for_bit() {
+    let _g = serial();
+    let dir = temp_dir("multihost-lockstep");
+    // 401 random env steps, then 100 ticks of 4 envs with the policy copied every 2 ticks: 400 updates.
+    let shared = ["--env", "Hopper-v5", "--hidden", "64,64", "--batch-size", "64", "--start-steps", "401", "--seed", "3", "--threads", "1", "--sync-ticks", "2"];
+    let train = dir.join("train");
+    let o = Command::new(bin_dir().join("learner"))
+        .arg("train")
+        .args(shared)
+        .args(["--envs", "4", "--steps", "800", "--eval-every", "0", "--eval-episodes", "1", "--checkpoint-buffer", "--out"])
+        .arg(&train)
+        .output()
+        .expect("learner train");
+    assert!(o.status.success(), "learner train --envs 4: {}", String::from_utf8_lossy(&o.stderr));
+
+    let pki: PathBuf = dir.join("pki");
+    certs(&pki, &["--actor-id", "b1", "--actor-id", "c1"]);
+    let tls = pki.display().to_string();
+    let mut lab = Lab::new();
+    let (a, b, c, w) = wan_lab(&mut lab);
+    let mut wan = start_wan(&lab, &w, &["10.213.2.0/24", "10.213.3.0/24"], &dir);
+    let run = "mh-lockstep";
+    let ep = format!("tls/{LEARNER_ADDR}:7447");
+    let out = dir.join("learner");
+    let mut flags: Vec<&str> = vec!["--tls", &tls];
+    flags.extend(shared);
+    flags.extend(["--lockstep", "b1,c1", "--lockstep-envs", "2", "--max-updates", "400", "--checkpoint-buffer", "--checkpoint-every", "0"]);
+    let mut l = lab.spawn(&a, &bin_dir().join("learner"), &learner_args(&ep, run, &out, &flags), &dir.join("learner.log"), "learner");
+    let mut b1 = start_actor(&lab, &b, &ep, run, "b1", &dir, &["--tls", &tls, "--envs", "2"]);
+    let mut c1 = start_actor(&lab, &c, &ep, run, "c1", &dir, &["--tls", &tls, "--envs", "2"]);
+    let started = Instant::now();
+    wait_for("the lockstep learner stops at --max-updates", Duration::from_secs(400), &dir, || (!l.alive()).then_some(()));
+    eprintln!("lockstep across the WAN: 200 ticks of 4 envs, 400 updates in {:.1} s", started.elapsed().as_secs_f64());
+    let (read, lost) = wan_counters(&dir);
+    b1.kill();
+    c1.kill();
+    wan.kill();
+    let st = learner_status(&out).expect("status.json");
+    assert_eq!(st.updates, 400, "{st:?}");
+    assert!(read > 0, "the WAN carried nothing: not in the path");
+    eprintln!("the WAN read {read} packets and lost {lost}");
+    assert!(learner_state(&out) == learner_state(&train), "the lockstep run across the WAN is not learner train --envs 4's");
 }

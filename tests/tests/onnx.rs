@@ -9,7 +9,7 @@ use candle_core::{Device, Module, Tensor};
 use maxent_env::npz::{self, Array};
 use maxent_proto::policy::PolicyNet;
 use maxent_proto::EnvSpec;
-use maxent_tests::cluster::{bin_dir, train_inverted_pendulum};
+use maxent_tests::cluster::{bin_dir, train_inverted_pendulum, train_inverted_pendulum_with};
 use maxent_tests::{repo_root, run_python, temp_dir};
 use rand::{Rng, SeedableRng};
 
@@ -23,12 +23,35 @@ fn the_onnx_export_acts_as_the_candle_policy() {
     let dir = temp_dir("onnx");
     let out = dir.join("run");
     let policy = train_inverted_pendulum(&out, 3000);
+    let file = exports_and_acts_the_same(&dir, &policy);
+
+    // Not a policy: a clear error, nothing written.
+    let bad = dir.join("bad.onnx");
+    let o = Command::new(bin_dir().join("learner")).arg("export").arg("--onnx").arg(&file).arg(&bad).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("policy"), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!bad.exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A policy that normalises its observations (`--normalize-obs`): the graph normalises them the same way.
+#[test]
+fn the_onnx_export_of_a_normalising_policy_normalises_as_the_actors() {
+    let dir = temp_dir("onnx-norm");
+    let policy = train_inverted_pendulum_with(&dir.join("run"), 2000, &["--normalize-obs", "--obs-clip", "2"]);
+    exports_and_acts_the_same(&dir, &policy);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Exports `policy` with its distribution and checks onnxruntime's outputs
+/// against the candle policy on 10,000 observations; returns the npz of them.
+fn exports_and_acts_the_same(dir: &std::path::Path, policy: &std::path::Path) -> std::path::PathBuf {
     let onnx = dir.join("policy.onnx");
-    let o = Command::new(bin_dir().join("learner")).arg("export").arg("--onnx").arg(&policy).arg(&onnx).arg("--distribution").output().expect("learner export");
+    let o = Command::new(bin_dir().join("learner")).arg("export").arg("--onnx").arg(policy).arg(&onnx).arg("--distribution").output().expect("learner export");
     assert!(o.status.success(), "learner export: {}", String::from_utf8_lossy(&o.stderr));
 
     let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
-    let net = PolicyNet::load(&policy, &spec).unwrap();
+    let net = PolicyNet::load(policy, &spec).unwrap();
     let (n, od, ad) = (10_000, spec.obs_dim, spec.act_dim);
     let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let obs: Vec<f32> = (0..n * od).map(|_| r.random_range(-3.0..3.0)).collect();
@@ -41,7 +64,12 @@ fn the_onnx_export_acts_as_the_candle_policy() {
     let got = |k: &str| -> Vec<f32> { v["outputs"][k].as_array().unwrap_or_else(|| panic!("no output {k}: {v}")).iter().map(|x| x.as_f64().unwrap() as f32).collect() };
 
     let (_, action) = net.act(&obs, n, None).unwrap();
-    let head: Vec<f32> = net.forward(&Tensor::from_slice(&obs, (n, od), &Device::Cpu).unwrap()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    let mut input = obs.clone();
+    if let Some(norm) = &net.cfg.obs_norm {
+        norm.apply(&obs, &mut input);
+        assert!(input.iter().any(|x| x.abs() == norm.clip), "the clip is exercised");
+    }
+    let head: Vec<f32> = net.forward(&Tensor::from_slice(&input, (n, od), &Device::Cpu).unwrap()).unwrap().flatten_all().unwrap().to_vec1().unwrap();
     let mean: Vec<f32> = (0..n).flat_map(|b| head[b * 2 * ad..b * 2 * ad + ad].to_vec()).collect();
     let log_std: Vec<f32> = (0..n).flat_map(|b| head[b * 2 * ad + ad..(b + 1) * 2 * ad].iter().map(|x| x.clamp(-5.0, 2.0)).collect::<Vec<_>>()).collect();
     for (k, want) in [("action", &action), ("mean", &mean), ("log_std", &log_std)] {
@@ -51,12 +79,5 @@ fn the_onnx_export_acts_as_the_candle_policy() {
     }
     assert!(action.iter().any(|a| a.abs() > 1.0), "the scaling to [-3, 3] is exercised");
     assert!(action.iter().all(|a| a.abs() <= 3.0));
-
-    // Not a policy: a clear error, nothing written.
-    let bad = dir.join("bad.onnx");
-    let o = Command::new(bin_dir().join("learner")).arg("export").arg("--onnx").arg(&file).arg(&bad).output().unwrap();
-    assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("policy"), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(!bad.exists());
-    std::fs::remove_dir_all(&dir).ok();
+    file
 }

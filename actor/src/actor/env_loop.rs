@@ -144,7 +144,11 @@ impl Loop {
                 return Some(Duration::from_millis(100));
             }
         }
-        if l.cfg.max_unacked > 0 && self.flow.full(actor.made(), c, &l.cfg, &l.stats, l.learner_alive.load(Ordering::Relaxed)) {
+        // A lockstep actor never slides its window without an acknowledgement:
+        // the learner holds its batches until every actor's tick is in, and
+        // what it sent beyond its window could only be refused (too far ahead).
+        let may_slide = l.learner_alive.load(Ordering::Relaxed) && self.plan.is_none();
+        if l.cfg.max_unacked > 0 && self.flow.full(actor.made(), c, &l.cfg, &l.stats, may_slide) {
             // Until the next control (its acknowledgements), or 100 ms.
             l.stats.flow_waits.fetch_add(1, Ordering::Relaxed);
             return Some(Duration::from_millis(100));

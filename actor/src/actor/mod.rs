@@ -268,6 +268,7 @@ fn lockstep_place(info: &RunInfo, id: &str, cfg: &ActorConfig) -> anyhow::Result
     })?;
     anyhow::ensure!(cfg.envs == l.envs as usize, "run {} is a lockstep run of {} envs per actor: start this actor with --envs {} (not {})", info.run, l.envs, l.envs, cfg.envs);
     anyhow::ensure!(cfg.seed.is_none(), "--seed: a lockstep run's seeds are the learner's (run seed + env index)");
+    anyhow::ensure!(cfg.max_unacked > 0, "--max-unacked 0: a lockstep actor needs its flow-control window (the learner holds at most {} batches ahead of the run)", 1024);
     Ok(Some((l.clone(), index)))
 }
 

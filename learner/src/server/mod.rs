@@ -60,6 +60,8 @@ use trainer::{Outputs, Trainer, TrainerParts};
 pub struct ServeConfig {
     /// A deterministic run's schedule (`--lockstep`), or `None`: actors run free.
     pub lockstep: Option<maxent_proto::msg::Lockstep>,
+    /// Normalise observations, clipping normalised values to this (`--normalize-obs`); `None`: raw.
+    pub normalize_obs: Option<f32>,
     /// The zenoh session's configuration.
     pub zenoh: zenoh::Config,
     /// Run name: every key is under `maxent/<run>/`.
@@ -147,6 +149,9 @@ fn start(cfg: &ServeConfig) -> anyhow::Result<Start> {
     std::fs::create_dir_all(&cfg.out_dir)?;
     crate::durable::remove_stale_temp_files(&cfg.out_dir);
     let mut agent = Agent::for_compute(&cfg.compute, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;
+    if let Some(clip) = cfg.normalize_obs {
+        agent.normalize_obs(spec.obs_dim, clip);
+    }
     if let crate::replay::Sampler::ReturnPrioritized(p) = &cfg.sampler {
         p.check(cfg.batch_size)?;
     }

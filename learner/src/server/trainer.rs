@@ -274,6 +274,7 @@ impl Trainer {
         };
         for (first, b) in batches {
             self.inserted += self.p.replay.push_batch(&b, |e| first + u64::from(e)) as u64;
+            self.p.agent.observe_inserted(&b.obs);
             self.p.acks.record(&b.actor_id, b.incarnation, b.seq);
             self.count_inserted(b.actor_id.clone(), b.len() as u64);
         }
@@ -337,6 +338,7 @@ impl Trainer {
         }
         // Each env of each actor incarnation is one stream of episodes.
         self.inserted += self.p.replay.push_batch(&b, |env| episode_stream(&b.actor_id, b.incarnation, env)) as u64;
+        self.p.agent.observe_inserted(&b.obs);
         self.p.budget.release(bytes);
         let s = &self.p.stats;
         if b.policy_version > 0 {
@@ -370,7 +372,12 @@ impl Trainer {
         if n == 1 || n % 100 == 0 {
             tracing::error!(update = self.updates, snapshot = self.last_good.1, count = n, "{what} is not finite: rolled back to the last finite variables");
         }
+        // The observation statistics count what was inserted: they are not rolled back.
+        let stats = self.p.agent.obs_norm().cloned();
         self.p.agent = self.last_good.0.clone();
+        if let Some(n) = stats {
+            let _ = self.p.agent.set_obs_norm(n);
+        }
         self.metrics = Metrics::default();
     }
 
@@ -598,6 +605,7 @@ mod tests {
         let spec = EnvSpec::lookup("InvertedPendulum-v5").unwrap();
         let cfg = ServeConfig {
             lockstep: None,
+            normalize_obs: None,
             zenoh: zenoh::Config::default(),
             run: "t".into(),
             env: spec.id.clone(),
