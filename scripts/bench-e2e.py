@@ -17,7 +17,9 @@ Run by scripts/bench-e2e.sh (which builds first):
                        [--config NAME=FLAGS ...] [--json FILE]
 
 --config NAME=FLAGS: learner flags of one configuration (repeatable), e.g.
-  --config "fp32=--threads 1" --config "amx2=--matmul amx --threads 2".
+  --config "fp32=--threads 1" --config "amx2=--matmul amx --threads 2",
+  or what determinism costs: --config "free=--threads 1"
+  --config "lockstep=--threads 1 --lockstep a1,a2" (the actors are a1, a2).
   Default: fp32 1 thread, fp32 2 threads, and bf16 (AMX) at 1 and 2
   threads where `learner bench --matmul amx` runs on this machine.
 """
@@ -31,7 +33,8 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BIN = os.path.join(ROOT, "target", "release")
+# The binaries: the release build (bench-e2e.sh makes it), or MAXENT_BIN_DIR's.
+BIN = os.environ.get("MAXENT_BIN_DIR") or os.path.join(ROOT, "target", "release")
 
 
 def _helpers():

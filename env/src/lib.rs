@@ -50,7 +50,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 pub use tasks::TaskKind;
-pub use vec_env::{VecEnv, VecStep};
+pub use vec_env::{VecEnv, VecEnvState, VecStep};
 
 include!(concat!(env!("OUT_DIR"), "/gym_assets.rs"));
 

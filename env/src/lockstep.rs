@@ -145,6 +145,71 @@ impl EnvGroup {
     }
 }
 
+/// A ChaCha8 RNG's position, as text and numbers (JSON carries it exactly).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct RngState {
+    /// The 32-byte seed, hex.
+    pub seed: String,
+    pub stream: u64,
+    /// The word position (a u128), decimal.
+    pub word_pos: String,
+}
+
+impl RngState {
+    /// The position of `r`.
+    pub fn of(r: &ChaCha8Rng) -> RngState {
+        RngState { seed: r.get_seed().iter().map(|b| format!("{b:02x}")).collect(), stream: r.get_stream(), word_pos: r.get_word_pos().to_string() }
+    }
+
+    /// The RNG at this position.
+    pub fn rng(&self) -> Result<ChaCha8Rng, String> {
+        if self.seed.len() != 64 || !self.seed.is_ascii() {
+            return Err("an RNG seed is not 32 bytes of hex".into());
+        }
+        let mut seed = [0u8; 32];
+        for (i, b) in seed.iter_mut().enumerate() {
+            *b = u8::from_str_radix(&self.seed[2 * i..2 * i + 2], 16).map_err(|_| "an RNG seed is not hex".to_string())?;
+        }
+        let pos: u128 = self.word_pos.parse().map_err(|_| "an RNG word position is not a number".to_string())?;
+        let mut r = ChaCha8Rng::from_seed(seed);
+        r.set_stream(self.stream);
+        r.set_word_pos(pos);
+        Ok(r)
+    }
+}
+
+/// Where a group of envs stands between two ticks: the next tick, the
+/// envs ([`crate::VecEnvState`]), each env's step in its episode and its
+/// action RNG. Restored, the group goes on as it would have.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct GroupState {
+    pub tick: u64,
+    pub envs: crate::VecEnvState,
+    pub episode_step: Vec<u32>,
+    pub rngs: Vec<RngState>,
+}
+
+impl GroupState {
+    /// The state of `group` and `venv` before `tick`.
+    pub fn take(tick: u64, group: &EnvGroup, venv: &crate::VecEnv, episode_step: &[u32]) -> GroupState {
+        GroupState { tick, envs: venv.snapshot(), episode_step: episode_step.to_vec(), rngs: group.rngs.iter().map(RngState::of).collect() }
+    }
+
+    /// Puts `group`, `venv` and `episode_step` where this state says
+    /// (sizes checked first: on an error nothing changes but what the
+    /// message names). Returns the tick to go on with.
+    pub fn restore(&self, group: &mut EnvGroup, venv: &mut crate::VecEnv, episode_step: &mut Vec<u32>) -> Result<u64, String> {
+        if self.rngs.len() != group.len() || self.episode_step.len() != group.len() || venv.len() != group.len() {
+            return Err(format!("a state of {} envs for a group of {}", self.rngs.len(), group.len()));
+        }
+        let rngs = self.rngs.iter().map(RngState::rng).collect::<Result<Vec<_>, _>>()?;
+        venv.restore(&self.envs).map_err(|e| e.to_string())?;
+        group.restore_rngs(rngs)?;
+        *episode_step = self.episode_step.clone();
+        Ok(self.tick)
+    }
+}
+
 /// Appends the transitions of one vector step to `batch` (the actor's
 /// rule, also `learner train --envs K`'s): each env's observation, action
 /// (in [-1, 1]), reward, true next observation, `terminated`, `truncated`

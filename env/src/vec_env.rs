@@ -9,7 +9,7 @@ use std::thread;
 
 use mujoco_rs::prelude::MjModel;
 
-use super::{load_model, Env, EnvError, ModelSource, Step};
+use super::{load_model, Env, EnvError, EnvState, ModelSource, Step};
 
 /// The result of stepping every env once. Vectors are env-major: env `i`'s
 /// observation is `obs[i * obs_dim..(i + 1) * obs_dim]`.
@@ -55,6 +55,35 @@ impl Shard {
     }
 }
 
+/// Where every env of a [`VecEnv`] stands ([`VecEnv::snapshot`]): each
+/// env's [`EnvState`], its running episode's return so far (f64 bits), and
+/// the observations to act on next (f64 bits), env-major.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct VecEnvState {
+    pub envs: Vec<EnvState>,
+    pub returns: Vec<u64>,
+    pub obs: Vec<u64>,
+}
+
+impl Shard {
+    fn save(&self) -> Vec<(EnvState, f64)> {
+        self.envs.iter().zip(&self.returns).map(|(e, &r)| (e.state(), r)).collect()
+    }
+
+    /// Restores every env or none (each state is checked before any env changes).
+    fn load(&mut self, states: &[(EnvState, f64)]) -> Result<(), EnvError> {
+        let mut fresh = Vec::with_capacity(self.envs.len());
+        for (e, (st, _)) in self.envs.iter().zip(states) {
+            let mut copy = Env::with_model(&e.spec().id, e.sim.model.clone())?;
+            copy.restore(st)?;
+            fresh.push(copy);
+        }
+        self.envs = fresh;
+        self.returns = states.iter().map(|(_, r)| *r).collect();
+        Ok(())
+    }
+}
+
 #[derive(Default)]
 struct ShardOut {
     obs: Vec<f64>,
@@ -72,8 +101,17 @@ impl ShardOut {
     }
 }
 
-type Job = (Vec<f32>, ShardOut);
-type Done = (ShardOut, Result<(), EnvError>);
+enum Job {
+    Step(Vec<f32>, ShardOut),
+    Save,
+    Load(Vec<(EnvState, f64)>),
+}
+
+enum Done {
+    Stepped(ShardOut, Result<(), EnvError>),
+    Saved(Vec<(EnvState, f64)>),
+    Loaded(Result<(), EnvError>),
+}
 
 struct Worker {
     jobs: mpsc::Sender<Job>,
@@ -125,9 +163,16 @@ impl VecEnv {
             let handle = thread::Builder::new()
                 .name(format!("env-{t}"))
                 .spawn(move || {
-                    while let Ok((actions, mut out)) = jobs_rx.recv() {
-                        let r = shard.step(&actions, act_dim, &mut out);
-                        if done_tx.send((out, r)).is_err() {
+                    while let Ok(job) = jobs_rx.recv() {
+                        let done = match job {
+                            Job::Step(actions, mut out) => {
+                                let r = shard.step(&actions, act_dim, &mut out);
+                                Done::Stepped(out, r)
+                            }
+                            Job::Save => Done::Saved(shard.save()),
+                            Job::Load(states) => Done::Loaded(shard.load(&states)),
+                        };
+                        if done_tx.send(done).is_err() {
                             break;
                         }
                     }
@@ -194,12 +239,12 @@ impl VecEnv {
                 let (a, b) = w.range;
                 let buf = w.spare.take().unwrap_or_default();
                 w.jobs
-                    .send((actions[a * self.act_dim..b * self.act_dim].to_vec(), buf))
+                    .send(Job::Step(actions[a * self.act_dim..b * self.act_dim].to_vec(), buf))
                     .expect("env worker thread ended");
             }
             let mut first_err = None;
             for w in &mut self.workers {
-                let (so, r) = w.done.recv().expect("env worker thread ended");
+                let Ok(Done::Stepped(so, r)) = w.done.recv() else { panic!("env worker thread ended") };
                 if let Err(e) = r {
                     first_err.get_or_insert(e);
                 }
@@ -218,6 +263,70 @@ impl VecEnv {
     }
 }
 
+impl VecEnv {
+    /// Where every env stands: restored into a `VecEnv` of the same task,
+    /// model and size ([`VecEnv::restore`]), the next steps are the ones
+    /// this one would have taken, bit for bit (whatever the thread count).
+    pub fn snapshot(&self) -> VecEnvState {
+        let mut all = Vec::with_capacity(self.n);
+        if let Some(shard) = &self.local {
+            all = shard.save();
+        } else {
+            for w in &self.workers {
+                w.jobs.send(Job::Save).expect("env worker thread ended");
+            }
+            for w in &self.workers {
+                let Ok(Done::Saved(part)) = w.done.recv() else { panic!("env worker thread ended") };
+                all.extend(part);
+            }
+        }
+        VecEnvState {
+            returns: all.iter().map(|(_, r)| r.to_bits()).collect(),
+            envs: all.into_iter().map(|(e, _)| e).collect(),
+            obs: self.last_obs.iter().map(|x| x.to_bits()).collect(),
+        }
+    }
+
+    /// Restores a [`VecEnv::snapshot`]; on an error (another size or task,
+    /// a state that does not replay) nothing changes.
+    pub fn restore(&mut self, state: &VecEnvState) -> Result<(), EnvError> {
+        let bad = |msg: String| EnvError::BadState { id: self.id.clone(), msg };
+        if state.envs.len() != self.n || state.returns.len() != self.n || state.obs.len() != self.n * self.obs_dim {
+            return Err(bad(format!("a snapshot of {} envs ({} observations) for {} envs", state.envs.len(), state.obs.len(), self.n)));
+        }
+        let obs: Vec<f64> = state.obs.iter().map(|&b| f64::from_bits(b)).collect();
+        if !obs.iter().all(|x| x.is_finite()) {
+            return Err(bad("an observation is not finite".into()));
+        }
+        let pairs: Vec<(EnvState, f64)> = state.envs.iter().cloned().zip(state.returns.iter().map(|&b| f64::from_bits(b))).collect();
+        // Checked on copies first, so an error leaves every env as it was.
+        let model = self.model.clone();
+        for (st, _) in &pairs {
+            Env::with_model(&self.id, model.clone())?.restore(st)?;
+        }
+        if let Some(shard) = self.local.as_mut() {
+            shard.load(&pairs)?;
+        } else {
+            for w in &self.workers {
+                let (a, b) = w.range;
+                w.jobs.send(Job::Load(pairs[a..b].to_vec())).expect("env worker thread ended");
+            }
+            let mut first_err = None;
+            for w in &self.workers {
+                let Ok(Done::Loaded(r)) = w.done.recv() else { panic!("env worker thread ended") };
+                if let Err(e) = r {
+                    first_err.get_or_insert(e);
+                }
+            }
+            if let Some(e) = first_err {
+                return Err(e);
+            }
+        }
+        self.last_obs = obs;
+        Ok(())
+    }
+}
+
 impl Drop for VecEnv {
     fn drop(&mut self) {
         for w in &mut self.workers {
@@ -228,5 +337,40 @@ impl Drop for VecEnv {
                 let _ = h.join();
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A snapshot taken on 2 worker threads, restored into a `VecEnv` on the
+    /// calling thread: the same next steps, bit for bit (episodes end and
+    /// reset inside the window).
+    #[test]
+    fn a_snapshot_restores_the_next_steps_bit_for_bit_whatever_the_threads() {
+        let source = ModelSource::Gymnasium;
+        let mut a = VecEnv::new("Hopper-v5", &source, 3, 2, 11).unwrap();
+        let act = |t: usize| -> Vec<f32> { (0..9).map(|k| (((t * 31 + k * 7) % 13) as f32 / 6.0 - 1.0) * 0.9).collect() };
+        for t in 0..40 {
+            a.step(&act(t)).unwrap();
+        }
+        let snap = a.snapshot();
+        let mut b = VecEnv::new("Hopper-v5", &source, 3, 1, 99).unwrap();
+        assert_ne!(b.obs(), a.obs());
+        b.restore(&snap).unwrap();
+        assert_eq!(b.obs(), a.obs());
+        let mut ended = 0;
+        for t in 40..120 {
+            let (sa, sb) = (a.step(&act(t)).unwrap(), b.step(&act(t)).unwrap());
+            assert_eq!(sa.next_obs, sb.next_obs, "step {t}");
+            assert_eq!(sa.episodes, sb.episodes, "step {t}: the same episodes end with the same returns");
+            ended += sa.episodes.len();
+        }
+        assert!(ended > 0, "an episode ended after the snapshot (its return carried over)");
+        let mut wrong = VecEnv::new("Hopper-v5", &source, 2, 1, 0).unwrap();
+        let before = wrong.obs().to_vec();
+        assert!(wrong.restore(&snap).is_err(), "3 envs into 2");
+        assert_eq!(wrong.obs(), &before[..], "a refused snapshot changes nothing");
     }
 }

@@ -205,7 +205,19 @@ struct ManyEnvs {
     episode_step: Vec<u32>,
     obs: Vec<f32>,
     policy: Option<maxent_proto::policy::PolicyNet>,
+    /// The copy's policy file (a checkpoint between two sync ticks keeps it).
+    policy_bytes: Option<Vec<u8>>,
     batch: maxent_proto::msg::TransitionBatch,
+}
+
+/// Bytes as lowercase hex (a policy copy in the checkpoint's metadata).
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn unhex(text: &str) -> anyhow::Result<Vec<u8>> {
+    anyhow::ensure!(text.len() % 2 == 0 && text.is_ascii(), "checkpoint's train.policy_copy is not hex");
+    (0..text.len()).step_by(2).map(|i| u8::from_str_radix(&text[i..i + 2], 16).map_err(|_| anyhow::anyhow!("checkpoint's train.policy_copy is not hex"))).collect()
 }
 
 /// Updates due after `global_step` env steps: `floor((global_step -
@@ -260,7 +272,6 @@ impl Trainer {
         anyhow::ensure!((1..=1_000_000).contains(&cfg.sync_ticks), "--sync-ticks must be in 1..=1000000 (got {})", cfg.sync_ticks);
         if cfg.envs > 1 {
             anyhow::ensure!(!cfg.algo.on_policy(), "--envs: REINFORCE learns from one env's whole episodes");
-            anyhow::ensure!(cfg.resume.is_none(), "--resume with --envs {}: the checkpoint does not hold the envs' states yet (resume a run of one env)", cfg.envs);
             anyhow::ensure!(!matches!(cfg.sampler, crate::replay::Sampler::ReturnPrioritized(_)), "--envs with return-prioritised replay: not supported (it ranks one stream's episodes)");
         }
         let opts = EnvOptions { id: cfg.env.clone(), model: cfg.model.clone() };
@@ -282,12 +293,19 @@ impl Trainer {
         let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
         let (mut global_step, mut updates, mut wall_before) = (0, 0, 0.0);
         let mut running: Option<RunningEpisode> = None;
+        let mut many_state: Option<(maxent_env::lockstep::GroupState, Option<Vec<u8>>, Vec<f64>)> = None;
         if let Some(dir) = &cfg.resume {
             let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
             let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
             let get = |k: &str| meta.entries.get(k).cloned().ok_or_else(|| anyhow::anyhow!("checkpoint lacks {k}"));
-            if let Some(k) = meta.entries.get("train.envs").filter(|k| k.as_str() != "1") {
-                anyhow::bail!("{}: a run of {k} envs (--envs); its envs' states are not in the checkpoint, so it cannot resume yet", dir.display());
+            let envs = meta.entries.get("train.envs").map(String::as_str).unwrap_or("1");
+            anyhow::ensure!(envs == cfg.envs.to_string(), "{}: a run of {envs} envs: resume it with --envs {envs} (not {})", dir.display(), cfg.envs);
+            if cfg.envs > 1 {
+                let state = get("train.many")?;
+                let state: maxent_env::lockstep::GroupState = serde_json::from_str(&state).map_err(|e| anyhow::anyhow!("checkpoint's train.many: {e}"))?;
+                let copy = meta.entries.get("train.policy_copy").map(|h| unhex(h)).transpose()?;
+                let recent: Vec<f64> = meta.entries.get("train.recent_returns").map(|t| serde_json::from_str::<Vec<u64>>(t)).transpose()?.unwrap_or_default().into_iter().map(f64::from_bits).collect();
+                many_state = Some((state, copy, recent));
             }
             // Counters checked like wire data (a poisoned u64::MAX would overflow the run's arithmetic).
             global_step = checkpoint::counter(&meta, "global_step").map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
@@ -296,7 +314,7 @@ impl Trainer {
             replay_rng = checkpoint::rng_from_state(&get("rng.replay")?)?;
             wall_before = meta.entries.get("wall_s").and_then(|w| w.parse::<f64>().ok()).filter(|w| w.is_finite()).unwrap_or(0.0);
             running = RunningEpisode::from_meta(&meta, &mut env, spec.obs_dim)?;
-            if running.is_none() {
+            if running.is_none() && cfg.envs == 1 {
                 // An older checkpoint (or REINFORCE's): the env restarts below,
                 // the episode that was running is over.
                 replay.abandon_episode();
@@ -308,19 +326,31 @@ impl Trainer {
             Some(r) => r,
             None => RunningEpisode { obs: env.reset(Some(cfg.seed.wrapping_add(global_step))).iter().map(|&x| x as f32).collect(), ..Default::default() },
         };
+        let mut recent_many = Vec::new();
         let many = match cfg.envs {
             1 => None,
             k => {
-                let venv = maxent_env::VecEnv::new(&cfg.env, &cfg.model, k, 1, cfg.seed)?;
-                let obs = venv.obs().iter().map(|&x| x as f32).collect();
-                Some(ManyEnvs {
-                    venv,
+                let mut m = ManyEnvs {
+                    venv: maxent_env::VecEnv::new(&cfg.env, &cfg.model, k, 1, cfg.seed)?,
                     group: maxent_env::lockstep::EnvGroup::new(cfg.seed, 0, k, k as u64),
                     episode_step: vec![0; k],
-                    obs,
+                    obs: Vec::new(),
                     policy: None,
+                    policy_bytes: None,
                     batch: maxent_proto::msg::TransitionBatch::empty(String::new(), 0),
-                })
+                };
+                if let Some((state, copy, recent)) = many_state {
+                    // Where the envs, their RNGs and the policy copy stood at the checkpoint.
+                    let tick = state.restore(&mut m.group, &mut m.venv, &mut m.episode_step).map_err(|e| anyhow::anyhow!("checkpoint's train.many: {e}"))?;
+                    anyhow::ensure!(tick * k as u64 == global_step, "checkpoint's train.many is of tick {tick}, the run is at env step {global_step}");
+                    if let Some(bytes) = copy {
+                        m.policy = Some(maxent_proto::policy::PolicyNet::for_env(&bytes, &spec)?);
+                        m.policy_bytes = Some(bytes);
+                    }
+                    recent_many = recent;
+                }
+                m.obs = m.venv.obs().iter().map(|&x| x as f32).collect();
+                Some(m)
             }
         };
         Ok(Trainer {
@@ -340,7 +370,7 @@ impl Trainer {
             batch: Batch::default(),
             sample: Sample::default(),
             evals: Vec::new(),
-            recent_returns: running.recent_returns,
+            recent_returns: if cfg.envs > 1 { recent_many } else { running.recent_returns },
             episode: Default::default(),
             episodes: Default::default(),
             last_metrics: Metrics::default(),
@@ -467,10 +497,11 @@ impl Trainer {
         let sync = self.cfg.sync_ticks.max(1);
         if tick % sync == 0 {
             // The copy the lockstep learner would broadcast now (f32, the same bytes).
-            m.policy = None;
+            (m.policy, m.policy_bytes) = (None, None);
             if m.group.needs_policy(tick + sync - 1, self.cfg.start_steps) {
                 let bytes = checkpoint::policy_to_bytes_as(&self.agent, &self.spec.id, &self.spec.act_low, &self.spec.act_high, checkpoint::WireDtype::F32)?;
                 m.policy = Some(maxent_proto::policy::PolicyNet::for_env(&bytes, &self.spec)?);
+                m.policy_bytes = Some(bytes);
             }
         }
         let acts = m.group.act(tick, self.cfg.start_steps, m.policy.as_ref(), &self.spec, &m.obs);
@@ -520,6 +551,20 @@ impl Trainer {
             e.insert("train.args".into(), args.get().to_string());
         }
         e.insert("train.envs".into(), self.cfg.envs.to_string());
+        if let Some(m) = &self.many {
+            // Where the K envs stand, so a resume goes on exactly (and the
+            // policy copy, between two sync ticks).
+            let k = m.venv.len() as u64;
+            let state = maxent_env::lockstep::GroupState::take(self.global_step / k, &m.group, &m.venv, &m.episode_step);
+            e.insert("train.many".into(), serde_json::to_string(&state)?);
+            if (self.global_step / k) % self.cfg.sync_ticks.max(1) != 0 {
+                if let Some(b) = &m.policy_bytes {
+                    e.insert("train.policy_copy".into(), hex(b));
+                }
+            }
+            let keep = self.recent_returns.len().saturating_sub(10);
+            e.insert("train.recent_returns".into(), serde_json::to_string(&self.recent_returns[keep..].iter().map(|r| r.to_bits()).collect::<Vec<u64>>())?);
+        }
         if !self.cfg.algo.on_policy() && self.many.is_none() {
             // Where the env and its episode stand, so a resume goes on exactly.
             let r = RunningEpisode { obs: self.obs.clone(), episode_return: self.episode_return, episode_length: self.episode_length, recent_returns: self.recent_returns.clone() };

@@ -189,3 +189,34 @@ fn observation_statistics_survive_a_resume_and_both_engines_follow_them() {
     }
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// `learner train --envs K`: a run resumed from a checkpoint taken between
+/// two sync ticks (the policy copy saved with it) ends as the unbroken run,
+/// bit for bit: every env's state, episode, action RNG and the buffer went
+/// on. A resume with another env count is refused.
+#[test]
+fn a_run_of_three_envs_resumes_exactly() {
+    let root = std::env::temp_dir().join(format!("maxent-envs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let algo = Algo::Sac(SacV2Config { hidden: vec![32, 32], ..SacV2Config::default() });
+    let three = |steps: u64, out: &str, resume: Option<PathBuf>| {
+        let mut c = config(&algo, Engine::Fast, steps, &root.join(out), resume);
+        (c.envs, c.sync_ticks) = (3, 2);
+        c
+    };
+    // 399 env steps: tick 133, between two sync ticks; then 60 more.
+    let unbroken = run(three(459, "unbroken", None));
+    let first = run(three(399, "ckpt", None));
+    assert_eq!((first.global_step, unbroken.global_step), (399, 459));
+    let meta = std::fs::read_to_string(root.join("ckpt/meta.json")).unwrap();
+    assert!(meta.contains("train.policy_copy"), "a checkpoint between sync ticks keeps the policy copy");
+    let resumed = run(three(459, "resumed", Some(root.join("ckpt"))));
+    assert_eq!(resumed.updates, unbroken.updates);
+    assert_eq!(pi(&resumed), pi(&unbroken), "the resumed run of 3 envs is the unbroken one");
+    assert_eq!(resumed.replay.len(), unbroken.replay.len());
+    let mut one = config(&algo, Engine::Fast, 459, &root.join("refused"), Some(root.join("ckpt")));
+    one.envs = 1;
+    let e = Trainer::new(one).err().map(|e| format!("{e:#}")).unwrap_or_default();
+    assert!(e.contains("--envs 3"), "{e}");
+    std::fs::remove_dir_all(&root).ok();
+}
