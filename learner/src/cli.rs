@@ -359,7 +359,19 @@ impl ServeArgs {
             anyhow::ensure!(self.sync_ticks == 1 && self.lockstep_envs == 1, "--sync-ticks and --lockstep-envs are options of a lockstep run (--lockstep ID,...)");
             return Ok(None);
         }
-        let l = maxent_proto::msg::Lockstep { actors: self.lockstep.clone(), envs: self.lockstep_envs, sync_ticks: self.sync_ticks, start_steps: self.data.start_steps };
+        // --checkpoint-every (updates) in ticks: the first multiple of --sync-ticks at or past it.
+        let per_tick = (self.data.updates_per_step * self.lockstep.len() as f64 * f64::from(self.lockstep_envs)).max(1.0);
+        let p = self.sync_ticks.max(1);
+        let checkpoint_ticks = if self.checkpoint_every == 0 { 0 } else { ((self.checkpoint_every as f64 / per_tick).ceil() as u64).div_ceil(p).max(1) * p };
+        let l = maxent_proto::msg::Lockstep {
+            actors: self.lockstep.clone(),
+            envs: self.lockstep_envs,
+            sync_ticks: self.sync_ticks,
+            start_steps: self.data.start_steps,
+            checkpoint_ticks,
+            start_tick: 0,
+            states: vec![],
+        };
         let probe = maxent_proto::msg::RunInfo {
             run: self.run.clone(),
             spec: maxent_proto::EnvSpec::lookup(self.env.as_deref().unwrap_or_default())?,
@@ -371,7 +383,7 @@ impl ServeArgs {
         };
         maxent_proto::codec::validate_run_info(&probe).map_err(|e| anyhow::anyhow!("--lockstep {}: {e} (ids of 1 to {} distinct actors, --lockstep-envs 1..=4096, --sync-ticks 1..=1000000)", self.lockstep.join(","), maxent_proto::codec::MAX_LOCKSTEP_ACTORS))?;
         anyhow::ensure!(self.broadcast_dtype == crate::checkpoint::WireDtype::F32, "--lockstep: the actors must act on the learner's exact weights (--broadcast-dtype f32)");
-        anyhow::ensure!(self.resume.is_none(), "--lockstep with --resume: the actors' env states are not in the learner's checkpoint yet, so a lockstep run cannot resume");
+        anyhow::ensure!(self.resume.is_none() || self.checkpoint_buffer, "--lockstep with --resume: a lockstep run resumes exactly, from checkpoints with the replay buffer (--checkpoint-buffer)");
         anyhow::ensure!(!matches!(self.data.sampler(), crate::replay::Sampler::ReturnPrioritized(_)), "--lockstep with return-prioritised replay: not supported");
         Ok(Some(l))
     }

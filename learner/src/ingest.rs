@@ -326,6 +326,7 @@ mod tests {
             truncated: vec![false; n],
             env_index: vec![0; n],
             episode_step: (0..n as u32).collect(),
+            lockstep_state: None,
         }
     }
 

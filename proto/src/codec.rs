@@ -193,6 +193,12 @@ pub fn validate_run_info(i: &RunInfo) -> Result<(), Invalid> {
         if l.envs == 0 || l.envs > 4096 || l.sync_ticks == 0 || l.sync_ticks > 1_000_000 {
             return bad("envs in 1..=4096 and sync_ticks in 1..=1000000");
         }
+        if l.checkpoint_ticks % l.sync_ticks != 0 {
+            return bad("checkpoint_ticks a multiple of sync_ticks");
+        }
+        if (l.start_tick == 0) != l.states.is_empty() || (!l.states.is_empty() && l.states.len() != l.actors.len()) {
+            return bad("one state per actor exactly when the run goes on from a tick after 0");
+        }
         for (k, id) in l.actors.iter().enumerate() {
             if crate::keys::check_actor_id(id).is_err() || l.actors[..k].contains(id) {
                 return bad("actor ids must be valid and distinct");
@@ -223,6 +229,7 @@ mod tests {
             truncated: vec![false; n],
             env_index: vec![0; n],
             episode_step: (0..n as u32).collect(),
+            lockstep_state: None,
         }
     }
 
@@ -239,7 +246,7 @@ mod tests {
                 hidden: vec![256, 256],
                 seed: 1,
                 epoch: 5,
-                lockstep: Some(crate::msg::Lockstep { actors: vec!["a1".into(), "a2".into()], envs: 2, sync_ticks: 1, start_steps: 100 }),
+                lockstep: Some(crate::msg::Lockstep { actors: vec!["a1".into(), "a2".into()], envs: 2, sync_ticks: 1, start_steps: 100, checkpoint_ticks: 50, start_tick: 0, states: vec![] }),
             }),
             Message::Transitions(batch(&spec, 7)),
             Message::Policy(PolicyWeights { epoch: 11, version: 1, updates: 5, published_us: 7, safetensors: vec![1, 2, 3] }),
@@ -341,7 +348,7 @@ mod tests {
         assert!(validate_run_info(&huge).is_err());
         let schedule = |actors: &[&str], envs: u32, sync_ticks: u64| {
             let mut i = good.clone();
-            i.lockstep = Some(crate::msg::Lockstep { actors: actors.iter().map(|a| a.to_string()).collect(), envs, sync_ticks, start_steps: 0 });
+            i.lockstep = Some(crate::msg::Lockstep { actors: actors.iter().map(|a| a.to_string()).collect(), envs, sync_ticks, start_steps: 0, checkpoint_ticks: 0, start_tick: 0, states: vec![] });
             validate_run_info(&i).is_ok()
         };
         assert!(schedule(&["a1", "a2"], 2, 1));

@@ -49,6 +49,16 @@ pub struct Lockstep {
     pub sync_ticks: u64,
     /// Env steps (of the whole run) of uniform-random actions.
     pub start_steps: u64,
+    /// The learner checkpoints after every tick `t` with `(t + 1) %
+    /// checkpoint_ticks == 0` (a multiple of `sync_ticks`; 0: never), and
+    /// the actors send their envs' state with those ticks' batches
+    /// ([`TransitionBatch::lockstep_state`]).
+    pub checkpoint_ticks: u64,
+    /// The tick the run goes on from (0, or a resumed checkpoint's).
+    pub start_tick: u64,
+    /// A resumed run: each actor's envs as they stood before `start_tick`
+    /// (`maxent_env::lockstep::GroupState` as JSON), in actor order; empty at tick 0.
+    pub states: Vec<String>,
 }
 
 /// Actor -> learner, on `transitions/<actor_id>`: a batch of transitions.
@@ -81,6 +91,9 @@ pub struct TransitionBatch {
     /// reset). With `env_index` it tells the learner where episodes begin
     /// and end (return-prioritised replay ranks by episode return).
     pub episode_step: Vec<u32>,
+    /// A lockstep actor's envs after this tick (`maxent_env::lockstep::GroupState`
+    /// as JSON), on the run's checkpoint ticks only; `None` otherwise.
+    pub lockstep_state: Option<String>,
 }
 
 impl TransitionBatch {
@@ -99,6 +112,7 @@ impl TransitionBatch {
             truncated: vec![],
             env_index: vec![],
             episode_step: vec![],
+            lockstep_state: None,
         }
     }
     /// Number of transitions.

@@ -70,6 +70,7 @@ pub fn batch(spec: &EnvSpec, id: &str, incarnation: u64, seq: u64, n: usize) -> 
         truncated: vec![false; n],
         env_index: vec![0; n],
         episode_step: (0..n as u32).collect(),
+        lockstep_state: None,
     }
 }
 

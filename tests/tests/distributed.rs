@@ -188,6 +188,7 @@ fn bad_payloads_are_rejected_counted_and_never_enter_the_buffer() {
         truncated: vec![false; 32],
         env_index: vec![0; 32],
         episode_step: (0..32 as u32).collect(),
+        lockstep_state: None,
     };
     let mut bad: Vec<(String, Vec<u8>)> = Vec::new();
     let tk = keys.transitions("probe");

@@ -30,15 +30,21 @@ fn train_with_four_envs(out: &Path, extra: &[&str]) {
 /// A lockstep run of actors a1, a2 (2 envs each) until `UPDATES`; `a2_late`
 /// seconds pass before a2 starts. Returns the learner's out dir.
 fn lockstep_run(dir: &Path, a2_late: u64) -> std::path::PathBuf {
+    lockstep_run_until(dir, a2_late, UPDATES, &["--checkpoint-every", "0"])
+}
+
+/// [`lockstep_run`] until `updates`, with more learner flags.
+fn lockstep_run_until(dir: &Path, a2_late: u64, updates: u64, extra: &[&str]) -> std::path::PathBuf {
     let port = free_port();
     let out = dir.join("learner");
     let run = format!("lockstep{}", std::process::id());
     let mut args: Vec<&str> = SHARED.to_vec();
-    let max = UPDATES.to_string();
-    args.extend(["--lockstep", "a1,a2", "--lockstep-envs", "2", "--max-updates", &max, "--checkpoint-buffer", "--checkpoint-every", "0"]);
+    let max = updates.to_string();
+    args.extend(["--lockstep", "a1,a2", "--lockstep-envs", "2", "--max-updates", &max, "--checkpoint-buffer"]);
+    args.extend(extra);
     let mut l = learner(port, &run, &out, &args);
     let mut a1 = actor(port, &run, "a1", dir, &["--envs", "2"]);
-    if a2_late > 0 {
+    if a2_late > 0 && !extra.contains(&"--resume") {
         // a1 runs ahead by its flow-control window, then waits: the run waits on a2.
         let st = wait_for("the learner waits for a2", Duration::from_secs(60), dir, || learner_status(&out).filter(|s| s.lockstep.as_ref().is_some_and(|l| l.waiting_on == ["a2"])));
         assert_eq!(st.inserted, 0, "nothing goes in before every actor's tick 0");
@@ -49,8 +55,8 @@ fn lockstep_run(dir: &Path, a2_late: u64) -> std::path::PathBuf {
     a1.kill();
     a2.kill();
     let st = learner_status(&out).expect("status.json");
-    assert_eq!(st.updates, UPDATES);
-    assert_eq!(st.lockstep.as_ref().map(|l| l.global_step), Some(STEPS), "{st:?}");
+    assert_eq!(st.updates, updates);
+    assert_eq!(st.lockstep.as_ref().map(|l| l.global_step), Some(updates + 400), "{st:?}");
     assert!(st.rejections.keys().all(|k| !k.starts_with("lockstep/")), "{:?}", st.rejections);
     out
 }
@@ -98,4 +104,22 @@ fn an_actor_missing_from_the_schedule_is_told_why() {
     assert!(log("a3").contains("is not one of them"), "{}", log("a3"));
     assert!(log("a1").contains("--envs 2"), "{}", log("a1"));
     l.kill();
+}
+
+/// A lockstep run stopped after its checkpoint at tick 400 (1200 updates)
+/// and resumed from it, with fresh actors that take their envs' state from
+/// the learner's checkpoint, ends as the unbroken run and as `learner train
+/// --envs 4`, bit for bit.
+#[test]
+fn a_resumed_lockstep_run_is_the_unbroken_one() {
+    let dir = maxent_tests::temp_dir("lockstep-resume");
+    let train = dir.join("train");
+    train_with_four_envs(&train, &[]);
+    // --checkpoint-every 400 updates: every 100 ticks of 4 envs.
+    let first = lockstep_run_until(&dir.join("run"), 0, 1200, &["--checkpoint-every", "400"]);
+    let meta = std::fs::read_to_string(first.join("meta.json")).unwrap();
+    assert!(meta.contains("\"lockstep.tick\": \"400\""), "the checkpoint of tick 400 holds the actors' states: {}", &meta[..meta.len().min(400)]);
+    let resume = first.display().to_string();
+    let resumed = lockstep_run_until(&dir.join("run"), 0, UPDATES, &["--checkpoint-every", "400", "--resume", &resume]);
+    assert!(learner_state(&resumed) == learner_state(&train), "the resumed lockstep run is not learner train --envs 4's");
 }

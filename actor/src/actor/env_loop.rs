@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use maxent_env::lockstep::{policy_version_for, EnvGroup};
+use maxent_env::lockstep::{policy_version_for, EnvGroup, GroupState};
 use maxent_env::VecEnv;
 use maxent_proto::msg::{Control, EpisodeResult, Lockstep};
 use maxent_proto::EnvSpec;
@@ -99,6 +99,8 @@ struct Plan {
     schedule: Lockstep,
     group: EnvGroup,
     tick: u64,
+    /// The learner epoch the plan started under (another: the learner restarted).
+    epoch: u64,
 }
 
 impl Plan {
@@ -106,7 +108,25 @@ impl Plan {
         let e = schedule.envs as u64;
         let total = schedule.actors.len() as u64 * e;
         let group = EnvGroup::new(seed, index as u64 * e, schedule.envs as usize, total);
-        Plan { schedule, group, tick: 0 }
+        Plan { schedule, group, tick: 0, epoch: 0 }
+    }
+
+    /// A resumed run: this actor's envs as the learner's checkpoint holds
+    /// them (`schedule.states[index]`), from `schedule.start_tick` on.
+    fn resume(&mut self, index: usize, venv: &mut VecEnv, actor: &mut Actor) -> anyhow::Result<()> {
+        let start = self.schedule.start_tick;
+        if start == 0 {
+            return Ok(());
+        }
+        let text = self.schedule.states.get(index).ok_or_else(|| anyhow::anyhow!("lockstep: the learner's checkpoint holds no state for actor {index}"))?;
+        let state: GroupState = serde_json::from_str(text).map_err(|e| anyhow::anyhow!("lockstep: the learner's state of this actor's envs: {e}"))?;
+        let tick = state.restore(&mut self.group, venv, &mut actor.episode_step).map_err(|e| anyhow::anyhow!("lockstep: the learner's state of this actor's envs: {e}"))?;
+        anyhow::ensure!(tick == start, "lockstep: the state is of tick {tick}, the run goes on from tick {start}");
+        actor.observe_first(venv.obs());
+        actor.seq = start;
+        self.tick = start;
+        tracing::info!(tick = start, "lockstep: the envs go on from the learner's checkpoint");
+        Ok(())
     }
 
     /// The policy version this tick must act with, if it acts with one.
@@ -198,6 +218,14 @@ impl Loop {
     fn lockstep_step(&mut self, actor: &mut Actor, venv: &mut VecEnv) -> anyhow::Result<()> {
         let Some(plan) = self.plan.as_mut() else { return Ok(()) };
         let l = &self.l;
+        let epoch = l.stats.learner_epoch.load(Ordering::Relaxed);
+        if plan.epoch == 0 {
+            plan.epoch = epoch;
+        }
+        anyhow::ensure!(
+            epoch == plan.epoch,
+            "lockstep: the learner restarted (epoch {epoch}); this actor's envs are past its checkpoint: start the actor again to go on from the learner's checkpoint tick"
+        );
         let need = plan.version_needed();
         if let Some(v) = need {
             anyhow::ensure!(
@@ -220,6 +248,13 @@ impl Loop {
             l.stats.last_episode_return.store(ret.to_bits(), Ordering::Relaxed);
             let _ = l.episodes.send(EpisodeResult { actor_id: l.id.clone(), episode_return: ret, length: len, eval: false, policy_version: actor.applied().1 });
         }
+        let ct = plan.schedule.checkpoint_ticks;
+        if ct > 0 && (plan.tick + 1) % ct == 0 {
+            // The learner checkpoints after this tick: the envs as they stand for the next.
+            let next_steps: Vec<u32> = actor.episode_step.iter().zip(&step.steps).map(|(&t, s)| if s.terminated || s.truncated { 0 } else { t + 1 }).collect();
+            let state = GroupState::take(plan.tick + 1, &plan.group, venv, &next_steps);
+            actor.pending.lockstep_state = Some(serde_json::to_string(&state)?);
+        }
         if let Some(b) = actor.observe(&acts.unit, &step, 0) {
             let dropped = l.outbox.push(b);
             l.stats.batches_dropped.fetch_add(dropped as u64, Ordering::Relaxed);
@@ -236,8 +271,11 @@ pub(super) fn run(l: EnvLoop) -> anyhow::Result<()> {
     let mut venv = VecEnv::new(&l.spec.id, &l.cfg.model, n, l.cfg.env_threads, l.seed)?;
     let mut actor = Actor::new(l.id.clone(), l.spec.clone(), n, l.seed, l.slot.clone(), l.stats.clone());
     actor.observe_first(venv.obs());
-    let plan = l.lockstep.clone().map(|(schedule, index)| Plan::new(schedule, index, l.seed_of_run));
-    let mut lp = Loop { l, flow: FlowControl::default(), evaluated_version: (0, 0), plan };
+    let mut plan = l.lockstep.clone().map(|(schedule, index)| (Plan::new(schedule, index, l.seed_of_run), index));
+    if let Some((p, index)) = plan.as_mut() {
+        p.resume(*index, &mut venv, &mut actor)?;
+    }
+    let mut lp = Loop { l, flow: FlowControl::default(), evaluated_version: (0, 0), plan: plan.map(|(p, _)| p) };
     while !lp.l.stop.load(Ordering::Relaxed) {
         let seen = lp.l.wake.generation();
         actor.update();

@@ -50,10 +50,11 @@ pub struct Assembler {
 }
 
 impl Assembler {
-    /// An assembler at tick 0.
+    /// An assembler at the schedule's start tick (0, or a resumed checkpoint's).
     pub fn new(schedule: Lockstep) -> Assembler {
         let n = schedule.actors.len();
-        Assembler { schedule, tick: 0, held: vec![VecDeque::new(); n], incarnation: vec![None; n] }
+        let tick = schedule.start_tick;
+        Assembler { schedule, tick, held: vec![VecDeque::new(); n], incarnation: vec![None; n] }
     }
 
     /// The next tick to hand over.
@@ -124,7 +125,7 @@ mod tests {
     }
 
     fn schedule() -> Lockstep {
-        Lockstep { actors: vec!["a1".into(), "a2".into()], envs: 2, sync_ticks: 1, start_steps: 0 }
+        Lockstep { actors: vec!["a1".into(), "a2".into()], envs: 2, sync_ticks: 1, start_steps: 0, checkpoint_ticks: 0, start_tick: 0, states: vec![] }
     }
 
     #[test]

@@ -140,6 +140,8 @@ struct Start {
     version: u64,
     resumed_from: u64,
     stats: Arc<Stats>,
+    /// A lockstep run's schedule, from the tick the checkpoint was taken at.
+    lockstep: Option<maxent_proto::msg::Lockstep>,
 }
 
 /// Builds the agent and the buffer and loads the checkpoint: everything that
@@ -159,6 +161,7 @@ fn start(cfg: &ServeConfig) -> anyhow::Result<Start> {
     let stats = Arc::new(Stats::default());
     let mut replay_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7e91_a75e);
     let (mut version, mut resumed_from) = (0u64, 0u64);
+    let mut lockstep = cfg.lockstep.clone();
     if let Some(dir) = &cfg.resume {
         let asked = checkpoint::RunIdentity::new(&spec.id, &cfg.algo);
         let meta = checkpoint::load(dir, Some(&asked), &mut agent, Some(&mut replay))?;
@@ -170,16 +173,35 @@ fn start(cfg: &ServeConfig) -> anyhow::Result<Start> {
         if let Some(r) = meta.entries.get("rng.replay") {
             replay_rng = checkpoint::rng_from_state(r)?;
         }
+        if let Some(l) = lockstep.as_mut() {
+            // A lockstep run goes on from the tick its checkpoint was taken at,
+            // the actors' envs as they were then; the policy of that tick is
+            // the checkpoint's (the tick is a multiple of --sync-ticks).
+            let (tick, states) = lockstep_resume(&meta).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+            anyhow::ensure!(states.len() == l.actors.len(), "{}: a lockstep checkpoint of {} actors, the run names {}", dir.display(), states.len(), l.actors.len());
+            (l.start_tick, l.states) = (tick, states);
+            version = tick;
+        }
         tracing::info!(dir = %dir.display(), updates = resumed_from, version, buffer = replay.len(), "resumed from checkpoint");
     }
     stats.policy_version.store(version, Ordering::Relaxed);
-    Ok(Start { spec, agent, replay, replay_rng, version, resumed_from, stats })
+    Ok(Start { spec, agent, replay, replay_rng, version, resumed_from, stats, lockstep })
+}
+
+/// A lockstep checkpoint's tick and actor states (`lockstep.tick`,
+/// `lockstep.states`: written only at the run's checkpoint ticks).
+fn lockstep_resume(meta: &checkpoint::CheckpointMeta) -> anyhow::Result<(u64, Vec<String>)> {
+    let tick = checkpoint::counter(meta, "lockstep.tick").map_err(|_| anyhow::anyhow!("not a lockstep checkpoint (no lockstep.tick: it was taken by a free-running learner, or at the end of a finished run)"))?;
+    let states: Vec<String> = serde_json::from_str(meta.entries.get("lockstep.states").map(String::as_str).unwrap_or("")).map_err(|e| anyhow::anyhow!("lockstep.states: {e}"))?;
+    anyhow::ensure!(tick > 0, "lockstep.tick is 0");
+    Ok((tick, states))
 }
 
 /// Runs the distributed learner until `shutdown` resolves (or `max_updates`).
 pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = ()> + Send) -> anyhow::Result<ServeSummary> {
     let keys = Keys::new(&cfg.run)?;
-    let Start { spec, agent, replay, replay_rng, version, resumed_from, stats } = start(&cfg)?;
+    let Start { spec, agent, replay, replay_rng, version, resumed_from, stats, lockstep } = start(&cfg)?;
+    let cfg = ServeConfig { lockstep, ..cfg };
     // This process's epoch: actors learn it from the info reply.
     let epoch = maxent_proto::now_us();
 

@@ -79,6 +79,8 @@ pub(super) struct Trainer {
     inserted_by: std::collections::HashMap<String, (u64, u64)>,
     /// A lockstep run: the batches held for the coming ticks, and the env steps gone in.
     lockstep: Option<(Assembler, u64)>,
+    /// What the next checkpoint records of a lockstep tick (its actors' states).
+    lockstep_meta: Vec<(String, String)>,
 }
 
 const CSV_HEADER: &str = "time_s,global_step,charts/SPS,charts/updates_per_s,charts/episodic_return,charts/eval_return,charts/policy_version,charts/policy_lag,charts/actors,counters/received,counters/rejected,counters/lost_batches,losses/qf1_loss,losses/qf2_loss,losses/qf1_values,losses/qf2_values,losses/vf_loss,losses/actor_loss,losses/alpha,losses/alpha_loss,losses/log_pi,losses/q";
@@ -126,7 +128,11 @@ impl Trainer {
             waiting,
             behind: false,
             inserted_by: std::collections::HashMap::new(),
-            lockstep: p.cfg.lockstep.clone().map(|l| (Assembler::new(l), 0)),
+            lockstep: p.cfg.lockstep.clone().map(|l| {
+                let steps = l.start_tick * l.actors.len() as u64 * u64::from(l.envs);
+                (Assembler::new(l), steps)
+            }),
+            lockstep_meta: Vec::new(),
             p,
         }
     }
@@ -176,8 +182,14 @@ impl Trainer {
                 self.csv.push(row, &self.p.stats.io_failures);
             }
         }
-        // At shutdown: one last checkpoint, status and metrics (tried once each; failures counted).
-        self.save();
+        // At shutdown: one last checkpoint, status and metrics (tried once each;
+        // failures counted). A lockstep run that is not finished keeps its
+        // last checkpoint tick's (another would not hold the actors' states).
+        let finished = self.p.cfg.max_updates.is_some_and(|m| self.updates >= m);
+        let at_checkpoint_tick = self.lockstep.as_ref().is_some_and(|(asm, _)| self.p.cfg.lockstep.as_ref().is_some_and(|l| l.checkpoint_ticks > 0 && asm.tick() % l.checkpoint_ticks == 0));
+        if self.lockstep.is_none() || (finished && !at_checkpoint_tick) {
+            self.save();
+        }
         self.csv.flush(&self.p.stats.io_failures);
         let control = self.last_control.clone().unwrap_or(Control {
             epoch: self.p.epoch,
@@ -230,7 +242,8 @@ impl Trainer {
             self.p.version += 1;
             self.publish();
         }
-        if self.p.cfg.checkpoint_every > 0 && self.updates % self.p.cfg.checkpoint_every == 0 {
+        // A lockstep run checkpoints at its checkpoint ticks (Trainer::lockstep_tick).
+        if self.lockstep.is_none() && self.p.cfg.checkpoint_every > 0 && self.updates % self.p.cfg.checkpoint_every == 0 {
             self.checkpoint_pending = true;
         }
     }
@@ -272,7 +285,13 @@ impl Trainer {
         }) else {
             return false;
         };
+        let checkpoint_ticks = self.p.cfg.lockstep.as_ref().map_or(0, |l| l.checkpoint_ticks);
+        let checkpoint_tick = checkpoint_ticks > 0 && (tick + 1) % checkpoint_ticks == 0;
+        let mut states = Vec::new();
         for (first, b) in batches {
+            if checkpoint_tick {
+                states.push(b.lockstep_state.clone());
+            }
             self.inserted += self.p.replay.push_batch(&b, |e| first + u64::from(e)) as u64;
             self.p.agent.observe_inserted(&b.obs);
             self.p.acks.record(&b.actor_id, b.incarnation, b.seq);
@@ -296,6 +315,18 @@ impl Trainer {
         if (tick + 1) % sync == 0 {
             self.p.version = tick + 2;
             self.publish();
+        }
+        if checkpoint_tick {
+            // Now or never: a later save would pair these states with a later learner.
+            match states.into_iter().collect::<Option<Vec<String>>>() {
+                Some(states) => {
+                    self.lockstep_meta = vec![("lockstep.tick".into(), (tick + 1).to_string()), ("lockstep.states".into(), serde_json::to_string(&states).unwrap_or_default())];
+                    self.save();
+                    self.lockstep_meta.clear();
+                    self.checkpoint_pending = false;
+                }
+                None => tracing::warn!(tick, "lockstep: an actor sent no state with a checkpoint tick's batch; no checkpoint"),
+            }
         }
         true
     }
@@ -444,7 +475,7 @@ impl Trainer {
         if !self.p.agent.all_finite() {
             self.roll_back("a parameter");
         }
-        let r = save(&self.p.cfg, &self.p.agent, &self.p.replay, &self.p.replay_rng, self.updates, self.inserted, self.p.version);
+        let r = save(&self.p.cfg, &self.p.agent, &self.p.replay, &self.p.replay_rng, (self.updates, self.inserted, self.p.version), &self.lockstep_meta);
         if self.checkpoint_retry.record(r, &self.p.stats.io_failures) {
             self.checkpoint_pending = false;
             self.checkpoints += 1;
@@ -559,9 +590,10 @@ impl Trainer {
     }
 }
 
-fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &ChaCha8Rng, updates: u64, inserted: u64, version: u64) -> anyhow::Result<()> {
+fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &ChaCha8Rng, (updates, inserted, version): (u64, u64, u64), extra: &[(String, String)]) -> anyhow::Result<()> {
     let mut meta = CheckpointMeta::default();
     let e = &mut meta.entries;
+    e.extend(extra.iter().cloned());
     e.insert("updates".into(), updates.to_string());
     e.insert("inserted".into(), inserted.to_string());
     e.insert("policy_version".into(), version.to_string());

@@ -109,6 +109,7 @@ async fn throughput(seconds: f64, batch: usize) -> anyhow::Result<()> {
             truncated: vec![false; batch],
             env_index: vec![0; batch],
             episode_step: (0..batch as u32).collect(),
+            lockstep_state: None,
         }))
     };
     let payload_len = mk(0).len();
