@@ -201,13 +201,23 @@ pub struct TransitionGate {
     revoked: Arc<crate::revoked::Revoked>,
     /// Transitions per second per actor id.
     rates: IdRates,
+    /// A lockstep run: a batch again (a lockstep actor's resend of what it
+    /// saw no acknowledgement for) is let through; the lockstep assembler
+    /// keeps it only if it lacks it.
+    resends: bool,
 }
 
 impl TransitionGate {
     pub fn new(keys: Keys, spec: EnvSpec, cfg: IngestConfig, paused: Arc<AtomicBool>) -> TransitionGate {
         let seqs = Sequences::new(cfg.max_actors);
         let rates = IdRates::new(cfg.id_limits.transitions_per_s, maxent_proto::invalid::MAX_BATCH as f64, cfg.max_actors);
-        TransitionGate { keys, spec, cfg, seqs, paused, pause_began: None, quota_used: HashMap::new(), revoked: Arc::default(), rates }
+        TransitionGate { keys, spec, cfg, seqs, paused, pause_began: None, quota_used: HashMap::new(), revoked: Arc::default(), rates, resends: false }
+    }
+
+    /// Lets resent batches through (`--lockstep`: see [`TransitionGate::resends`]).
+    pub fn with_resends(mut self, resends: bool) -> TransitionGate {
+        self.resends = resends;
+        self
     }
 
     /// Refuses the ids that `revoked` lists (`key/revoked`).
@@ -233,8 +243,15 @@ impl TransitionGate {
         if !self.rates.take(&b.actor_id, b.len() as f64, std::time::Instant::now()) {
             return Err(("rate/transitions", format!("over {} transitions/s", self.cfg.id_limits.transitions_per_s)));
         }
-        let lost = self.seqs.check(&b.actor_id, b.incarnation, b.seq).map_err(|c| (c, format!("seq {} incarnation {}", b.seq, b.incarnation)))?;
-        self.seqs.record(&b.actor_id, b.incarnation, b.seq);
+        let lost = match self.seqs.check(&b.actor_id, b.incarnation, b.seq) {
+            // A lockstep actor's resend: the assembler keeps what it lacks.
+            Err("seq/duplicate") if self.resends => 0,
+            r => {
+                let lost = r.map_err(|c| (c, format!("seq {} incarnation {}", b.seq, b.incarnation)))?;
+                self.seqs.record(&b.actor_id, b.incarnation, b.seq);
+                lost
+            }
+        };
         let paused = self.paused.load(Ordering::Relaxed);
         if paused != self.pause_began.is_some() {
             self.quota_used.clear();

@@ -323,12 +323,13 @@ fn a_lockstep_run_across_the_lossy_wan_equals_learner_train_bit_for_bit() {
     wait_for("the lockstep learner stops at --max-updates", Duration::from_secs(400), &dir, || (!l.alive()).then_some(()));
     eprintln!("lockstep across the WAN: 200 ticks of 4 envs, 400 updates in {:.1} s", started.elapsed().as_secs_f64());
     let (read, lost) = wan_counters(&dir);
+    let resends: u64 = ["b1", "c1"].iter().filter_map(|id| actor_status(&dir, id)).map(|s| s.lockstep_resends).sum();
     b1.kill();
     c1.kill();
     wan.kill();
     let st = learner_status(&out).expect("status.json");
     assert_eq!(st.updates, 400, "{st:?}");
     assert!(read > 0, "the WAN carried nothing: not in the path");
-    eprintln!("the WAN read {read} packets and lost {lost}");
+    eprintln!("the WAN read {read} packets and lost {lost}; the actors resent {resends} batches, {} arrived twice", st.lockstep_duplicates);
     assert!(learner_state(&out) == learner_state(&train), "the lockstep run across the WAN is not learner train --envs 4's");
 }

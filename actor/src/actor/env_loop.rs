@@ -94,11 +94,19 @@ pub(super) struct EnvLoop {
     pub lockstep: Option<(Lockstep, usize)>,
 }
 
+/// A lockstep actor resends the batches it has no acknowledgement for
+/// after this long without a new one (a batch lost with a zenoh session
+/// would stall the run for good).
+pub const RESEND_AFTER: Duration = Duration::from_secs(2);
+
 /// A lockstep actor's plan: its envs' action RNGs and the next tick.
 struct Plan {
     schedule: Lockstep,
     group: EnvGroup,
     tick: u64,
+    /// The batches sent and not acknowledged yet (seq, bytes), and when the acknowledgement last moved.
+    unacked: std::collections::VecDeque<(u64, Vec<u8>)>,
+    ack_moved: (u64, Instant),
     /// The learner epoch the plan started under (another: the learner restarted).
     epoch: u64,
 }
@@ -108,7 +116,27 @@ impl Plan {
         let e = schedule.envs as u64;
         let total = schedule.actors.len() as u64 * e;
         let group = EnvGroup::new(seed, index as u64 * e, schedule.envs as usize, total);
-        Plan { schedule, group, tick: 0, epoch: 0 }
+        Plan { schedule, group, tick: 0, epoch: 0, unacked: Default::default(), ack_moved: (0, Instant::now()) }
+    }
+
+    /// Forgets what the learner acknowledged; after [`RESEND_AFTER`]
+    /// without a new acknowledgement, queues the rest again. Returns the batches queued.
+    fn resend(&mut self, acked: u64, outbox: &Outbox) -> u64 {
+        while self.unacked.front().is_some_and(|(seq, _)| *seq < acked) {
+            self.unacked.pop_front();
+        }
+        if acked != self.ack_moved.0 {
+            self.ack_moved = (acked, Instant::now());
+            return 0;
+        }
+        if self.unacked.is_empty() || self.ack_moved.1.elapsed() < RESEND_AFTER || outbox.len() > 0 {
+            return 0;
+        }
+        for (_, b) in &self.unacked {
+            outbox.push(b.clone());
+        }
+        self.ack_moved.1 = Instant::now();
+        self.unacked.len() as u64
     }
 
     /// A resumed run: this actor's envs as the learner's checkpoint holds
@@ -156,6 +184,14 @@ impl Loop {
         if c.paused {
             // Until the control or the weights change (the stop flag: within 100 ms).
             return Some(Duration::from_millis(100));
+        }
+        if let Some(plan) = self.plan.as_mut() {
+            let (_, incarnation) = actor.made();
+            let acked = if l.stats.acked_incarnation.load(Ordering::Relaxed) == incarnation { l.stats.acked_next_seq.load(Ordering::Relaxed) } else { 0 };
+            if l.learner_alive.load(Ordering::Relaxed) {
+                let n = plan.resend(acked.max(plan.schedule.start_tick), &l.outbox);
+                l.stats.lockstep_resends.fetch_add(n, Ordering::Relaxed);
+            }
         }
         if let Some(need) = self.plan.as_ref().and_then(Plan::version_needed) {
             if actor.applied().1 < need {
@@ -256,6 +292,7 @@ impl Loop {
             actor.pending.lockstep_state = Some(serde_json::to_string(&state)?);
         }
         if let Some(b) = actor.observe(&acts.unit, &step, 0) {
+            plan.unacked.push_back((plan.tick, b.clone()));
             let dropped = l.outbox.push(b);
             l.stats.batches_dropped.fetch_add(dropped as u64, Ordering::Relaxed);
         }
@@ -286,4 +323,32 @@ pub(super) fn run(l: EnvLoop) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What the learner acknowledged is forgotten; the rest is queued again
+    /// once the acknowledgement has not moved for RESEND_AFTER, and not
+    /// again while the outbox still holds it.
+    #[test]
+    fn unacknowledged_lockstep_batches_are_sent_again_after_a_while() {
+        let schedule = Lockstep { actors: vec!["a".into()], envs: 1, sync_ticks: 1, start_steps: 0, checkpoint_ticks: 0, start_tick: 0, states: vec![] };
+        let mut p = Plan::new(schedule, 0, 1);
+        for s in 0..3u8 {
+            p.unacked.push_back((u64::from(s), vec![s]));
+        }
+        let outbox = Outbox::new(16, 1 << 20);
+        assert_eq!(p.resend(1, &outbox), 0, "the acknowledgement moved: wait");
+        assert_eq!(p.unacked.iter().map(|(s, _)| *s).collect::<Vec<_>>(), vec![1, 2]);
+        assert_eq!(p.resend(1, &outbox), 0, "not yet");
+        p.ack_moved.1 = Instant::now().checked_sub(RESEND_AFTER + Duration::from_millis(1)).expect("an uptime of seconds");
+        assert_eq!(p.resend(1, &outbox), 2);
+        assert_eq!(outbox.len(), 2);
+        p.ack_moved.1 = Instant::now().checked_sub(RESEND_AFTER + Duration::from_millis(1)).expect("an uptime of seconds");
+        assert_eq!(p.resend(1, &outbox), 0, "not again while the outbox holds them");
+        assert_eq!(p.resend(3, &outbox), 0);
+        assert!(p.unacked.is_empty(), "all acknowledged");
+    }
 }

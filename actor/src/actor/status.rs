@@ -60,6 +60,9 @@ pub struct ActorStatus {
     pub lockstep_tick: u64,
     #[serde(default)]
     pub lockstep_waits: u64,
+    /// Lockstep batches sent again for want of an acknowledgement.
+    #[serde(default)]
+    pub lockstep_resends: u64,
 }
 
 /// Counters of one actor (shared with the network tasks).
@@ -96,6 +99,8 @@ pub struct ActorStats {
     pub lockstep_tick: AtomicU64,
     /// Times the env loop waited for a lockstep tick's policy version.
     pub lockstep_waits: AtomicU64,
+    /// Lockstep batches sent again for want of an acknowledgement.
+    pub lockstep_resends: AtomicU64,
 }
 
 /// Keeps the last [`RECENT_LATENCIES`] values, oldest first.
@@ -138,6 +143,7 @@ impl ActorStatus {
             recent_receive_latency_us: recent(&stats.recent_receive_latency_us),
             lockstep_tick: stats.lockstep_tick.load(Ordering::Relaxed),
             lockstep_waits: stats.lockstep_waits.load(Ordering::Relaxed),
+            lockstep_resends: stats.lockstep_resends.load(Ordering::Relaxed),
         }
     }
 

@@ -2,7 +2,9 @@
 //! (one per actor, `seq` = `t`) are held until every actor's is in, then
 //! handed over in actor order; what the network did (delays, which actor
 //! came first, a slow one) changes when a tick goes in, never what goes in.
-//! A missing batch stalls the run: [`Assembler::waiting_on`] names whose.
+//! A missing batch stalls the run until its actor resends it (a lockstep
+//! actor resends what it has no acknowledgement for after 2 s; one that
+//! arrives again is dropped): [`Assembler::waiting_on`] names whose.
 use std::collections::VecDeque;
 
 use maxent_proto::msg::{Lockstep, TransitionBatch};
@@ -24,6 +26,8 @@ pub enum Refusal {
     TooFarAhead,
     /// A transition from an env the actor does not have.
     EnvIndex,
+    /// A batch the assembler has (held or inserted): a resend; dropped, not an error.
+    Duplicate,
 }
 
 impl Refusal {
@@ -35,6 +39,7 @@ impl Refusal {
             Refusal::OutOfOrder { .. } => "lockstep/out_of_order",
             Refusal::TooFarAhead => "lockstep/too_far_ahead",
             Refusal::EnvIndex => "lockstep/env_index",
+            Refusal::Duplicate => "lockstep/duplicate",
         }
     }
 }
@@ -80,6 +85,9 @@ impl Assembler {
             return Err((Refusal::Restarted, b));
         }
         let expected = self.tick + self.held[a].len() as u64;
+        if b.seq < expected {
+            return Err((Refusal::Duplicate, b));
+        }
         if b.seq != expected {
             return Err((Refusal::OutOfOrder { expected, got: b.seq }, b));
         }
@@ -152,7 +160,7 @@ mod tests {
         assert_eq!(asm.push(batch("a3", 0, 1)).unwrap_err().0, Refusal::NotInSchedule);
         asm.push(batch("a1", 0, 5)).unwrap();
         assert_eq!(asm.push(batch("a1", 2, 5)).unwrap_err().0, Refusal::OutOfOrder { expected: 1, got: 2 });
-        assert_eq!(asm.push(batch("a1", 0, 5)).unwrap_err().0, Refusal::OutOfOrder { expected: 1, got: 0 });
+        assert_eq!(asm.push(batch("a1", 0, 5)).unwrap_err().0, Refusal::Duplicate, "a resend of a batch it has");
         assert_eq!(asm.push(batch("a1", 1, 6)).unwrap_err().0, Refusal::Restarted, "a restarted actor's envs are not the run's");
         let mut far = batch("a2", 0, 1);
         far.env_index[0] = 2;

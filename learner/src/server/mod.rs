@@ -228,7 +228,7 @@ pub async fn run(cfg: ServeConfig, shutdown: impl std::future::Future<Output = (
         stats: stats.clone(),
     });
     let spawned = [
-        tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()).with_revoked(revoked.clone()), batch_tx, stats.clone(), budget.clone()),
+        tasks::ingest(raw, crate::ingest::TransitionGate::new(keys.clone(), spec.clone(), cfg.ingest.clone(), stats.paused.clone()).with_revoked(revoked.clone()).with_resends(cfg.lockstep.is_some()), batch_tx, stats.clone(), budget.clone()),
         tasks::episodes(&session, &keys, keys.episodes_all(), episode_gate(), stats.clone()).await?,
         tasks::episodes(&session, &keys, keys.evaluations_all(), episode_gate(), stats.clone()).await?,
         tasks::alive(&session, &keys, cfg.ingest.max_actors, stats.clone(), acks.clone(), revoked.clone()).await?,

@@ -38,6 +38,8 @@ pub struct Stats {
     /// in flight (over a slow link, when the pause came) or from an actor
     /// without weights yet. Discarded, not inserted: `--start-steps` is how
     /// much random data the run asked for.
+    /// Lockstep batches that arrived again (an actor's resend of one the assembler had).
+    pub lockstep_duplicates: AtomicU64,
     pub warmup_surplus: AtomicU64,
 }
 
@@ -60,6 +62,9 @@ pub struct LockstepStatus {
 pub struct Status {
     pub run: String,
     pub env: String,
+    /// Lockstep batches that arrived again and were dropped (resends of batches it had).
+    #[serde(default)]
+    pub lockstep_duplicates: u64,
     /// A lockstep run: the next tick to go in and whose batch of it has not come.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lockstep: Option<LockstepStatus>,

@@ -261,7 +261,11 @@ impl Trainer {
             // by lockstep::MAX_AHEAD), outside the ingest byte budget.
             self.p.budget.release(b.1);
             if let Err((why, b)) = asm.push(b.0) {
-                let detail = format!("batch {} of incarnation {}: {why:?}; the run stalls without it", b.seq, b.incarnation);
+                if why == super::lockstep::Refusal::Duplicate {
+                    self.p.stats.lockstep_duplicates.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                let detail = format!("batch {} of incarnation {}: {why:?}; the run waits for it (its actor resends what it has no acknowledgement for)", b.seq, b.incarnation);
                 tracing::warn!(actor = %b.actor_id, "lockstep: {detail}");
                 self.p.stats.rejections.count(why.code(), &b.actor_id, &detail);
             }
@@ -509,6 +513,7 @@ impl Trainer {
         let mut alive: Vec<String> = stats.alive.lock().unwrap_or_else(|e| e.into_inner()).iter().cloned().collect();
         alive.sort();
         Status {
+            lockstep_duplicates: stats.lockstep_duplicates.load(Ordering::Relaxed),
             lockstep: self.lockstep.as_ref().map(|(asm, steps)| super::LockstepStatus { tick: asm.tick(), global_step: *steps, waiting_on: asm.waiting_on() }),
             run: self.p.cfg.run.clone(),
             env: self.p.cfg.env.clone(),
