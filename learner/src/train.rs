@@ -210,16 +210,6 @@ struct ManyEnvs {
     batch: maxent_proto::msg::TransitionBatch,
 }
 
-/// Bytes as lowercase hex (a policy copy in the checkpoint's metadata).
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
-}
-
-fn unhex(text: &str) -> anyhow::Result<Vec<u8>> {
-    anyhow::ensure!(text.len() % 2 == 0 && text.is_ascii(), "checkpoint's train.policy_copy is not hex");
-    (0..text.len()).step_by(2).map(|i| u8::from_str_radix(&text[i..i + 2], 16).map_err(|_| anyhow::anyhow!("checkpoint's train.policy_copy is not hex"))).collect()
-}
-
 /// Updates due after `global_step` env steps: `floor((global_step -
 /// start_steps + 1) x updates_per_step)` (one per step from `start_steps`
 /// on at the default 1). `learner train` and the lockstep learner keep this
@@ -303,7 +293,7 @@ impl Trainer {
             if cfg.envs > 1 {
                 let state = get("train.many")?;
                 let state: maxent_env::lockstep::GroupState = serde_json::from_str(&state).map_err(|e| anyhow::anyhow!("checkpoint's train.many: {e}"))?;
-                let copy = meta.entries.get("train.policy_copy").map(|h| unhex(h)).transpose()?;
+                let copy = meta.entries.get("train.policy_copy").map(hex::decode).transpose().map_err(|e| anyhow::anyhow!("checkpoint's train.policy_copy is not hex: {e}"))?;
                 let recent: Vec<f64> = meta.entries.get("train.recent_returns").map(|t| serde_json::from_str::<Vec<u64>>(t)).transpose()?.unwrap_or_default().into_iter().map(f64::from_bits).collect();
                 many_state = Some((state, copy, recent));
             }
@@ -559,7 +549,7 @@ impl Trainer {
             e.insert("train.many".into(), serde_json::to_string(&state)?);
             if (self.global_step / k) % self.cfg.sync_ticks.max(1) != 0 {
                 if let Some(b) = &m.policy_bytes {
-                    e.insert("train.policy_copy".into(), hex(b));
+                    e.insert("train.policy_copy".into(), hex::encode(b));
                 }
             }
             let keep = self.recent_returns.len().saturating_sub(10);

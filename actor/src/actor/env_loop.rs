@@ -99,6 +99,17 @@ pub(super) struct EnvLoop {
 /// would stall the run for good).
 pub const RESEND_AFTER: Duration = Duration::from_secs(2);
 
+impl EnvLoop {
+    /// Counts the episodes that ended in `step` and queues their results for the learner.
+    fn report_episodes(&self, step: &maxent_env::VecStep, actor: &Actor) {
+        for &(_, ret, len) in &step.episodes {
+            self.stats.episodes.fetch_add(1, Ordering::Relaxed);
+            self.stats.last_episode_return.store(ret.to_bits(), Ordering::Relaxed);
+            let _ = self.episodes.send(EpisodeResult { actor_id: self.id.clone(), episode_return: ret, length: len, eval: self.cfg.eval, policy_version: actor.applied().1 });
+        }
+    }
+}
+
 /// A lockstep actor's plan: its envs' action RNGs and the next tick.
 struct Plan {
     schedule: Lockstep,
@@ -228,13 +239,9 @@ impl Loop {
         let (unit, scaled) = actor.select_action(c.warmup && !l.cfg.eval, l.cfg.eval);
         let step = venv.step(&scaled)?;
         l.stats.env_steps.fetch_add(venv.len() as u64, Ordering::Relaxed);
-        for &(_, ret, len) in &step.episodes {
-            l.stats.episodes.fetch_add(1, Ordering::Relaxed);
-            l.stats.last_episode_return.store(ret.to_bits(), Ordering::Relaxed);
-            let _ = l.episodes.send(EpisodeResult { actor_id: l.id.clone(), episode_return: ret, length: len, eval: l.cfg.eval, policy_version: actor.applied().1 });
-            if l.cfg.eval {
-                self.evaluated_version = actor.applied();
-            }
+        l.report_episodes(&step, actor);
+        if l.cfg.eval && !step.episodes.is_empty() {
+            self.evaluated_version = actor.applied();
         }
         if l.cfg.eval {
             actor.observe_first(&step.obs);
@@ -279,11 +286,7 @@ impl Loop {
         actor.random = acts.random;
         let step = venv.step(&acts.scaled)?;
         l.stats.env_steps.fetch_add(venv.len() as u64, Ordering::Relaxed);
-        for &(_, ret, len) in &step.episodes {
-            l.stats.episodes.fetch_add(1, Ordering::Relaxed);
-            l.stats.last_episode_return.store(ret.to_bits(), Ordering::Relaxed);
-            let _ = l.episodes.send(EpisodeResult { actor_id: l.id.clone(), episode_return: ret, length: len, eval: false, policy_version: actor.applied().1 });
-        }
+        l.report_episodes(&step, actor);
         let ct = plan.schedule.checkpoint_ticks;
         if ct > 0 && (plan.tick + 1) % ct == 0 {
             // The learner checkpoints after this tick: the envs as they stand for the next.
