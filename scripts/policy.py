@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """A maxent policy in Python: load `policy.safetensors`, act, evaluate in gymnasium.
 
-Needs numpy and safetensors only (torch only for `Policy.torch_module()`).
+Needs numpy only (torch only for `Policy.torch_module()`); the maths are the Python
+actor package's (`python/maxent_actor/policy.py`).
 
     from policy import Policy
     pi = Policy.load("runs/main/policy.safetensors")
@@ -35,135 +36,15 @@ same start states as maxent, pass `--starts REC.npz`, a recording from
 """
 import argparse
 import json
+import os
 import sys
 
 import numpy as np
-from safetensors import safe_open
 
-
-class Policy:
-    """A tanh-Gaussian MLP policy loaded from a maxent policy file."""
-
-    def __init__(self, layers, meta, obs_norm=None):
-        self.layers = layers  # [(weight [out, in], bias [out])] float32
-        self.obs_norm = obs_norm  # (mean [obs_dim], std [obs_dim], clip) float32, or None
-        self.env_id = meta["env_id"]
-        self.obs_dim = int(meta["obs_dim"])
-        self.act_dim = int(meta["act_dim"])
-        self.hidden = [int(h) for h in meta["hidden"].split(",") if h]
-        self.log_std_min = float(meta["log_std_min"])
-        self.log_std_max = float(meta["log_std_max"])
-        self.act_low = np.asarray(json.loads(meta["act_low"]), dtype=np.float32)
-        self.act_high = np.asarray(json.loads(meta["act_high"]), dtype=np.float32)
-        sizes = [self.obs_dim] + self.hidden + [2 * self.act_dim]
-        if [w.shape for w, _ in layers] != [(o, i) for i, o in zip(sizes, sizes[1:])]:
-            raise ValueError(f"layer shapes {[w.shape for w, _ in layers]} do not match sizes {sizes}")
-
-    @classmethod
-    def load(cls, path):
-        with safe_open(str(path), framework="numpy") as f:
-            meta = f.metadata() or {}
-            fmt = meta.get("format")
-            if fmt not in ("maxent-policy-v1", "maxent-policy-v2"):
-                raise ValueError(f"{path} is not a maxent-policy-v1 or -v2 file (format {fmt!r})")
-            n = len([k for k in f.keys() if k.endswith(".weight")])
-            layers = [(f.get_tensor(f"l{i}.weight").astype(np.float32), f.get_tensor(f"l{i}.bias").astype(np.float32)) for i in range(n)]
-            obs_norm = None
-            if fmt == "maxent-policy-v2":
-                mean = f.get_tensor("obs_norm.mean").astype(np.float32)
-                std = f.get_tensor("obs_norm.std").astype(np.float32)
-                obs_norm = (mean, std, np.float32(float(meta["obs_clip"])))
-        return cls(layers, meta, obs_norm)
-
-    def head(self, obs):
-        """`obs` [n, obs_dim] (or [obs_dim]) -> (mu, log_std), each [n, act_dim], float32."""
-        x = np.atleast_2d(np.asarray(obs, dtype=np.float32))
-        if x.shape[1] != self.obs_dim:
-            raise ValueError(f"observations of {x.shape[1]} values; the policy takes {self.obs_dim}")
-        if self.obs_norm is not None:
-            mean, std, clip = self.obs_norm
-            x = np.clip((x - mean) / std, -clip, clip).astype(np.float32)
-        for i, (w, b) in enumerate(self.layers):
-            x = x @ w.T + b
-            if i + 1 < len(self.layers):
-                x = np.maximum(x, np.float32(0))
-        mu, log_std = x[:, : self.act_dim], x[:, self.act_dim :]
-        return mu, np.clip(log_std, np.float32(self.log_std_min), np.float32(self.log_std_max))
-
-    def act_unit(self, obs, eps=None, rng=None):
-        """Actions in [-1, 1]: tanh(mu) (deterministic), or tanh(mu + exp(log_std) eps)
-        with the noise `eps` [n, act_dim] given or drawn from `rng`."""
-        mu, log_std = self.head(obs)
-        if eps is None and rng is not None:
-            eps = rng.standard_normal(mu.shape).astype(np.float32)
-        u = mu if eps is None else mu + np.exp(log_std) * np.asarray(eps, dtype=np.float32).reshape(mu.shape)
-        return np.tanh(u)
-
-    def scale(self, unit):
-        """[-1, 1] -> the env's action bounds (as maxent's actors scale)."""
-        return self.act_low + (unit + np.float32(1)) * np.float32(0.5) * (self.act_high - self.act_low)
-
-    def act(self, obs, eps=None, rng=None):
-        """Scaled actions; one observation in, one action out."""
-        a = self.scale(self.act_unit(obs, eps, rng))
-        return a[0] if np.ndim(obs) == 1 else a
-
-    def torch_module(self):
-        """The same network as a torch `nn.Module` (`forward(obs) -> (mu, log_std)`)."""
-        import torch
-
-        policy = self
-
-        class TorchPolicy(torch.nn.Module):
-            def __init__(self):
-                super().__init__()
-                self.layers = torch.nn.ModuleList()
-                for w, b in policy.layers:
-                    lin = torch.nn.Linear(w.shape[1], w.shape[0])
-                    with torch.no_grad():
-                        lin.weight.copy_(torch.from_numpy(w))
-                        lin.bias.copy_(torch.from_numpy(b))
-                    self.layers.append(lin)
-
-            def forward(self, obs):
-                x = obs
-                if policy.obs_norm is not None:
-                    mean, std, clip = policy.obs_norm
-                    x = ((x - torch.from_numpy(mean)) / torch.from_numpy(std)).clamp(-float(clip), float(clip))
-                for i, lin in enumerate(self.layers):
-                    x = lin(x)
-                    if i + 1 < len(self.layers):
-                        x = torch.relu(x)
-                mu, log_std = x[..., : policy.act_dim], x[..., policy.act_dim :]
-                return mu, log_std.clamp(policy.log_std_min, policy.log_std_max)
-
-        return TorchPolicy()
-
-
-def evaluate(policy, env_id, episodes, seed, starts=None):
-    """Deterministic episodes in gymnasium; returns (returns, lengths).
-    `starts`: (init_qpos, init_qvel) per episode, set after each reset."""
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    returns, lengths = [], []
-    if starts is not None:
-        episodes = len(starts[0])
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=seed if ep == 0 else None)
-        if starts is not None:
-            env.unwrapped.set_state(starts[0][ep].copy(), starts[1][ep].copy())
-            obs = env.unwrapped._get_obs()
-        total, n, done = 0.0, 0, False
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(policy.act(obs))
-            total += float(reward)
-            n += 1
-            done = terminated or truncated
-        returns.append(total)
-        lengths.append(n)
-    env.close()
-    return returns, lengths
+# The maths live in the Python actor package (python/maxent_actor/policy.py);
+# this script runs from a checkout without installing it.
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "python"))
+from maxent_actor.policy import Policy, evaluate  # noqa: E402
 
 
 def main(argv=None):

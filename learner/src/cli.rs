@@ -177,9 +177,17 @@ pub struct ServeArgs {
     /// Run name: keys live under maxent/<run>/.
     #[arg(long, default_value = "default", env = "MAXENT_RUN")]
     pub run: String,
-    /// Gymnasium id the actors step, e.g. Hopper-v5.
+    /// Gymnasium id the actors step, one of maxent's built-in tasks, e.g. Hopper-v5
+    /// (for any other env: --env-spec).
     #[arg(long, env = "MAXENT_ENV")]
     pub env: Option<String>,
+    /// An env maxent does not know, stepped by Python actors: a TOML or JSON
+    /// file with its id, obs_dim, act_dim, act_low, act_high (the env's
+    /// action units), max_episode_steps and, optionally, max_reward (per
+    /// step), obs_bound and reward_bound (|value| bounds of the ingest gate).
+    /// See docs/envs.md.
+    #[arg(long, env = "MAXENT_ENV_SPEC")]
+    pub env_spec: Option<PathBuf>,
     #[command(flatten)]
     pub algo: AlgoArgs,
     #[command(flatten)]
@@ -271,8 +279,7 @@ pub struct ServeArgs {
 impl ServeArgs {
     /// The learner's configuration these flags describe.
     pub fn config(&self) -> anyhow::Result<crate::server::ServeConfig> {
-        let env = self.env.clone().ok_or_else(|| anyhow::anyhow!("--env is required (e.g. --env Hopper-v5)"))?;
-        maxent_proto::EnvSpec::lookup(&env)?;
+        let spec = self.spec()?;
         self.data.check()?;
         anyhow::ensure!(self.error_buffer >= 1.0, "--error-buffer must be at least 1");
         anyhow::ensure!(self.log_every > 0.0 && self.log_every.is_finite(), "--log-every must be positive");
@@ -309,7 +316,7 @@ impl ServeArgs {
             normalize_obs: self.data.normalize_obs(),
             zenoh,
             run: self.run.clone(),
-            env,
+            spec,
             algo,
             seed: self.data.seed,
             start_steps: self.data.start_steps,
@@ -352,6 +359,22 @@ impl ServeArgs {
 }
 
 impl ServeArgs {
+    /// The env the actors step: `--env`'s built-in row, or `--env-spec`'s
+    /// file (whose id `--env`, if also given, must name).
+    pub fn spec(&self) -> anyhow::Result<maxent_proto::EnvSpec> {
+        match (&self.env, &self.env_spec) {
+            (None, None) => anyhow::bail!("--env is required (e.g. --env Hopper-v5), or --env-spec FILE for an env maxent does not know"),
+            (Some(env), None) => Ok(maxent_proto::EnvSpec::lookup(env).map_err(|e| anyhow::anyhow!("{e} (for any other env: --env-spec FILE, stepped by the Python actor)"))?),
+            (env, Some(path)) => {
+                let spec = read_env_spec(path)?;
+                if let Some(env) = env.as_ref().filter(|e| **e != spec.id) {
+                    anyhow::bail!("--env {env} and --env-spec {} (id {}) name two envs: give one", path.display(), spec.id);
+                }
+                Ok(spec)
+            }
+        }
+    }
+
     /// `--lockstep`'s schedule (checked as the actors will check it), or
     /// `None` for a free-running run.
     fn lockstep_schedule(&self) -> anyhow::Result<Option<maxent_proto::msg::Lockstep>> {
@@ -374,7 +397,7 @@ impl ServeArgs {
         };
         let probe = maxent_proto::msg::RunInfo {
             run: self.run.clone(),
-            spec: maxent_proto::EnvSpec::lookup(self.env.as_deref().unwrap_or_default())?,
+            spec: self.spec()?,
             algo: String::new(),
             hidden: vec![1],
             seed: 0,
@@ -387,6 +410,49 @@ impl ServeArgs {
         anyhow::ensure!(!matches!(self.data.sampler(), crate::replay::Sampler::ReturnPrioritized(_)), "--lockstep with return-prioritised replay: not supported");
         Ok(Some(l))
     }
+}
+
+/// Reads an `--env-spec` file: TOML, or JSON where the name ends in
+/// `.json`; unknown keys and bad values are errors naming the file.
+pub fn read_env_spec(path: &std::path::Path) -> anyhow::Result<maxent_proto::EnvSpec> {
+    let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("--env-spec {}: {e}", path.display()))?;
+    let file: EnvSpecFile = if path.extension().is_some_and(|e| e.eq_ignore_ascii_case("json")) {
+        serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("--env-spec {}: {e}", path.display()))?
+    } else {
+        toml::from_str(&text).map_err(|e| anyhow::anyhow!("--env-spec {}: {e}", path.display()))?
+    };
+    let spec = maxent_proto::EnvSpec {
+        id: file.id,
+        obs_dim: file.obs_dim,
+        act_dim: file.act_dim,
+        act_low: file.act_low,
+        act_high: file.act_high,
+        max_episode_steps: file.max_episode_steps,
+        max_reward: file.max_reward,
+        obs_bound: file.obs_bound,
+        reward_bound: file.reward_bound,
+    };
+    spec.check().map_err(|e| anyhow::anyhow!("--env-spec {}: {e}", path.display()))?;
+    Ok(spec)
+}
+
+/// An `--env-spec` file (TOML or JSON): [`maxent_proto::EnvSpec`]'s fields,
+/// the optional ones optional, nothing else.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EnvSpecFile {
+    id: String,
+    obs_dim: usize,
+    act_dim: usize,
+    act_low: Vec<f32>,
+    act_high: Vec<f32>,
+    max_episode_steps: u32,
+    #[serde(default)]
+    max_reward: Option<f64>,
+    #[serde(default)]
+    obs_bound: Option<f32>,
+    #[serde(default)]
+    reward_bound: Option<f32>,
 }
 
 /// The learner's signing key in `--tls DIR` (`learner-sign.key`): what

@@ -15,7 +15,9 @@ pub const MAGIC: [u8; 4] = *b"MXNT";
 /// 5: per-id `episodes/<id>` and `evaluations/<id>` keys; the learner's
 /// signature trailer on `policy`, `control` and `info` ([`crate::sign`]).
 /// 6: the run info's lockstep schedule ([`crate::msg::Lockstep`]).
-pub const PROTOCOL_VERSION: u16 = 6;
+/// 7: env specs beyond the table (`max_reward`, `obs_bound`, `reward_bound`
+/// in [`EnvSpec`]; the learner's `--env-spec`).
+pub const PROTOCOL_VERSION: u16 = 7;
 /// The largest payload accepted, bytes.
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
@@ -132,9 +134,10 @@ pub fn validate_transitions(b: &TransitionBatch, spec: &EnvSpec, max_abs: f32) -
     dims("truncated", b.truncated.len(), n)?;
     dims("env_index", b.env_index.len(), n)?;
     dims("episode_step", b.episode_step.len(), n)?;
-    bounded("obs", &b.obs, max_abs)?;
-    bounded("next_obs", &b.next_obs, max_abs)?;
-    bounded("rewards", &b.rewards, max_abs)?;
+    let (obs_limit, reward_limit) = (spec.obs_limit(max_abs), spec.reward_limit(max_abs));
+    bounded("obs", &b.obs, obs_limit)?;
+    bounded("next_obs", &b.next_obs, obs_limit)?;
+    bounded("rewards", &b.rewards, reward_limit)?;
     bounded("actions", &b.actions, f32::MAX)?;
     if b.actions.iter().any(|a| a.abs() > 1.0) {
         return Err(Invalid::ActionRange);
@@ -154,7 +157,7 @@ pub fn validate(msg: &Message, spec: &EnvSpec, max_abs: f32) -> Result<(), Inval
             if e.length > spec.max_episode_steps {
                 return Err(Invalid::Length { got: e.length, limit: spec.max_episode_steps });
             }
-            let bound = max_abs as f64 * spec.max_episode_steps as f64;
+            let bound = spec.reward_limit(max_abs) as f64 * spec.max_episode_steps as f64;
             if !e.episode_return.is_finite() {
                 Err(Invalid::NotFinite("episode_return"))
             } else if e.episode_return.abs() > bound {
@@ -171,16 +174,30 @@ pub fn validate(msg: &Message, spec: &EnvSpec, max_abs: f32) -> Result<(), Inval
     }
 }
 
+/// An actor that steps `ours` may join a run whose spec is `run`: the same
+/// env, sizes and bounds. The error names both.
+pub fn check_spec_for(run: &EnvSpec, ours: &EnvSpec) -> Result<(), String> {
+    if run == ours {
+        return Ok(());
+    }
+    Err(format!("the run's env spec is {} ({}), this actor's env is {} ({})", run.id, run.describe(), ours.id, ours.describe()))
+}
+
 /// The most actors a lockstep schedule may name.
 pub const MAX_LOCKSTEP_ACTORS: usize = 1024;
 
 /// A run info is valid only when its spec is exactly the spec table's row
-/// for its env id (sizes and bounds never come from the wire).
+/// for a built-in env id, or, for another id (a learner's `--env-spec`), a
+/// spec that passes [`EnvSpec::check`]. An actor that steps a built-in env
+/// knows its sizes and bounds itself and compares them
+/// ([`check_spec_for`]): they never come from the wire.
 pub fn validate_run_info(i: &RunInfo) -> Result<(), Invalid> {
     Keys::new(&i.run)?;
     match EnvSpec::lookup(&i.spec.id) {
         Ok(row) if row == i.spec => {}
-        _ => return Err(Invalid::Spec(short(&i.spec.id, 32))),
+        Ok(_) => return Err(Invalid::Spec(short(&i.spec.id, 32))),
+        Err(_) if i.spec.check().is_ok() => {}
+        Err(_) => return Err(Invalid::Spec(short(&i.spec.id, 32))),
     }
     if i.hidden.is_empty() || i.hidden.len() > 16 || i.hidden.iter().any(|&h| h == 0 || h > 65_536) {
         return Err(Invalid::Name("run info's hidden widths are out of range".into()));
@@ -340,9 +357,19 @@ mod tests {
         let mut short_act = good.clone();
         short_act.spec.act_dim = 2; // would index past the bounds in the actor
         assert!(validate_run_info(&short_act).is_err());
-        let mut unknown = good.clone();
-        unknown.spec.id = "Nope-v0".into();
-        assert!(validate_run_info(&unknown).is_err());
+        // An id the table does not have: a learner's --env-spec, valid when the spec is.
+        let mut users = good.clone();
+        users.spec.id = "Pendulum-v1".into();
+        assert!(validate_run_info(&users).is_ok());
+        let mut crossed = users.clone();
+        crossed.spec.act_low = vec![2.0; 3];
+        assert_eq!(validate_run_info(&crossed).map_err(|e| e.code()), Err("invalid/spec"));
+        let mut sizes = users.clone();
+        sizes.spec.act_dim = 2;
+        assert!(validate_run_info(&sizes).is_err(), "bounds of another size than the actions");
+        let mut no_limit = users.clone();
+        no_limit.spec.max_episode_steps = 0;
+        assert!(validate_run_info(&no_limit).is_err());
         let mut huge = good.clone();
         huge.hidden = vec![1 << 30];
         assert!(validate_run_info(&huge).is_err());

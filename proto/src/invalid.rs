@@ -28,7 +28,7 @@ pub enum Invalid {
     Version,
     #[error("episode of {got} steps (the env's limit is {limit})")]
     Length { got: u32, limit: u32 },
-    #[error("run info's env spec differs from the spec table's row for {0}")]
+    #[error("run info's env spec for {0} is neither the spec table's row nor a valid env spec")]
     Spec(String),
     #[error("episode return {got} is more than the env can give in {length} steps ({most})")]
     AboveEnvMax { got: f64, most: f64, length: u32 },

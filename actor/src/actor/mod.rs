@@ -403,6 +403,15 @@ pub async fn run(cfg: ActorConfig, shutdown: impl std::future::Future<Output = (
         _ = &mut shutdown => return Ok(stats),
     };
     let spec = info.spec.clone();
+    anyhow::ensure!(
+        EnvSpec::is_builtin(&spec.id),
+        "run {} trains {}, an env of the learner's --env-spec: this actor steps maxent's built-in MuJoCo tasks only ({}); \
+         step your env with the Python actor (`pip install ./python`, then `maxent-actor --connect ... --env {}`)",
+        info.run,
+        spec.id,
+        maxent_proto::ENV_SPECS.join(", "),
+        spec.id
+    );
     let lockstep = lockstep_place(&info, &id, &cfg)?;
     let seed = match &lockstep {
         // Env g of the run resets first with the run's seed + g.

@@ -66,8 +66,10 @@ pub struct ServeConfig {
     pub zenoh: zenoh::Config,
     /// Run name: every key is under `maxent/<run>/`.
     pub run: String,
-    /// Gymnasium id the actors must step.
-    pub env: String,
+    /// The env the actors must step: a built-in row (`--env ID`) or a
+    /// user's spec (`--env-spec FILE`); what the ingest gate, the policy
+    /// files and the `info` reply use.
+    pub spec: EnvSpec,
     /// Algorithm and hyperparameters.
     pub algo: Algo,
     /// Seed of the learner's random sources (actors derive theirs from it).
@@ -147,7 +149,7 @@ struct Start {
 /// Builds the agent and the buffer and loads the checkpoint: everything that
 /// can fail on bad input, before the network starts.
 fn start(cfg: &ServeConfig) -> anyhow::Result<Start> {
-    let spec = EnvSpec::lookup(&cfg.env)?;
+    let spec = cfg.spec.clone();
     std::fs::create_dir_all(&cfg.out_dir)?;
     crate::durable::remove_stale_temp_files(&cfg.out_dir);
     let mut agent = Agent::for_compute(&cfg.compute, &cfg.algo, spec.obs_dim, spec.act_dim, cfg.seed)?;

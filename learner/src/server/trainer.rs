@@ -516,7 +516,7 @@ impl Trainer {
             lockstep_duplicates: stats.lockstep_duplicates.load(Ordering::Relaxed),
             lockstep: self.lockstep.as_ref().map(|(asm, steps)| super::LockstepStatus { tick: asm.tick(), global_step: *steps, waiting_on: asm.waiting_on() }),
             run: self.p.cfg.run.clone(),
-            env: self.p.cfg.env.clone(),
+            env: self.p.cfg.spec.id.clone(),
             updates: self.updates,
             inserted: self.inserted,
             policy_version: self.p.version,
@@ -603,11 +603,11 @@ fn save(cfg: &ServeConfig, agent: &Agent, replay: &ReplayBuffer, replay_rng: &Ch
     e.insert("inserted".into(), inserted.to_string());
     e.insert("policy_version".into(), version.to_string());
     e.insert("rng.replay".into(), checkpoint::rng_state(replay_rng));
-    e.insert("env_id".into(), cfg.env.clone());
+    e.insert("env_id".into(), cfg.spec.id.clone());
     e.insert("run".into(), cfg.run.clone());
     e.insert("algo".into(), serde_json::to_string(&cfg.algo)?);
     checkpoint::save(&cfg.out_dir, agent, cfg.checkpoint_buffer.then_some(replay), &meta)?;
-    let spec = EnvSpec::lookup(&cfg.env)?;
+    let spec = &cfg.spec;
     checkpoint::export_policy(&cfg.out_dir.join("policy.safetensors"), agent, &spec.id, &spec.act_low, &spec.act_high)?;
     Ok(())
 }
@@ -645,7 +645,7 @@ mod tests {
             normalize_obs: None,
             zenoh: zenoh::Config::default(),
             run: "t".into(),
-            env: spec.id.clone(),
+            spec: spec.clone(),
             algo: algo.clone(),
             seed: 1,
             start_steps: 0,
