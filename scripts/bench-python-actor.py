@@ -116,7 +116,7 @@ def main():
                 rows = {"rust": [], "python": []}
                 for r in range(a.rounds):
                     for kind in ("rust", "python"):
-                        rows[kind].append(measure(d, kind, port, run, env_id, f"{kind}-{r}", a.actor_envs, a.seconds, out, phase == "policy"))
+                        rows[kind].append(measure(d, kind, port, run, env_id, f"{run}-{kind}-{r}", a.actor_envs, a.seconds, out, phase == "policy"))
                 for kind, v in rows.items():
                     print(f"{env_id:22} {phase:7} {kind:7} env steps/s " + " ".join(f"{s:8.0f}" for s, _ in v) + "   inserted/s " + " ".join(f"{i:8.0f}" for _, i in v))
                 ratio = [p[0] / r[0] for p, r in zip(rows["python"], rows["rust"])]
