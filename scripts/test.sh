@@ -15,6 +15,7 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 scripts/setup.sh
 scripts/python-env.sh
+scripts/slurm-env.sh
 # Structure and docs: no import circle in any crate, no broken relative link.
 python3 scripts/import-graph.py > /dev/null
 python3 docs/check-links.py

@@ -548,7 +548,37 @@ pub struct RerunArgs {
 #[derive(Debug, Clone, Args)]
 pub struct ExperimentArgs {
     /// The grid file (see experiments/ and the README).
-    pub grid: PathBuf,
+    #[arg(required_unless_present = "status")]
+    pub grid: Option<PathBuf>,
+    /// Report every cell of the experiment in this output directory (done,
+    /// partial with its env steps and checkpoint, not started; the Slurm
+    /// jobs' tasks where squeue is on the PATH), whoever ran it.
+    #[arg(long, conflicts_with_all = ["grid", "slurm", "cell"])]
+    pub status: Option<PathBuf>,
+    /// Submit the grid's unfinished cells as one Slurm job array (`sbatch --array`),
+    /// a task a cell, instead of running them here (docs/cluster.md, Slurm).
+    #[arg(long)]
+    pub slurm: bool,
+    /// --slurm: the partition (default: the cluster's default).
+    #[arg(long, requires = "slurm")]
+    pub partition: Option<String>,
+    /// --slurm: each task's time limit, in Slurm's format (e.g. 4:00:00; default: the partition's).
+    #[arg(long, requires = "slurm")]
+    pub time: Option<String>,
+    /// --slurm: CPUs of each task (--cpus-per-task).
+    #[arg(long, default_value_t = 1, requires = "slurm")]
+    pub cpus_per_cell: usize,
+    /// --slurm: seconds before its time limit at which a task gets SIGTERM (its cell
+    /// checkpoints and the task is requeued).
+    #[arg(long, default_value_t = 120, requires = "slurm")]
+    pub signal_before: u32,
+    /// --slurm: one more sbatch option, as it is (repeatable; e.g. --sbatch-arg=--account=rl).
+    #[arg(long, requires = "slurm", allow_hyphen_values = true)]
+    pub sbatch_arg: Vec<String>,
+    /// Run only this cell (what a Slurm array task runs): requeues the task
+    /// if a signal stops the cell before it is done.
+    #[arg(long, conflicts_with = "slurm")]
+    pub cell: Option<String>,
     /// Cells at once (overrides the file's `parallel`; default: the cores).
     #[arg(long)]
     pub parallel: Option<usize>,
@@ -1164,8 +1194,12 @@ fn certs(c: CertsArgs) -> anyhow::Result<()> {
 
 /// `learner experiment`: a grid of train runs, resumable.
 fn experiment(e: ExperimentArgs, shutdown: &std::sync::Arc<AtomicBool>) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(&e.grid).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
-    let mut grid = crate::experiment::GridFile::parse(&text).map_err(|err| anyhow::anyhow!("{}: {err}", e.grid.display()))?;
+    if let Some(dir) = &e.status {
+        return experiment_status(dir);
+    }
+    let path = e.grid.clone().ok_or_else(|| anyhow::anyhow!("learner experiment: a grid file, or --status DIR"))?;
+    let text = std::fs::read_to_string(&path).map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))?;
+    let mut grid = crate::experiment::GridFile::parse(&text).map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))?;
     if let Some(n) = e.parallel {
         anyhow::ensure!(n >= 1, "--parallel must be at least 1");
         grid.parallel = Some(n);
@@ -1178,6 +1212,31 @@ fn experiment(e: ExperimentArgs, shutdown: &std::sync::Arc<AtomicBool>) -> anyho
         grid.steps = n;
     }
     let learner = std::env::current_exe()?;
+    if let Some(name) = &e.cell {
+        let cell = grid.cell(name)?;
+        return match crate::experiment::run_one(&grid, &cell, &learner, shutdown)? {
+            crate::experiment::CellEnd::Done => Ok(()),
+            crate::experiment::CellEnd::Stopped => {
+                println!("{}", crate::slurm::requeue_this_task()?);
+                Ok(())
+            }
+            crate::experiment::CellEnd::Failed => anyhow::bail!("cell {name} failed (see its train.log)"),
+        };
+    }
+    if e.slurm {
+        let opts = crate::slurm::SlurmOptions { partition: e.partition, time: e.time, cpus_per_cell: e.cpus_per_cell, signal_before_s: e.signal_before, sbatch_args: e.sbatch_arg };
+        if let Some(s) = crate::slurm::submit(&grid, &learner, &opts)? {
+            println!(
+                "experiment {}: submitted {} cells as Slurm job array {} (script and task logs in {}); `learner experiment --status {}` follows it",
+                grid.name,
+                s.cells,
+                s.job_id,
+                s.dir.display(),
+                grid.out_dir().display()
+            );
+        }
+        return Ok(());
+    }
     let s = crate::experiment::run(&grid, &learner, shutdown)?;
     println!(
         "experiment {}: {} done before, {} finished now ({} resumed), {} failed, {} left",
@@ -1189,6 +1248,28 @@ fn experiment(e: ExperimentArgs, shutdown: &std::sync::Arc<AtomicBool>) -> anyho
         s.stopped
     );
     anyhow::ensure!(s.failed.is_empty(), "cells failed: {}", s.failed.join(" "));
+    Ok(())
+}
+
+/// `learner experiment --status DIR`.
+fn experiment_status(dir: &std::path::Path) -> anyhow::Result<()> {
+    let (grid, rows) = crate::experiment::status(dir)?;
+    println!("experiment {} in {}: {} env steps a cell", grid.name, dir.display(), grid.steps);
+    for r in &rows {
+        let ckpt = r.checkpoint.map(|c| format!(", checkpoint at {c}")).unwrap_or_default();
+        let eval = r.eval.map(|e| format!(", last eval {e:.1}")).unwrap_or_default();
+        println!("{:<12} {:>9}/{} env steps{ckpt}{eval}  {}", r.state, r.steps, grid.steps, r.cell);
+    }
+    let count = |s: &str| rows.iter().filter(|r| r.state == s).count();
+    println!("{} done, {} partial, {} not started", count("done"), count("partial"), count("not started"));
+    let ids = crate::slurm::job_ids(dir);
+    if !ids.is_empty() {
+        match crate::slurm::queue_states(&ids) {
+            Some(q) if q.is_empty() => println!("Slurm jobs {}: none in the queue", ids.join(", ")),
+            Some(q) => println!("Slurm jobs {} in the queue:\n  {}", ids.join(", "), q.join("\n  ")),
+            None => println!("Slurm jobs {} (no squeue on the PATH)", ids.join(", ")),
+        }
+    }
     Ok(())
 }
 

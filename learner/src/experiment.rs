@@ -35,18 +35,20 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// A grid file.
-#[derive(Debug, Clone, serde::Deserialize)]
+#[derive(Debug, Clone, serde::Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct GridFile {
     /// The experiment's name (its default output directory is `runs/<name>`).
     pub name: String,
     /// Output directory.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub out: Option<PathBuf>,
     /// Env steps per cell.
     pub steps: u64,
     /// Seeds of every setting.
     pub seeds: Vec<u64>,
     /// Cells run at once (default: the cores).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub parallel: Option<usize>,
     /// `learner train` flags of every cell (key without dashes = value).
     #[serde(default)]
@@ -242,6 +244,7 @@ fn reached(dir: &Path) -> u64 {
 pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Result<Summary> {
     let out = grid.out_dir();
     std::fs::create_dir_all(&out)?;
+    grid.record(&out)?;
     let parallel = grid.parallel.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
     let mut summary = Summary::default();
     let mut queue = std::collections::VecDeque::new();
@@ -291,6 +294,142 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
         write_summary(grid, &out)?;
     }
     Ok(summary)
+}
+
+/// The file in an experiment's output directory that records its grid as
+/// resolved (flags such as `--steps` and `--out` applied): what Slurm's
+/// tasks run and `--status` reads.
+pub const RECORDED_GRID: &str = "grid.toml";
+
+impl GridFile {
+    /// Writes the resolved grid to `out/grid.toml`.
+    pub fn record(&self, out: &Path) -> anyhow::Result<()> {
+        let text = toml::to_string(self).map_err(|e| anyhow::anyhow!("recording the grid: {e}"))?;
+        maxent_proto::write_atomic(&out.join(RECORDED_GRID), text.as_bytes())?;
+        Ok(())
+    }
+
+    /// The grid recorded in an experiment's output directory.
+    pub fn recorded(out: &Path) -> anyhow::Result<GridFile> {
+        let p = out.join(RECORDED_GRID);
+        let text = std::fs::read_to_string(&p).map_err(|e| anyhow::anyhow!("{}: {e} (not the output directory of a `learner experiment`?)", p.display()))?;
+        let mut g = GridFile::parse(&text).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+        g.out = Some(out.to_path_buf());
+        Ok(g)
+    }
+
+    /// The cell named `name`.
+    pub fn cell(&self, name: &str) -> anyhow::Result<Cell> {
+        let cells = self.cells().map_err(|e| anyhow::anyhow!("grid: {e}"))?;
+        cells.into_iter().find(|c| c.name() == name).ok_or_else(|| anyhow::anyhow!("grid {} has no cell {name:?}", self.name))
+    }
+}
+
+/// How one cell's run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellEnd {
+    /// It reached the grid's steps (`done` written).
+    Done,
+    /// A shutdown stopped it after its checkpoint; it resumes at the next start.
+    Stopped,
+    /// `learner train` failed (its `train.log` says why).
+    Failed,
+}
+
+/// Runs one cell to its end in the calling process, as the local runner
+/// runs each (the same command, the same directory, `done` when it is):
+/// what a Slurm array task does. `shutdown` (SIGTERM: Slurm's `--signal`
+/// before a time limit or a preemption) makes the cell checkpoint and stop.
+pub fn run_one(grid: &GridFile, cell: &Cell, learner: &Path, shutdown: &AtomicBool) -> anyhow::Result<CellEnd> {
+    let out = grid.out_dir();
+    if out.join(cell.name()).join("done").exists() {
+        println!("done   {} (before this start)", cell.name());
+        return Ok(CellEnd::Done);
+    }
+    let out_lines = Out(None);
+    let mut summary = Summary::default();
+    // `--threads auto` in the cell: the CPUs Slurm gave this task, not the node's.
+    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let sharing = std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|c| c.parse::<usize>().ok()).filter(|&c| c >= 1).map_or(1, |c| (cpus / c).max(1));
+    let mut running = vec![start_cell(grid, cell, learner, sharing, &out_lines, &mut summary)?];
+    let mut signalled = false;
+    while !running.is_empty() {
+        if shutdown.load(Ordering::Relaxed) && !signalled {
+            signalled = true;
+            // SAFETY: kill(2) on our own child.
+            unsafe { libc::kill(running[0].child.id() as i32, libc::SIGTERM) };
+        }
+        reap(&mut running, grid, shutdown, &out_lines, &mut summary)?;
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    Ok(if summary.finished == 1 {
+        summarize_if_done(grid)?;
+        CellEnd::Done
+    } else if summary.stopped == 1 {
+        CellEnd::Stopped
+    } else {
+        CellEnd::Failed
+    })
+}
+
+/// Writes `summary.md` and `curves.png` once every cell of the grid is done.
+pub fn summarize_if_done(grid: &GridFile) -> anyhow::Result<()> {
+    let out = grid.out_dir();
+    if grid.cells().map_err(|e| anyhow::anyhow!("grid: {e}"))?.iter().all(|c| out.join(c.name()).join("done").exists()) {
+        write_summary(grid, &out)?;
+    }
+    Ok(())
+}
+
+/// Where one cell of an experiment stands, from its output directory alone.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CellStatus {
+    pub cell: String,
+    /// `done`, `partial` (has a checkpoint or metrics, no `done`) or `not started`.
+    pub state: &'static str,
+    /// Env steps its metrics reached.
+    pub steps: u64,
+    /// The env steps of its checkpoint, if it has one.
+    pub checkpoint: Option<u64>,
+    /// Its last deterministic evaluation return.
+    pub eval: Option<f64>,
+}
+
+/// Every cell of the experiment in `out` (its recorded grid), in grid order.
+pub fn status(out: &Path) -> anyhow::Result<(GridFile, Vec<CellStatus>)> {
+    let grid = GridFile::recorded(out)?;
+    let mut rows = Vec::new();
+    for c in grid.cells().map_err(|e| anyhow::anyhow!("grid: {e}"))? {
+        let dir = out.join(c.name());
+        let steps = reached(&dir);
+        let checkpoint = checkpoint_step(&dir);
+        let state = if dir.join("done").exists() {
+            "done"
+        } else if steps > 0 || checkpoint.is_some() || dir.join("train.log").exists() {
+            "partial"
+        } else {
+            "not started"
+        };
+        rows.push(CellStatus { cell: c.name(), state, steps, checkpoint, eval: last_eval(&dir) });
+    }
+    Ok((grid, rows))
+}
+
+/// The env steps of a cell's checkpoint (its `meta.json`'s `global_step`), if it has one.
+fn checkpoint_step(dir: &Path) -> Option<u64> {
+    if !dir.join("learner.safetensors").exists() {
+        return None;
+    }
+    let m: BTreeMap<String, serde_json::Value> = serde_json::from_slice(&std::fs::read(dir.join("meta.json")).ok()?).ok()?;
+    m.get("global_step")?.as_str()?.parse().ok()
+}
+
+/// The last value of a cell's `charts/eval_return` column.
+fn last_eval(dir: &Path) -> Option<f64> {
+    let text = std::fs::read_to_string(dir.join("metrics.csv")).ok()?;
+    let mut lines = text.lines();
+    let col = lines.next()?.split(',').position(|h| h == "charts/eval_return")?;
+    lines.filter_map(|l| l.split(',').nth(col).and_then(|v| v.parse().ok())).last()
 }
 
 /// Starts one cell's `learner train` (resuming from its checkpoint if it has one), logging to its `train.log`.

@@ -53,6 +53,7 @@ pub mod candle;
 pub mod checkpoint;
 pub mod onnx;
 pub mod experiment;
+pub mod slurm;
 pub mod plot;
 pub mod tensorboard;
 pub mod train;
