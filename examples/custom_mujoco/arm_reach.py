@@ -5,7 +5,7 @@ A two-link planar arm moves its tip to a target drawn at each reset.
 Observation (10): cos and sin of both joint angles, both joint speeds, the
 target's x and y, and the vector from the target to the tip. Action (2):
 the two joint torques in [-1, 1]. Reward: minus the tip's distance to the
-target, minus 0.05 times the squared torques (at most 0 a step). 100 steps
+target, minus 0.01 times the squared torques (at most 0 a step). 100 steps
 an episode.
 
     import arm_reach                 # registers ArmReach-v0
@@ -28,7 +28,7 @@ REACH = 0.35  # the arm's length: targets are drawn inside it
 class ArmReachEnv(MujocoEnv):
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
 
-    def __init__(self, frame_skip=2, ctrl_cost=0.05, **kwargs):
+    def __init__(self, frame_skip=2, ctrl_cost=0.01, **kwargs):
         self.ctrl_cost = ctrl_cost
         obs_space = Box(-np.inf, np.inf, shape=(10,), dtype=np.float64)
         MujocoEnv.__init__(self, XML, frame_skip, observation_space=obs_space, **kwargs)

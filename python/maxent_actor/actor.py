@@ -718,7 +718,10 @@ def write_status(path, ident, actor, stats, link):
         "unstable_steps": actor.unstable,
         "refused": dict(link.refused.counts),
     }
-    tmp = f"{path}.tmp"
-    with open(tmp, "w") as f:
-        json.dump(s, f)
-    os.replace(tmp, path)
+    tmp = f"{path}.{os.getpid()}.tmp"
+    try:
+        with open(tmp, "w") as f:
+            json.dump(s, f)
+        os.replace(tmp, path)
+    except OSError as e:  # a status file is for watching the actor, never a reason to stop it
+        log.warning("--status %s: %s", path, e)
