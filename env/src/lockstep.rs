@@ -264,6 +264,9 @@ mod tests {
             act_low: vec![-1.0, -2.0],
             act_high: vec![1.0, 2.0],
             max_episode_steps: 10,
+            max_reward: None,
+            obs_bound: None,
+            reward_bound: None,
         };
         let obs = vec![0.0f32; 4];
         // 4 envs in one group, or two groups of two: the same actions, env by env.
