@@ -60,14 +60,14 @@ impl Drop for Slurm {
 
 const GRID: &str = r#"
 name = "slurm-grid"
-steps = 12000
+steps = 20000
 seeds = [1, 2]
 [common]
 hidden = "32,32"
 start-steps = 1000
 eval-every = 3000
 eval-episodes = 3
-checkpoint-every = 1500
+checkpoint-every = 2500
 [[grid]]
 env = ["InvertedPendulum-v5"]
 algo = ["sac", "tac"]
@@ -140,7 +140,7 @@ fn a_grid_on_slurm_survives_a_cancelled_task_and_equals_the_local_runner() {
     wait_for("task 0's cell has checkpointed and is not done", Duration::from_secs(300), &dir, || {
         let m: serde_json::Value = serde_json::from_slice(&std::fs::read(victim.join("meta.json")).ok()?).ok()?;
         let at: u64 = m["global_step"].as_str()?.parse().ok()?;
-        (at >= 3000 && !victim.join("done").exists()).then_some(())
+        (at >= 2500 && !victim.join("done").exists()).then_some(())
     });
     // (scancel itself can linger after the task it signalled was requeued: bounded.)
     let mut scancel = slurm.cmd("scancel").args(["--batch", "--signal=TERM", &format!("{job}_0")]).spawn().expect("scancel");
