@@ -10,7 +10,7 @@
 set -euo pipefail
 shopt -s nullglob
 cd "$(dirname "$0")/../../.."
-learner=target/release/learner
+learner=${MAXENT_LEARNER:-target/release/learner}
 d=docs/results/protocol
 # Training-return references: only the sources that report training episodes.
 train_refs=$(mktemp)
