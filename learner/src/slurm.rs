@@ -120,21 +120,9 @@ pub fn submit(grid: &GridFile, learner: &Path, opts: &SlurmOptions) -> anyhow::R
     Ok(Some(Submitted { job_id, cells: todo.len(), dir }))
 }
 
-/// UTC time as `YYYYmmddTHHMMSSZ`.
+/// UTC time as `YYYYmmddTHHMMSSZ` (a directory name without `-` or `:`).
 fn chrono_stamp() -> String {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-    let (days, rest) = (secs / 86_400, secs % 86_400);
-    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
-    let z = days as i64 + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z", rest / 3600, rest % 3600 / 60, rest % 60)
+    crate::provenance::utc_now().replace(['-', ':'], "")
 }
 
 /// Inside a Slurm array task whose cell was stopped by a signal: asks Slurm
