@@ -346,3 +346,37 @@ fn the_custom_mujoco_example_trains_through_the_python_actor() {
     assert!(s.episodes >= 10 && s.recent_return.is_some_and(|r| r <= 0.0), "episodes of at most 0 a step: {:?} over {}", s.recent_return, s.episodes);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The learner restarts (SIGTERM, then `--resume`): the Python actor learns
+/// its new epoch from `info`, takes its weights and controls, and its
+/// batches go into the new learner's buffer; nothing is refused either way.
+#[test]
+fn a_python_actor_goes_on_with_a_restarted_learner() {
+    let dir = temp_dir("py-restart");
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let out = dir.join("out");
+    let out_arg = out.display().to_string();
+    let args = ["--env", "InvertedPendulum-v5", "--hidden", "32,32", "--start-steps", "500", "--checkpoint-every", "500"];
+    let mut first = learner(port, "restart", &out, &args);
+    let st = dir.join("p1.json").display().to_string();
+    let _py = py_actor(&dir, "p1", &["--connect", &ep, "--run", "restart", "--id", "p1", "--env", "InvertedPendulum-v5", "--status", &st]);
+    let before = wait_for("the first learner inserted 2000 of the Python actor's transitions", Duration::from_secs(120), &dir, || {
+        let s = learner_status(&out)?;
+        (s.inserted_by_actor.get("p1").is_some_and(|&n| n >= 2000) && s.updates > 0).then_some(s)
+    });
+    assert!(first.terminate(Duration::from_secs(30)), "the learner stops on SIGTERM");
+    let _second = learner(port, "restart", &out, &[&args[..], &["--resume", &out_arg]].concat());
+    let after = wait_for("the restarted learner inserted 2000 more, and the actor follows its epoch and weights", Duration::from_secs(120), &dir, || {
+        let s = learner_status(&out).filter(|s| s.epoch != before.epoch)?;
+        let py = py_status(&dir, "p1")?;
+        let follows = py["learner_epoch"].as_u64() == Some(s.epoch) && py["policy_version"].as_u64().is_some_and(|v| v > 0);
+        (follows && s.inserted_by_actor.get("p1").is_some_and(|&n| n >= 2000)).then_some(s)
+    });
+    assert!(after.resumed_from_updates > 0, "resumed from the first learner's checkpoint");
+    assert!(before.rejections.is_empty() && after.rejections.is_empty(), "{:?} {:?}", before.rejections, after.rejections);
+    let py = py_status(&dir, "p1").unwrap();
+    // Between the new learner's first control and the actor's new info, a control of the new epoch is refused as another epoch's: nothing else.
+    assert!(py["refused"].as_object().is_some_and(|m| m.keys().all(|k| k == "epoch/other")), "the actor refused only controls that came before it relearned the epoch: {py}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
