@@ -91,6 +91,24 @@ def main(d):
             if e.code != code:
                 raise SystemExit(f"{what}: {e.code}, expected {code}")
     print("signatures: the learner's verifies, a tampered one, another run's and none do not")
+    # Policy files from the network, malformed in every way the header allows: a ValueError each (the actor counts policy/bad_file), never another error.
+    from maxent_actor.policy import Policy
+    st = lambda header, payload=b"": (lambda h: len(h).to_bytes(8, "little") + h + payload)(json.dumps(header).encode())
+    v1 = {"format": "maxent-policy-v1", "env_id": "X", "obs_dim": "1", "act_dim": "1", "hidden": "", "log_std_min": "-5", "log_std_max": "2", "act_low": "[-1]", "act_high": "[1]"}
+    hostile = [b"", b"\xff" * 7, (10**9).to_bytes(8, "little"), st([1]), st({"__metadata__": [1]}), st({"__metadata__": {"format": 5}}),
+               st({"__metadata__": v1, "l0.weight": {"dtype": "F32", "data_offsets": 5, "shape": [2, 1]}}, b"\0" * 8),
+               st({"__metadata__": v1, "l0.weight": {"dtype": "F32", "data_offsets": [0, 8], "shape": [[2], 1]}}, b"\0" * 8),
+               st({"__metadata__": dict(v1, hidden=3)}), st({"__metadata__": dict(v1, act_low='["a"]')}), st({"__metadata__": dict(v1, act_low="5")}),
+               st({"__metadata__": v1, "l0.weight": {"dtype": "F32", "data_offsets": [0, 8], "shape": [2, 1]}, "l0.bias": {"dtype": "F32", "data_offsets": [8, 16], "shape": [2]}},
+                  np.array([np.nan, 0, 0, 0], dtype="<f4").tobytes()),
+               (100_000).to_bytes(8, "little") + b"[" * 100_000]
+    for k, h in enumerate(hostile):
+        try:
+            Policy.from_bytes(h)
+            raise SystemExit(f"hostile policy file {k} was accepted")
+        except ValueError:
+            pass
+    print(f"{len(hostile)} malformed policy files: each refused with a ValueError")
 
 
 if __name__ == "__main__":

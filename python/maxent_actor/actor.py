@@ -48,6 +48,12 @@ log = logging.getLogger("maxent_actor")
 ACK_TIMEOUT = 2.0
 # The learner's largest message, bytes (the codec's limit and some room).
 MAX_MESSAGE_BYTES = codec.MAX_MESSAGE_BYTES + 1024
+# The learner's default bound on |observation| and |reward| (`--max-abs-value`).
+DEFAULT_MAX_ABS = 1e6
+# Without a word from the learner this long (its control comes every 200 ms), it is taken as away.
+SILENCE = 20.0
+# Past the warm-up without weights: ask policy/latest again this often, seconds.
+REFETCH_EVERY = 5.0
 # The learner's id in the liveliness keys (no actor may take it).
 LEARNER_ALIVE_ID = "learner"
 
@@ -215,6 +221,10 @@ class Actor:
         self.episode_step = np.zeros(n, dtype=np.uint32)
         self.random = True
         self.unstable = 0
+        self.out_of_bounds = 0
+        # The ingest gate's bounds (the spec's, else the learner's default --max-abs-value).
+        self.obs_limit = min(spec.obs_bound or DEFAULT_MAX_ABS, DEFAULT_MAX_ABS)
+        self.reward_limit = min(spec.reward_bound or DEFAULT_MAX_ABS, DEFAULT_MAX_ABS)
         self._clear()
 
     def _clear(self):
@@ -233,8 +243,8 @@ class Actor:
         try:
             p = Policy.from_bytes(w.safetensors)
             p.check_env(self.spec)
-        except ValueError as e:
-            refused.count("policy/bad_file", "policy", str(e))
+        except Exception as e:  # from_bytes turns a malformed file into ValueError; nothing from the network may stop the actor
+            refused.count("policy/bad_file", "policy", str(e)[:300])
             return False
         self.policy = p
         self.applied = (w.epoch, w.version)
@@ -264,8 +274,12 @@ class Actor:
             self.pending_version = 0 if self.random else self.applied[1]
         ended = terminated | truncated
         for i in range(self.n):
-            if not (np.isfinite(rewards[i]) and np.all(np.isfinite(self.obs[i])) and np.all(np.isfinite(final_obs[i] if ended[i] else next_obs[i]))):
+            nxt = final_obs[i] if ended[i] else next_obs[i]
+            if not (np.isfinite(rewards[i]) and np.all(np.isfinite(self.obs[i])) and np.all(np.isfinite(nxt))):
                 self.unstable += 1  # the learner would refuse the whole batch
+                continue
+            if abs(rewards[i]) > self.reward_limit or np.max(np.abs(self.obs[i])) > self.obs_limit or np.max(np.abs(nxt)) > self.obs_limit:
+                self.out_of_bounds += 1  # beyond the spec's bounds: the learner would refuse the whole batch
                 continue
             self.p_obs.append(self.obs[i])
             self.p_act.append(unit[i])
@@ -325,6 +339,9 @@ class Link:
         self.other_epoch = 0
         self.relearn = threading.Event()
         self.session = None
+        self.heard = time.monotonic()  # when the learner last said something this actor accepted
+        self.weights_applied = 0  # the env loop's count (the refetch looks at it)
+        self.send_failures = 0
 
     def open_body(self, payload):
         if self.verifier is None:
@@ -377,6 +394,8 @@ class Link:
         up = sample.kind == self.zenoh.SampleKind.PUT
         with self.lock:
             self.learner_alive = up
+            if up:
+                self.heard = time.monotonic()
             self.lock.notify_all()
         log.info("learner liveliness: %s", "up" if up else "gone")
         if up:
@@ -421,6 +440,7 @@ class Link:
                 return
             self.newest_control = this
             self.other_epoch = 0
+            self.heard = time.monotonic()
             for a in c.acks:
                 if a.actor_id == self.id:
                     self.acked = (a.incarnation, a.next_seq)
@@ -468,8 +488,56 @@ class Link:
                     log.info("learner epoch changed (restarted learner): %d -> %d", self.epoch, chosen.epoch)
                     self.weights = None
                 self.epoch = chosen.epoch
+                self.heard = time.monotonic()
                 self.lock.notify_all()
         return chosen
+
+    def put(self, publisher, payload):
+        """Sends; a failed put is counted (the session may be closing), never the actor's end."""
+        try:
+            publisher.put(payload)
+            return True
+        except Exception as e:  # zenoh.ZError on a closed or broken session
+            self.send_failures += 1
+            if self.send_failures == 1:
+                log.warning("a put failed: %s", e)
+            return False
+
+    def start_relearner(self, stop, spec_id):
+        """A thread that learns the learner's epoch again whenever asked
+        (its liveliness token back, controls of another epoch), retrying
+        every 200 ms while the learner is there until `info` answers, then
+        fetches its latest weights; past the warm-up without any weights it
+        asks `policy/latest` every 5 s; after 20 s without a word from the
+        learner it takes it as away (batches wait in the outbox)."""
+
+        def loop():
+            last_fetch = time.monotonic()
+            while not stop.is_set():
+                if self.relearn.wait(0.2):
+                    self.relearn.clear()
+                    while not stop.is_set() and self.learner_alive:
+                        i = self.query_info()
+                        if i is not None:
+                            if i.spec.id != spec_id:
+                                log.error("the learner now runs %s, this actor steps %s: its weights will be refused", i.spec.id, spec_id)
+                            self.fetch_latest()
+                            break
+                        stop.wait(0.2)
+                now = time.monotonic()
+                with self.lock:
+                    warm = self.control is None or self.control.warmup
+                    silent = now - self.heard
+                    if self.learner_alive and silent > SILENCE:
+                        self.learner_alive = False
+                        log.warning("no word from the learner for %.0f s: taken as away until it is heard again", silent)
+                if not warm and self.weights_applied == 0 and now - last_fetch > REFETCH_EVERY:
+                    last_fetch = now
+                    self.fetch_latest()
+
+        t = threading.Thread(target=loop, name="relearner", daemon=True)
+        t.start()
+        return t
 
     def fetch_latest(self):
         z = self.zenoh
@@ -504,8 +572,10 @@ def check_run_info(i, run):
         and 1 <= s.obs_dim <= 65_536
         and 1 <= s.act_dim <= 4_096
         and len(s.act_low) == s.act_dim == len(s.act_high)
-        and all(np.isfinite(l) and np.isfinite(h) and l < h for l, h in zip(s.act_low, s.act_high))
+        and all(np.isfinite(l) and np.isfinite(h) and l < h and h - l <= 1e6 for l, h in zip(s.act_low, s.act_high))
         and s.max_episode_steps >= 1
+        and (s.max_reward is None or np.isfinite(s.max_reward))
+        and all(b is None or (np.isfinite(b) and b > 0) for b in (s.obs_bound, s.reward_bound))
     )
     if not ok:
         return ("invalid/spec", f"run info's env spec for {s.id[:32]} is not a valid env spec")
@@ -587,8 +657,9 @@ def _loop(cfg, link, keys, ident, stop, stats, info, venv):
     n = venv.num_envs
     seed = cfg.seed if cfg.seed is not None else (info.seed ^ fnv1a(ident))
     seed &= 0xFFFFFFFFFFFFFFFF
-    link.episodes.put(codec.encode(Hello(ident, n, cfg.eval)))
+    link.put(link.episodes, codec.encode(Hello(ident, n, cfg.eval)))
     link.fetch_latest()
+    link.start_relearner(stop, spec.id)
     log.info("joined run %s: env %s, %d envs, seed %d, epoch %d%s", info.run, spec.id, n, seed, info.epoch, " (evaluator)" if cfg.eval else "")
     actor = Actor(ident, spec, n, seed)
     obs, _ = venv.reset(seed=seed)  # env i resets first with seed + i
@@ -600,15 +671,12 @@ def _loop(cfg, link, keys, ident, stop, stats, info, venv):
     evaluated = (0, 0)
     started = last_log = last_status = time.monotonic()
     while not stop.is_set():
-        if link.relearn.is_set():
-            link.relearn.clear()
-            if link.query_info() is not None:
-                link.fetch_latest()
         with link.lock:
             w, link.weights = link.weights, None
             c, alive, epoch, acked = link.control, link.learner_alive, link.epoch, link.acked
         if w is not None and actor.update(w, epoch, link.refused):
             stats.weights_applied += 1
+            link.weights_applied = stats.weights_applied
         now = time.monotonic()
         if cfg.status and now - last_status >= 1.0:
             last_status = now
@@ -621,7 +689,9 @@ def _loop(cfg, link, keys, ident, stop, stats, info, venv):
             break
         # Send what waits while the learner is there.
         while alive and outbox:
-            link.tx.put(outbox.popleft())
+            if not link.put(link.tx, outbox[0]):
+                break
+            outbox.popleft()
             stats.batches_sent += 1
         if c is None:  # the learner's first control (its warm-up, its window) is not in yet
             wait(link, 0.1)
@@ -644,7 +714,9 @@ def _loop(cfg, link, keys, ident, stop, stats, info, venv):
             bl = batch_len(cfg.batch_size, c.window)
             window = min(max(c.window // bl, 1), cfg.max_unacked) if c.window > 0 else cfg.max_unacked
             full = made - max(ack, ack_floor[1]) >= window
-            if full and alive:
+            if not full:
+                blocked_since = None
+            elif alive:
                 blocked_since = blocked_since or time.monotonic()
                 if time.monotonic() - blocked_since > ACK_TIMEOUT:
                     stats.ack_timeouts += 1
@@ -671,7 +743,7 @@ def _loop(cfg, link, keys, ident, stop, stats, info, venv):
                 stats.episodes += 1
                 stats.last_episode_return = float(returns[i])
                 stats.recent_returns.append(float(returns[i]))
-                link.episodes.put(codec.encode(EpisodeResult(ident, float(returns[i]), length, cfg.eval, actor.applied[1])))
+                link.put(link.episodes, codec.encode(EpisodeResult(ident, float(returns[i]), length, cfg.eval, actor.applied[1])))
                 returns[i] = 0.0
             if cfg.eval:
                 evaluated = actor.applied
@@ -682,8 +754,7 @@ def _loop(cfg, link, keys, ident, stop, stats, info, venv):
         b = actor.observe(unit, np.asarray(next_obs, dtype=np.float32).reshape(n, -1), rewards.astype(np.float32), terminated, truncated,
                           np.asarray(final_obs, dtype=np.float32).reshape(n, -1), batch_len(cfg.batch_size, c.window))
         if b is not None:
-            if alive:
-                link.tx.put(b)
+            if alive and not outbox and link.put(link.tx, b):
                 stats.batches_sent += 1
             else:
                 outbox.append(b)
@@ -716,6 +787,8 @@ def write_status(path, ident, actor, stats, link):
         "learner_epoch": link.epoch,
         "learner_alive": link.learner_alive,
         "unstable_steps": actor.unstable,
+        "out_of_bounds_steps": actor.out_of_bounds,
+        "send_failures": link.send_failures,
         "refused": dict(link.refused.counts),
     }
     tmp = f"{path}.{os.getpid()}.tmp"

@@ -54,7 +54,17 @@ class Policy:
         """A policy from a policy file's bytes (as the learner broadcasts them),
         checked as the Rust actor checks one (`PolicyNet::from_safetensors`):
         its format, sizes in range, finite f32 (or f16) tensors of the MLP's
-        shapes, a valid normalisation; else `ValueError`."""
+        shapes, a valid normalisation; else `ValueError` (whatever is wrong
+        with the file: it comes from the network)."""
+        try:
+            return cls._from_bytes(data)
+        except ValueError:
+            raise
+        except Exception as e:  # a header of the wrong types, nested too deep, ...
+            raise ValueError(f"malformed policy file ({type(e).__name__}: {str(e)[:200]})") from None
+
+    @classmethod
+    def _from_bytes(cls, data):
         data = bytes(data)
         if len(data) < 8:
             raise ValueError("not a safetensors file (too short)")
@@ -68,6 +78,8 @@ class Policy:
         if not isinstance(header, dict):
             raise ValueError("not a safetensors file (its header is not an object)")
         meta = header.pop("__metadata__", None) or {}
+        if not isinstance(meta, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in meta.items()):
+            raise ValueError("the metadata is not a map of strings")
         fmt = meta.get("format")
         if fmt not in ("maxent-policy-v1", "maxent-policy-v2"):
             raise ValueError(f"not a maxent-policy-v1 or -v2 file (format {fmt!r})")
@@ -79,8 +91,12 @@ class Policy:
         for name, t in header.items():
             if not isinstance(t, dict) or t.get("dtype") not in ("F32", "F16"):
                 raise ValueError(f"tensor {name[:32]} is neither f32 nor f16")
-            begin, end_ = t.get("data_offsets", (0, -1))
-            shape = [int(d) for d in t.get("shape", [])]
+            offsets, shape = t.get("data_offsets"), t.get("shape", [])
+            if not (isinstance(offsets, list) and len(offsets) == 2 and all(isinstance(o, int) for o in offsets)):
+                raise ValueError(f"tensor {name[:32]}: bad data_offsets")
+            if not (isinstance(shape, list) and all(isinstance(d, int) and d >= 0 for d in shape)):
+                raise ValueError(f"tensor {name[:32]}: bad shape")
+            begin, end_ = offsets
             dtype = "<f4" if t["dtype"] == "F32" else "<f2"
             size = int(np.prod(shape)) if shape else 1
             if not (0 <= begin <= end_ <= len(payload)) or end_ - begin != size * np.dtype(dtype).itemsize:
