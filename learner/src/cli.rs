@@ -568,8 +568,8 @@ pub struct ExperimentArgs {
     /// --slurm: CPUs of each task (--cpus-per-task).
     #[arg(long, default_value_t = 1, requires = "slurm")]
     pub cpus_per_cell: usize,
-    /// --slurm: seconds before its time limit at which a task gets SIGTERM (its cell
-    /// checkpoints and the task is requeued).
+    /// --slurm: seconds before its time limit at which a task gets SIGUSR1 (its cell
+    /// checkpoints and the task is requeued; SIGTERM, from scancel, does not requeue).
     #[arg(long, default_value_t = 120, requires = "slurm")]
     pub signal_before: u32,
     /// --slurm: one more sbatch option, as it is (repeatable; e.g. --sbatch-arg=--account=rl).
@@ -1214,10 +1214,16 @@ fn experiment(e: ExperimentArgs, shutdown: &std::sync::Arc<AtomicBool>) -> anyho
     let learner = std::env::current_exe()?;
     if let Some(name) = &e.cell {
         let cell = grid.cell(name)?;
+        // SIGUSR1: Slurm's warning before the time limit (requeue); SIGTERM: scancel or a preemption (no requeue).
+        let requeue = crate::slurm::requeue_signal(shutdown.clone());
         return match crate::experiment::run_one(&grid, &cell, &learner, shutdown)? {
             crate::experiment::CellEnd::Done => Ok(()),
-            crate::experiment::CellEnd::Stopped => {
+            crate::experiment::CellEnd::Stopped if requeue.load(std::sync::atomic::Ordering::Relaxed) => {
                 println!("{}", crate::slurm::requeue_this_task()?);
+                Ok(())
+            }
+            crate::experiment::CellEnd::Stopped => {
+                println!("stopped by SIGTERM after the cell's checkpoint (not requeued: a cancelled or preempted task; resubmit the grid to go on)");
                 Ok(())
             }
             crate::experiment::CellEnd::Failed => anyhow::bail!("cell {name} failed (see its train.log)"),

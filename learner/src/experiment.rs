@@ -504,7 +504,7 @@ fn write_summary(grid: &GridFile, out: &Path) -> anyhow::Result<()> {
     match crate::plot::plot(&cfg) {
         Ok(runs) => {
             let md = crate::plot::markdown(&crate::plot::table(&runs, &[]), &cfg.metric);
-            std::fs::write(out.join("summary.md"), &md)?;
+            maxent_proto::write_atomic(&out.join("summary.md"), md.as_bytes())?;
             print!("{md}");
             println!("wrote {} and {}", out.join("summary.md").display(), cfg.out.display());
         }

@@ -70,6 +70,14 @@ pub fn submit(grid: &GridFile, learner: &Path, opts: &SlurmOptions) -> anyhow::R
     grid.out = Some(out.clone());
     std::fs::create_dir_all(&out)?;
     grid.record(&out)?;
+    // An earlier array of this experiment still queued or running would run its cells twice.
+    let earlier = job_ids(&out);
+    if let Some(q) = queue_states(&earlier).filter(|q| !q.is_empty()) {
+        anyhow::bail!(
+            "--slurm: jobs of this experiment are still in the queue ({}): wait for them, or scancel them, before submitting again (two tasks would train one cell at once)",
+            q.iter().take(8).cloned().collect::<Vec<_>>().join("; ")
+        );
+    }
     let cells = grid.cells().map_err(|e| anyhow::anyhow!("grid: {e}"))?;
     let todo: Vec<String> = cells.iter().map(|c| c.name()).filter(|n| !out.join(n).join("done").exists()).collect();
     if todo.is_empty() {
@@ -91,7 +99,7 @@ pub fn submit(grid: &GridFile, learner: &Path, opts: &SlurmOptions) -> anyhow::R
     s += "#SBATCH --open-mode=append\n";
     s += &format!("#SBATCH --cpus-per-task={}\n", opts.cpus_per_cell);
     s += "#SBATCH --requeue\n";
-    s += &format!("#SBATCH --signal=B:TERM@{}\n", opts.signal_before_s);
+    s += &format!("#SBATCH --signal=B:USR1@{}\n", opts.signal_before_s);
     if let Some(p) = &opts.partition {
         s += &format!("#SBATCH --partition={p}\n");
     }
@@ -123,6 +131,25 @@ pub fn submit(grid: &GridFile, learner: &Path, opts: &SlurmOptions) -> anyhow::R
 /// UTC time as `YYYYmmddTHHMMSSZ` (a directory name without `-` or `:`).
 fn chrono_stamp() -> String {
     crate::provenance::utc_now().replace(['-', ':'], "")
+}
+
+/// A flag that SIGUSR1 sets (with `shutdown`): Slurm's `--signal=B:USR1@S`
+/// before a task's time limit, after which the task requeues itself.
+pub fn requeue_signal(shutdown: std::sync::Arc<std::sync::atomic::AtomicBool>) -> std::sync::Arc<std::sync::atomic::AtomicBool> {
+    use std::sync::atomic::Ordering;
+    let requeue = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = requeue.clone();
+    std::thread::spawn(move || {
+        let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
+        rt.block_on(async {
+            let Ok(mut usr1) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::user_defined1()) else { return };
+            if usr1.recv().await.is_some() {
+                flag.store(true, Ordering::Relaxed);
+                shutdown.store(true, Ordering::Relaxed);
+            }
+        });
+    });
+    requeue
 }
 
 /// Inside a Slurm array task whose cell was stopped by a signal: asks Slurm

@@ -135,15 +135,15 @@ fn a_grid_on_slurm_survives_a_cancelled_task_and_equals_the_local_runner() {
         .collect();
     assert_eq!(cells.len(), 4, "2 settings x 2 seeds");
 
-    // Task 0's cell, mid-way (after a checkpoint): cancelled the way Slurm stops a task before its time limit.
+    // Task 0's cell, mid-way (after a checkpoint): signalled the way Slurm warns a task before its time limit.
     let victim = out.join(&cells[0]);
     wait_for("task 0's cell has checkpointed and is not done", Duration::from_secs(300), &dir, || {
         let m: serde_json::Value = serde_json::from_slice(&std::fs::read(victim.join("meta.json")).ok()?).ok()?;
         let at: u64 = m["global_step"].as_str()?.parse().ok()?;
         (at >= 2500 && !victim.join("done").exists()).then_some(())
     });
-    // (scancel itself can linger after the task it signalled was requeued: bounded.)
-    let mut scancel = slurm.cmd("scancel").args(["--batch", "--signal=TERM", &format!("{job}_0")]).spawn().expect("scancel");
+    // USR1 is the array's --signal before a time limit (scancel itself can linger after the task it signalled was requeued: bounded).
+    let mut scancel = slurm.cmd("scancel").args(["--batch", "--signal=USR1", &format!("{job}_0")]).spawn().expect("scancel");
     let _ = wait_for("scancel returned (or 10 s)", Duration::from_secs(15), &dir, || {
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(10) {
@@ -226,7 +226,34 @@ fn the_distributed_sbatch_script_learns_inverted_pendulum_on_slurm() {
     assert!(s.inserted_by_actor.contains_key("a0") && s.inserted_by_actor.contains_key("a1"), "both actors, each its own job step: {:?}", s.inserted_by_actor);
     assert!(s.rejections.is_empty(), "{:?}", s.rejections);
     assert!(out.join("learner.safetensors").exists() && out.join("tls/actor-a0.pem").exists(), "the job's end checkpointed the learner; its credentials were made for it");
-    assert!(log.contains("learner on ") && log.contains("learner done"), "{log}");
+    assert!(log.contains("learner on ") && log.contains("learner done (exit 0)"), "{log}");
+
+    // The same run again (MAXENT_RESUME=1, new certificates under its CA), stopped as Slurm stops a job before
+    // its time limit (SIGTERM to the batch shell): the learner checkpoints before it goes, and the job ends cleanly.
+    let o = slurm
+        .cmd("sbatch")
+        .current_dir(&dir)
+        .args(["--parsable", "--nodes=1", "--ntasks-per-node=1", &format!("--cpus-per-task={}", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2)), "-o"])
+        .arg(dir.join("job2.out"))
+        .arg(&script)
+        .env("MAXENT_BIN", bin_dir())
+        .env("MAXENT_ENV", "InvertedPendulum-v5")
+        .env("MAXENT_OUT", &out)
+        .env("MAXENT_RUN", "resumed")
+        .env("MAXENT_RESUME", "1")
+        .env("MAXENT_LEARNER_ARGS", "--max-updates 10000000 --hidden 64,64 --seed 3 --start-steps 5000 --weight-sync-period 50 --log-every 1 --checkpoint-every 1000000")
+        .output()
+        .expect("sbatch");
+    assert!(o.status.success(), "sbatch: {}", String::from_utf8_lossy(&o.stderr));
+    let job2 = String::from_utf8_lossy(&o.stdout).trim().to_string();
+    wait_for("the resumed learner went 3000 updates on", Duration::from_secs(300), &dir, || learner_status(&out).filter(|s| s.resumed_from_updates == 30_000 && s.updates >= 33_000).map(|_| ()));
+    slurm.run("scancel", &["--batch", "--signal=TERM", &job2]);
+    wait_for("the second job ended", Duration::from_secs(120), &dir, || slurm.queued(&job2).is_empty().then_some(()));
+    let log2 = std::fs::read_to_string(dir.join("job2.out")).unwrap_or_default();
+    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("meta.json")).unwrap()).unwrap();
+    let at: u64 = meta["updates"].as_str().and_then(|u| u.parse().ok()).unwrap_or(0);
+    assert!(at >= 33_000, "the learner checkpointed on the job's SIGTERM (checkpoint at {at} updates; --checkpoint-every would not have): {log2}");
+    assert!(log2.contains("learner done (exit 0)"), "{log2}");
     drop(slurm);
     let _ = std::fs::remove_dir_all(&dir);
 }
