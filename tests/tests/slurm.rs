@@ -194,6 +194,27 @@ fn a_grid_on_slurm_survives_a_cancelled_task_and_equals_the_local_runner() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Submits `deploy/slurm/distributed.sbatch` on one node of all its CPUs
+/// (InvertedPendulum-v5 into `out`, its log `dir/<log>`, more settings in
+/// `env`); returns the job id.
+fn submit_distributed(slurm: &Slurm, dir: &Path, out: &Path, log: &str, env: &[(&str, &str)]) -> String {
+    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2);
+    let o = slurm
+        .cmd("sbatch")
+        .current_dir(dir)
+        .args(["--parsable", "--nodes=1", "--ntasks-per-node=1", &format!("--cpus-per-task={cpus}"), "-o"])
+        .arg(dir.join(log))
+        .arg(repo_root().join("deploy/slurm/distributed.sbatch"))
+        .env("MAXENT_BIN", bin_dir())
+        .env("MAXENT_ENV", "InvertedPendulum-v5")
+        .env("MAXENT_OUT", out)
+        .envs(env.iter().copied())
+        .output()
+        .expect("sbatch");
+    assert!(o.status.success(), "sbatch: {}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).trim().to_string()
+}
+
 #[test]
 fn the_distributed_sbatch_script_learns_inverted_pendulum_on_slurm() {
     let _g = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
@@ -201,22 +222,10 @@ fn the_distributed_sbatch_script_learns_inverted_pendulum_on_slurm() {
     let slurm = Slurm::start(&dir.join("cluster"));
     let out = dir.join("run");
     let port = maxent_tests::cluster::free_port().to_string();
-    let script = repo_root().join("deploy/slurm/distributed.sbatch");
-    let o = slurm
-        .cmd("sbatch")
-        .current_dir(&dir)
-        .args(["--parsable", "--nodes=1", "--ntasks-per-node=1", &format!("--cpus-per-task={}", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2)), "-o"])
-        .arg(dir.join("job.out"))
-        .arg(&script)
-        .env("MAXENT_BIN", bin_dir())
-        .env("MAXENT_ENV", "InvertedPendulum-v5")
-        .env("MAXENT_OUT", &out)
-        .env("MAXENT_PORT", &port)
-        .env("MAXENT_LEARNER_ARGS", "--max-updates 30000 --hidden 64,64 --seed 3 --start-steps 5000 --weight-sync-period 50 --log-every 5")
-        .output()
-        .expect("sbatch");
-    assert!(o.status.success(), "sbatch: {}", String::from_utf8_lossy(&o.stderr));
-    let job = String::from_utf8_lossy(&o.stdout).trim().to_string();
+    let job = submit_distributed(&slurm, &dir, &out, "job.out", &[
+        ("MAXENT_PORT", port.as_str()),
+        ("MAXENT_LEARNER_ARGS", "--max-updates 30000 --hidden 64,64 --seed 3 --start-steps 5000 --weight-sync-period 50 --log-every 5"),
+    ]);
     wait_for("the job ended", Duration::from_secs(600), &dir, || slurm.queued(&job).is_empty().then_some(()));
     let log = std::fs::read_to_string(dir.join("job.out")).unwrap_or_default();
     let s = learner_status(&out).unwrap_or_else(|| panic!("no learner status; the job said:\n{log}"));
@@ -230,22 +239,11 @@ fn the_distributed_sbatch_script_learns_inverted_pendulum_on_slurm() {
 
     // The same run again (MAXENT_RESUME=1, new certificates under its CA), stopped as Slurm stops a job before
     // its time limit (SIGTERM to the batch shell): the learner checkpoints before it goes, and the job ends cleanly.
-    let o = slurm
-        .cmd("sbatch")
-        .current_dir(&dir)
-        .args(["--parsable", "--nodes=1", "--ntasks-per-node=1", &format!("--cpus-per-task={}", std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2)), "-o"])
-        .arg(dir.join("job2.out"))
-        .arg(&script)
-        .env("MAXENT_BIN", bin_dir())
-        .env("MAXENT_ENV", "InvertedPendulum-v5")
-        .env("MAXENT_OUT", &out)
-        .env("MAXENT_RUN", "resumed")
-        .env("MAXENT_RESUME", "1")
-        .env("MAXENT_LEARNER_ARGS", "--max-updates 10000000 --hidden 64,64 --seed 3 --start-steps 5000 --weight-sync-period 50 --log-every 1 --checkpoint-every 1000000")
-        .output()
-        .expect("sbatch");
-    assert!(o.status.success(), "sbatch: {}", String::from_utf8_lossy(&o.stderr));
-    let job2 = String::from_utf8_lossy(&o.stdout).trim().to_string();
+    let job2 = submit_distributed(&slurm, &dir, &out, "job2.out", &[
+        ("MAXENT_RUN", "resumed"),
+        ("MAXENT_RESUME", "1"),
+        ("MAXENT_LEARNER_ARGS", "--max-updates 10000000 --hidden 64,64 --seed 3 --start-steps 5000 --weight-sync-period 50 --log-every 1 --checkpoint-every 1000000"),
+    ]);
     wait_for("the resumed learner went 3000 updates on", Duration::from_secs(300), &dir, || learner_status(&out).filter(|s| s.resumed_from_updates == 30_000 && s.updates >= 33_000).map(|_| ()));
     slurm.run("scancel", &["--batch", "--signal=TERM", &job2]);
     wait_for("the second job ended", Duration::from_secs(120), &dir, || slurm.queued(&job2).is_empty().then_some(()));
