@@ -34,17 +34,18 @@ else
   results=$root/docs/results/protocol
 fi
 cd "$root"
-# The protocol, in issue 24's order: (a) SAC v2 at 1M, then the HalfCheetah
-# question (item 4) at 300k, (b) seed 001's SAC v1 and REINFORCE at 1M, (c)
-# the Hopper ablations at 300k, (d) issue 27's options (n-step 3,
-# --normalize-obs) on Hopper at 300k.
+# The protocol: issue 27's options (n-step 3, --normalize-obs) on Hopper at
+# 300k first (the last thing that issue waits for: six cells, about three
+# quiet hours at two a time), then issue 24's order: (a) SAC v2 at 1M, the
+# HalfCheetah question (item 4) at 300k, (b) seed 001's SAC v1 and
+# REINFORCE at 1M, (c) the Hopper ablations at 300k.
 GRIDS=(
+  experiments/issue27-hopper-300k.toml
   experiments/benchmark-sac-v2.toml
   experiments/halfcheetah-gap.toml
   experiments/seed001-sac-v1.toml
   experiments/seed001-reinforce.toml
   experiments/protocol-hopper-300k.toml
-  experiments/issue27-hopper-300k.toml
 )
 # The grids whose cells fit in a session (300k env steps: about 85 minutes
 # at 60 steps/s a cell) run first, then the 1M ones: a session's machine is
