@@ -59,20 +59,8 @@ session_order() {
   for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
   return 0
 }
-# Cells at once. On hyper-thread siblings (the AMX Xeons: two threads per
-# core) a cell per vCPU, each on one thread (a second update thread gains
-# 1.06x there). On real cores (AMD Zen 3: one thread per core) one cell per
-# two cores, on the twin critics' two threads (`--threads auto` measures
-# it: 206 against 137 updates/s): about the same updates/s in all as two
-# one-thread cells, but each cell finishes in half the time, and a cell
-# must finish within the session whose machine holds its checkpoint.
-threads_per_core() { lscpu 2>/dev/null | sed -n 's/^Thread(s) per core: *//p' | head -1; }
-default_parallel() {
-  local n tpc
-  n=$(nproc); tpc=$(threads_per_core)
-  if [ "${tpc:-1}" -ge 2 ] || [ "$n" -lt 2 ]; then echo "$n"; else echo $(( n / 2 )); fi
-}
-PARALLEL=${MAXENT_PROTOCOL_PARALLEL:-$(default_parallel)}
+# Cells at once: one per core (each cell trains on one thread).
+PARALLEL=${MAXENT_PROTOCOL_PARALLEL:-$(nproc)}
 
 # seed 001's grids share cells (SAC v1 alpha 0.2 on Hopper): one output directory.
 out_name() { case "$1" in seed001-*) echo seed001 ;; *) echo "$1" ;; esac; }

@@ -35,5 +35,13 @@ if [ ${#peer[@]} -gt 0 ]; then
   "$learner" plot "${cells[@]}" --metric charts/episodic_return --bin 10000 --max-step 100000 --out "$d/train-vs-cleanrl.png" \
     --title "SAC v2: maxent (fast engine) against CleanRL (PyTorch), training episodic return per 10k env steps, same machine" >/dev/null
 fi
+# Issue 27's options (n-step 3, --normalize-obs) beside SAC v2's own Hopper
+# cells (1-step, raw observations) read on the same first 300k env steps.
+opts=("$d"/issue27-hopper-300k/*/metrics.csv)
+if [ ${#opts[@]} -gt 0 ]; then
+  "$learner" plot "$d"/benchmark-sac-v2/env=Hopper-v5,* "$d"/issue27-hopper-300k/*/ --every 10000 --max-step 300000 \
+    --out "$d/eval-issue27-vs-sac-v2.png" \
+    --title "Hopper-v5, SAC v2: n-step 3 and --normalize-obs against the defaults, deterministic evaluation, mean and min-max over seeds" >/dev/null
+fi
 python3 scripts/report.py "$d" > "$d/scores.md"
 echo "docs/results/protocol: figures and scores.md redrawn"
