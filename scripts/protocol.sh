@@ -47,16 +47,25 @@ GRIDS=(
   experiments/seed001-reinforce.toml
   experiments/protocol-hopper-300k.toml
 )
-# The grids whose cells fit in a session (300k env steps: about 85 minutes
-# at 60 steps/s a cell) run first, then the 1M ones: a session's machine is
-# new, and the checkpoints stay on the machine that wrote them, so a 1M
-# cell (~4.6 h) finishes only where a machine keeps them; started again
-# from 0 it would only redraw a curve already committed.
+# Which grids a session's machine runs first. The checkpoints stay on the
+# machine that wrote them and a session's machine is new, so a cell only
+# counts if it finishes within one session (~3 h). Two one-thread cells at
+# once do about 100 updates/s each on the AMD EPYCs (fp32): a 300k cell in
+# ~50 min, a 1M cell in ~2.8 h, which a session does not hold. The AMX
+# Xeons do 270-360 a cell (bf16): 1M in about an hour. So a machine with
+# AMX runs the 1M grids first (only it can finish them), any other the
+# grids of at most 300k env steps first; each in the order of GRIDS.
 grid_steps() { sed -n 's/^steps *= *\([0-9]*\).*/\1/p' "$1" | head -1; }
 session_order() {
-  local g
-  for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -le 300000 ] && echo "$g"; done
-  for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
+  local g long_first=false
+  grep -qw amx_bf16 /proc/cpuinfo && long_first=true
+  if $long_first; then
+    for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
+    for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -le 300000 ] && echo "$g"; done
+  else
+    for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -le 300000 ] && echo "$g"; done
+    for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
+  fi
   return 0
 }
 # Cells at once: one per core (each cell trains on one thread).
