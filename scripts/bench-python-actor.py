@@ -15,32 +15,13 @@ a 2-core learner keeps fed.
     MAXENT_BIN_DIR=target/release .venv/bin/python scripts/bench-python-actor.py [--envs InvertedPendulum-v5,Hopper-v5] [--seconds 15] [--rounds 2] [--fed 1,2,4]
 """
 import argparse
-import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-BIN = os.environ.get("MAXENT_BIN_DIR", os.path.join(ROOT, "target", "release"))
-
-
-def free_port():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
-def read(path):
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, ValueError):
-        return None
+from benchlib import BIN, ROOT, free_port, read_json
 
 
 def start(cmd, log, env=None):
@@ -78,16 +59,16 @@ def measure(d, kind, port, run, env_id, ident, envs, seconds, out, policy):
     try:
         t_end = time.time() + 120
         while time.time() < t_end:
-            s, l = read(status), read(os.path.join(out, "status.json"))
+            s, l = read_json(status), read_json(os.path.join(out, "status.json"))
             ready = s and s.get("batches_sent", 0) > 0 and (not policy or s.get("policy_version", 0) > 0)
             if ready and l:
                 break
             time.sleep(0.2)
         else:
             raise SystemExit(f"{kind} actor never got going (see {d})")
-        s0, l0, t0 = read(status), read(os.path.join(out, "status.json")), time.time()
+        s0, l0, t0 = read_json(status), read_json(os.path.join(out, "status.json")), time.time()
         time.sleep(seconds)
-        s1, l1, t1 = read(status), read(os.path.join(out, "status.json")), time.time()
+        s1, l1, t1 = read_json(status), read_json(os.path.join(out, "status.json")), time.time()
         dt = t1 - t0
         steps = (s1["env_steps"] - s0["env_steps"]) / dt
         ins = (l1["inserted_by_actor"].get(ident, 0) - l0["inserted_by_actor"].get(ident, 0)) / dt
@@ -132,11 +113,11 @@ def main():
             ps = [actor(d, "python", port, run, env_id, f"fed{n}-{k}", a.actor_envs)[0] for k in range(n)]
             try:
                 t_end = time.time() + 120
-                while time.time() < t_end and ((read(os.path.join(out, "status.json")) or {}).get("updates", 0) < 500):
+                while time.time() < t_end and ((read_json(os.path.join(out, "status.json")) or {}).get("updates", 0) < 500):
                     time.sleep(0.5)
-                l0, t0 = read(os.path.join(out, "status.json")), time.time()
+                l0, t0 = read_json(os.path.join(out, "status.json")), time.time()
                 time.sleep(a.seconds)
-                l1, t1 = read(os.path.join(out, "status.json")), time.time()
+                l1, t1 = read_json(os.path.join(out, "status.json")), time.time()
                 ups = (l1["updates"] - l0["updates"]) / (t1 - t0)
                 ins = (l1["inserted"] - l0["inserted"]) / (t1 - t0)
                 print(f"{env_id:22} {n} Python actors: learner updates/s {ups:7.0f}, inserted/s {ins:7.0f} (hidden 64,64, one update per env step)")

@@ -29,32 +29,13 @@ import argparse
 import json
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-# The binaries: target/release, or MAXENT_BIN_DIR (e.g. another build to compare with).
-BIN = os.environ.get("MAXENT_BIN_DIR") or os.path.join(ROOT, "target", "release")
-
-
-def free_port():
-    s = socket.socket()
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
-
-
-def read_json(path):
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (OSError, ValueError):
-        return None
+from benchlib import BIN, free_port, read_json
 
 
 def rss_mib(pid):

@@ -1,0 +1,30 @@
+"""What the benchmark scripts share (bench-scaling.py, bench-python-actor.py).
+
+Imported by the scripts beside it (`scripts/` is first on `sys.path` when one
+of them runs).
+"""
+import json
+import os
+import socket
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+# The binaries: target/release, or MAXENT_BIN_DIR (e.g. another build to compare with).
+BIN = os.environ.get("MAXENT_BIN_DIR") or os.path.join(ROOT, "target", "release")
+
+
+def free_port():
+    """A loopback TCP port free at the time of asking."""
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def read_json(path):
+    """A status file's JSON, or None while it is absent or half-written."""
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return None
