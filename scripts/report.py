@@ -13,7 +13,8 @@ sync` copies it: `<grid>/<env=E,algo=A,...,seed=S>/metrics.csv`, `meta.json`,
   interquartile mean (IQM) with a 95% bootstrap confidence interval
   (rliable's method, Agarwal et al. 2021: resample the seeds with replacement
   2000 times, percentile interval; one task, so the stratified bootstrap is
-  the plain one; the RNG is seeded, so the table is the same every time),
+  the plain one; the RNG is seeded, so the table is the same every time;
+  scripts/report-vs-rliable.py checks both against rliable itself),
   and the per-seed scores;
 - the training return at 100k: the mean return of the stochastic policy's
   episodes that ended in the last 10k env steps before it (what CleanRL logs;
