@@ -188,6 +188,7 @@ pub fn save(dir: &Path, agent: &Agent, replay: Option<&ReplayBuffer>, meta: &Che
     if let Some(name) = first_non_finite(&vars) {
         return Err(CheckpointError::NotFinite(name));
     }
+    let nstep = replay.and_then(ReplayBuffer::nstep_state);
     let mut tensors: Vec<(String, Vec<usize>, &[f32])> = Vec::new();
     let mut m: HashMap<String, String> = meta.entries.clone().into_iter().collect();
     for (name, v) in &vars {
@@ -218,6 +219,13 @@ pub fn save(dir: &Path, agent: &Agent, replay: Option<&ReplayBuffer>, meta: &Che
         }
         if let Some(d) = r.discounts() {
             tensors.push(("replay.discount".into(), vec![d.len()], d));
+        }
+        // The n-step adder's windows: steps of running episodes not yet in the ring.
+        if let Some(st) = &nstep {
+            m.insert("replay.nstep".into(), serde_json::to_string(&st.meta).map_err(|e| CheckpointError::Meta(e.to_string()))?);
+            for (n, a) in [("replay.nstep.obs", &st.obs), ("replay.nstep.actions", &st.actions), ("replay.nstep.rewards", &st.rewards), ("replay.nstep.next_obs", &st.next_obs)] {
+                tensors.push((n.to_string(), vec![a.len()], &a[..]));
+            }
         }
     }
     m.insert("format".into(), "maxent-checkpoint-v1".into());
@@ -325,11 +333,23 @@ pub fn load(dir: &Path, asked: Option<&RunIdentity>, agent: &mut Agent, replay: 
                     return Err(CheckpointError::Meta(format!("bad replay.discount ({} values for {} transitions, each in [0, 1])", d.len(), p[1])));
                 }
             }
-            // Checked above: restore_returns and restore_discounts cannot fail
-            // after restore has succeeded, so an error leaves `replay` unchanged.
+            // The n-step adder's windows, checked against this run's --n-step and sizes.
+            let nstep = match meta.get("replay.nstep") {
+                Some(text) => {
+                    let m: crate::nstep::NStepMeta = serde_json::from_str(text).map_err(|e| CheckpointError::Meta(format!("bad replay.nstep: {e}")))?;
+                    let st = crate::nstep::NStepState { meta: m, obs: get("replay.nstep.obs")?, actions: get("replay.nstep.actions")?, rewards: get("replay.nstep.rewards")?, next_obs: get("replay.nstep.next_obs")? };
+                    r.check_nstep_state(&st).map_err(|e| CheckpointError::Meta(format!("bad replay.nstep: {e}")))?;
+                    Some(st)
+                }
+                None => None,
+            };
+            // Checked above: restore_returns, restore_discounts and
+            // restore_nstep cannot fail after restore has succeeded, so an
+            // error leaves `replay` unchanged.
             r.restore(arrays, p[0] as usize, p[1] as usize, p[2])?;
             r.restore_returns(returns)?;
             r.restore_discounts(discount)?;
+            r.restore_nstep(nstep)?;
         }
     }
     *agent = next;

@@ -71,8 +71,10 @@ pub struct DataArgs {
     /// n-step returns: each stored transition sums the next N discounted
     /// rewards and bootstraps from the state N steps on, with gamma^N
     /// (shorter where the episode ends inside the window). 1: SAC's own
-    /// one-step target. The targets are biased off-policy (no importance
-    /// correction; see the README).
+    /// one-step target. The targets are biased off-policy: the rewards of
+    /// the N-1 later steps are the behaviour policy's, with no importance
+    /// correction (docs/training.md, "n-step returns"). A checkpoint with
+    /// the buffer keeps the windows of the running episodes.
     #[arg(long, default_value_t = 1)]
     #[serde(default = "one_step")]
     pub n_step: usize,
@@ -1401,4 +1403,50 @@ fn train(t: TrainArgs, shutdown: &AtomicBool) -> anyhow::Result<()> {
     }
     println!("outputs in {}", trainer.cfg.out_dir.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        algo: AlgoArgs,
+    }
+
+    fn algo(args: &[&str]) -> anyhow::Result<Algo> {
+        Flags::try_parse_from(std::iter::once("learner").chain(args.iter().copied()))?.algo.algo()
+    }
+
+    /// `--lr` sets every rate not given its own; each of `--q-lr`,
+    /// `--policy-lr`, `--alpha-lr` reaches its network (SAC v1/TAC's V takes
+    /// the critics'); a rate a run has no network for is refused, naming it.
+    #[test]
+    fn lr_sets_every_rate_not_given_its_own() {
+        let v2 = |args: &[&str]| match algo(args).unwrap() {
+            Algo::Sac(c) => (c.q_lr, c.policy_lr, c.alpha_lr),
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(v2(&[]), (3e-4, 3e-4, 3e-4));
+        assert_eq!(v2(&["--lr", "1e-3"]), (1e-3, 1e-3, 1e-3));
+        assert_eq!(v2(&["--lr", "1e-3", "--q-lr", "2e-3"]), (2e-3, 1e-3, 1e-3));
+        assert_eq!(v2(&["--q-lr", "1e-3", "--alpha-lr", "1e-3"]), (1e-3, 3e-4, 1e-3), "CleanRL's");
+        assert_eq!(v2(&["--policy-lr", "5e-4"]), (3e-4, 5e-4, 3e-4));
+        match algo(&["--algo", "sac-v1", "--lr", "1e-3", "--q-lr", "2e-3"]).unwrap() {
+            Algo::SacV1(c) => assert_eq!((c.q_lr, c.v_lr, c.policy_lr), (2e-3, 2e-3, 1e-3)),
+            other => panic!("{other:?}"),
+        }
+        for (args, flag) in [
+            (&["--algo", "sac-v1", "--alpha-lr", "1e-3"][..], "--alpha-lr"),
+            (&["--no-autotune", "--alpha-lr", "1e-3"][..], "--alpha-lr"),
+            (&["--algo", "reinforce", "--q-lr", "1e-3"][..], "--q-lr"),
+            (&["--q-lr", "0"][..], "--q-lr"),
+            (&["--policy-lr", "nan"][..], "--policy-lr"),
+            (&["--lr=-1"][..], "--lr"),
+        ] {
+            let e = format!("{:#}", algo(args).err().unwrap_or_else(|| panic!("{args:?} accepted")));
+            assert!(e.contains(flag), "{args:?}: {e}");
+        }
+    }
 }

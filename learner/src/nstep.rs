@@ -135,6 +135,98 @@ impl NStep {
         self.windows.values().map(|w| w.0.len()).sum()
     }
 
+    /// The windows, for a checkpoint (so that a resumed run's transitions
+    /// are the unbroken run's): streams in ascending order, each window's
+    /// steps oldest first, their values concatenated.
+    pub fn state(&self) -> NStepState {
+        let mut streams: Vec<u64> = self.windows.keys().copied().collect();
+        streams.sort_unstable();
+        let mut st = NStepState { meta: NStepMeta { clock: self.clock, windows: Vec::with_capacity(streams.len()) }, ..NStepState::default() };
+        for stream in streams {
+            let (steps, next, active) = &self.windows[&stream];
+            st.meta.windows.push(WindowMeta { stream, next: *next, active: *active, steps: steps.len() });
+            for s in steps {
+                st.obs.extend_from_slice(&s.obs);
+                st.actions.extend_from_slice(&s.action);
+                st.rewards.push(s.reward);
+                st.next_obs.extend_from_slice(&s.next_obs);
+            }
+        }
+        st
+    }
+
+    /// Restores [`NStep::state`] of observations of `obs_dim` and actions
+    /// of `act_dim` values, checked like wire data (a window of 1 to n-1
+    /// steps, as the adder leaves them; sizes; finite values; distinct
+    /// streams; clocks not ahead). On an error nothing changes.
+    pub fn restore(&mut self, st: NStepState, obs_dim: usize, act_dim: usize) -> Result<(), String> {
+        let NStepState { meta, obs, actions, rewards, next_obs } = st;
+        let total: usize = meta.windows.iter().map(|w| w.steps).sum();
+        if meta.windows.len() > MAX_STREAMS {
+            return Err(format!("{} n-step windows (at most {MAX_STREAMS})", meta.windows.len()));
+        }
+        if let Some(w) = meta.windows.iter().find(|w| w.steps == 0 || w.steps >= self.n || w.active > meta.clock) {
+            return Err(format!("stream {}'s window: {} steps (1 to {} for --n-step {}), active at {} (clock {})", w.stream, w.steps, self.n - 1, self.n, w.active, meta.clock));
+        }
+        if meta.windows.windows(2).any(|p| p[0].stream >= p[1].stream) {
+            return Err("n-step windows out of order or repeated".into());
+        }
+        if rewards.len() != total || obs.len() != total * obs_dim || next_obs.len() != total * obs_dim || actions.len() != total * act_dim {
+            return Err(format!("n-step windows of {total} steps with {} rewards, {} obs, {} next_obs, {} action values", rewards.len(), obs.len(), next_obs.len(), actions.len()));
+        }
+        if ![&obs, &actions, &rewards, &next_obs].iter().all(|v| v.iter().all(|x| x.is_finite())) {
+            return Err("a NaN or an infinity in the n-step windows".into());
+        }
+        let mut windows = HashMap::with_capacity(meta.windows.len());
+        let mut k = 0;
+        for w in &meta.windows {
+            let mut steps = VecDeque::with_capacity(self.n);
+            for _ in 0..w.steps {
+                steps.push_back(Step {
+                    obs: obs[k * obs_dim..(k + 1) * obs_dim].to_vec(),
+                    action: actions[k * act_dim..(k + 1) * act_dim].to_vec(),
+                    reward: rewards[k],
+                    next_obs: next_obs[k * obs_dim..(k + 1) * obs_dim].to_vec(),
+                    // A terminated step leaves its window at once: none waits.
+                    terminated: false,
+                });
+                k += 1;
+            }
+            windows.insert(w.stream, (steps, w.next, w.active));
+        }
+        (self.windows, self.clock) = (windows, meta.clock);
+        Ok(())
+    }
+}
+
+/// The adder's windows as a checkpoint holds them: [`NStepMeta`] (JSON in
+/// the metadata) and the steps' values (f32 tensors, exact).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NStepState {
+    pub meta: NStepMeta,
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub next_obs: Vec<f32>,
+}
+
+/// The adder's clock and, per stream in ascending order, its window's shape.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NStepMeta {
+    pub clock: u64,
+    pub windows: Vec<WindowMeta>,
+}
+
+/// One stream's window: the step it expects next, when it was last active
+/// (the adder's clock), how many steps wait in it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WindowMeta {
+    pub stream: u64,
+    pub next: Option<u32>,
+    pub active: u64,
+    pub steps: usize,
 }
 
 /// The transition of the window's first step over the whole window.
@@ -206,6 +298,50 @@ mod tests {
                 (3.0, 1.0, 4.0, false, 0.5),
             ]
         );
+    }
+
+    /// The windows saved mid-episode and restored into a fresh adder: the
+    /// same transitions leave it as from the unbroken one; bad states are
+    /// refused and change nothing.
+    #[test]
+    fn windows_survive_a_checkpoint_and_bad_ones_are_refused() {
+        let mut unbroken = NStep::new(3, 0.5);
+        let (mut out, mut expected) = (vec![], vec![]);
+        for t in 0..4 {
+            add(&mut unbroken, t, t as f32, false, &mut out);
+        }
+        unbroken.add(8, None, &[100.0], &[0.25], 1.0, &[101.0], false, &mut out);
+        let st = unbroken.state();
+        assert_eq!(st.meta.windows.iter().map(|w| (w.stream, w.steps)).collect::<Vec<_>>(), vec![(7, 2), (8, 1)]);
+        let mut resumed = NStep::new(3, 0.5);
+        resumed.restore(st.clone(), 1, 1).unwrap();
+        assert_eq!(resumed, unbroken);
+        for (a, o) in [(&mut unbroken, &mut expected), (&mut resumed, &mut out)] {
+            o.clear();
+            add(a, 4, 4.0, false, o);
+            add(a, 5, 5.0, true, o);
+            a.add(8, None, &[101.0], &[0.25], 1.0, &[102.0], false, o);
+            a.flush_all(o);
+        }
+        assert_eq!(out, expected);
+        assert!(!out.is_empty());
+        let mut fresh = NStep::new(3, 0.5);
+        let bad = |f: &dyn Fn(&mut NStepState)| {
+            let mut b = st.clone();
+            f(&mut b);
+            b
+        };
+        for b in [
+            bad(&|b| b.meta.windows[0].steps = 3),
+            bad(&|b| b.meta.windows[1].stream = 7),
+            bad(&|b| b.meta.windows[0].active = b.meta.clock + 1),
+            bad(&|b| b.rewards.push(1.0)),
+            bad(&|b| b.obs[0] = f32::NAN),
+        ] {
+            assert!(fresh.restore(b, 1, 1).is_err());
+            assert_eq!(fresh, NStep::new(3, 0.5));
+        }
+        assert!(fresh.restore(st, 2, 1).is_err(), "another obs_dim");
     }
 
     #[test]

@@ -58,6 +58,8 @@ pub enum ReplayError {
     Invalid(&'static str),
     #[error("return-prioritised replay: {0}")]
     Sampler(String),
+    #[error("n-step windows: {0}")]
+    NStep(String),
 }
 
 /// How minibatches are drawn.
@@ -654,6 +656,30 @@ impl ReplayBuffer {
                 self.discount = d;
                 Ok(())
             }
+        }
+    }
+
+    /// The n-step adder's windows (for checkpoints: the steps of running
+    /// episodes that have not left their window yet); None for 1-step returns.
+    pub fn nstep_state(&self) -> Option<crate::nstep::NStepState> {
+        self.nstep.as_ref().map(crate::nstep::NStep::state)
+    }
+
+    /// Checks [`ReplayBuffer::nstep_state`] against this buffer (its n, its
+    /// sizes) without changing anything.
+    pub fn check_nstep_state(&self, st: &crate::nstep::NStepState) -> Result<(), ReplayError> {
+        let Some(adder) = &self.nstep else { return Err(ReplayError::NStep("the checkpoint holds n-step windows: resume with its --n-step".into())) };
+        adder.clone().restore(st.clone(), self.obs_dim, self.act_dim).map_err(ReplayError::NStep)
+    }
+
+    /// Restores [`ReplayBuffer::nstep_state`] (checked first by
+    /// [`ReplayBuffer::check_nstep_state`]); `None` (a checkpoint written
+    /// before the windows were saved) leaves the windows empty.
+    pub fn restore_nstep(&mut self, st: Option<crate::nstep::NStepState>) -> Result<(), ReplayError> {
+        match (&mut self.nstep, st) {
+            (_, None) => Ok(()),
+            (None, Some(_)) => Err(ReplayError::NStep("the checkpoint holds n-step windows: resume with its --n-step".into())),
+            (Some(adder), Some(st)) => adder.restore(st, self.obs_dim, self.act_dim).map_err(ReplayError::NStep),
         }
     }
 

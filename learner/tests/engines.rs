@@ -107,15 +107,21 @@ fn updates_per_step_sets_the_update_to_data_ratio_and_one_is_todays_run() {
 }
 
 /// n-step returns (`--n-step 3`) on both engines: a checkpoint with the
-/// buffer (its per-row discounts) written by the fast engine resumes on
-/// the candle engine, the oracle, with the same next updates as on the
-/// fast one, for SAC v2 and SAC v1; and n = 3 trains another policy than n = 1.
+/// buffer (its per-row discounts and the windows of the running episode)
+/// written by the fast engine resumes on the fast engine as the unbroken
+/// run, bit for bit, and on the candle engine, the oracle, with the same
+/// next updates, for SAC v2, SAC v1 and TAC; and n = 3 trains another
+/// policy than n = 1.
 #[test]
 fn n_step_targets_are_the_same_on_both_engines_and_survive_a_resume() {
     let root = std::env::temp_dir().join(format!("maxent-nstep-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     let hidden = vec![32, 32];
-    let algos = [Algo::Sac(SacV2Config { hidden: hidden.clone(), ..SacV2Config::default() }), Algo::SacV1(VSacConfig { hidden: hidden.clone(), ..VSacConfig::default() })];
+    let algos = [
+        Algo::Sac(SacV2Config { hidden: hidden.clone(), ..SacV2Config::default() }),
+        Algo::SacV1(VSacConfig { hidden: hidden.clone(), ..VSacConfig::default() }),
+        Algo::Tac(TacConfig { base: VSacConfig { hidden: hidden.clone(), ..TacConfig::default().base }, ..TacConfig::default() }),
+    ];
     for algo in &algos {
         let dir = root.join(algo.name());
         let with_n = |n: usize, engine: Engine, steps: u64, out: &str, resume: Option<PathBuf>| {
@@ -127,7 +133,11 @@ fn n_step_targets_are_the_same_on_both_engines_and_survive_a_resume() {
         let one = with_n(1, Engine::Fast, 400, "one", None);
         assert_ne!(pi(&first), pi(&one), "{}: 3-step targets train another policy", algo.name());
         let ckpt = Some(dir.join("ckpt"));
+        let meta = std::fs::read_to_string(dir.join("ckpt/meta.json")).unwrap();
+        assert!(meta.contains("replay.nstep"), "{}: the checkpoint holds the n-step windows", algo.name());
         let same = with_n(3, Engine::Fast, 400 + MORE, "same", ckpt.clone());
+        let unbroken = with_n(3, Engine::Fast, 400 + MORE, "unbroken", None);
+        assert_eq!(pi(&same), pi(&unbroken), "{}: the resumed 3-step run is the unbroken one", algo.name());
         let crossed = with_n(3, Engine::Candle, 400 + MORE, "crossed", ckpt.clone());
         let (ps, pc) = (pi(&same), pi(&crossed));
         let moved = pi(&first).iter().zip(&ps).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
@@ -143,6 +153,51 @@ fn n_step_targets_are_the_same_on_both_engines_and_survive_a_resume() {
         c.n_step = 1;
         let e = Trainer::new(c).err().map(|e| format!("{e:#}")).unwrap_or_default();
         assert!(e.contains("--n-step"), "{}: {e}", algo.name());
+    }
+    std::fs::remove_dir_all(&root).ok();
+}
+
+/// Separate learning rates (`--q-lr`, `--policy-lr`, `--alpha-lr`; SAC
+/// v1/TAC's V network takes the critics' rate): each reaches its optimiser
+/// on both engines. With three different rates the candle engine, resumed
+/// from the fast engine's checkpoint, makes the fast engine's next updates;
+/// the rates given one by one equal `--lr` when they are all `--lr`'s; and
+/// swapping two of them trains another policy.
+#[test]
+fn separate_learning_rates_reach_their_networks_on_both_engines() {
+    let root = std::env::temp_dir().join(format!("maxent-lrs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let hidden = vec![32, 32];
+    let v2 = |q: f32, p: f32, a: f32| Algo::Sac(SacV2Config { hidden: hidden.clone(), q_lr: q, policy_lr: p, alpha_lr: a, ..SacV2Config::default() });
+    let v1 = |q: f32, p: f32| Algo::SacV1(VSacConfig { hidden: hidden.clone(), q_lr: q, v_lr: q, policy_lr: p, ..VSacConfig::default() });
+    let cases = [
+        ("sac", v2(1e-3, 3e-4, 2e-3), v2(3e-4, 1e-3, 2e-3), v2(3e-4, 3e-4, 3e-4)),
+        ("sac-v1", v1(1e-3, 3e-4), v1(3e-4, 1e-3), v1(3e-4, 3e-4)),
+    ];
+    for (name, algo, swapped, same_rates) in &cases {
+        let dir = root.join(name);
+        let first = run(config(algo, Engine::Fast, 400, &dir.join("ckpt"), None));
+        let ckpt = Some(dir.join("ckpt"));
+        let same = run(config(algo, Engine::Fast, 400 + MORE, &dir.join("same"), ckpt.clone()));
+        let crossed = run(config(algo, Engine::Candle, 400 + MORE, &dir.join("crossed"), ckpt));
+        let (ps, pc) = (pi(&same), pi(&crossed));
+        let moved = pi(&first).iter().zip(&ps).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        let apart = ps.iter().zip(&pc).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(moved > 1e-3 && apart < 1e-2 * moved, "{name}: fast and candle with separate rates: moved {moved}, apart {apart}");
+        let (ms, mc) = (same.last_metrics.named(), crossed.last_metrics.named());
+        for ((m, s), (_, c)) in ms.iter().zip(mc.iter()) {
+            assert!(s.is_finite() && (s - c).abs() <= 1e-3 * (1.0 + s.abs()), "{name}: {m} {c} vs {s}");
+        }
+        let other = run(config(swapped, Engine::Fast, 400, &dir.join("swapped"), None));
+        assert_ne!(pi(&other), pi(&first), "{name}: swapping the critics' and the policy's rates changed nothing");
+        // All three at --lr's default: the default run, bit for bit.
+        let given = run(config(same_rates, Engine::Fast, 400, &dir.join("given"), None));
+        let default = match name {
+            &"sac" => Algo::Sac(SacV2Config { hidden: hidden.clone(), ..SacV2Config::default() }),
+            _ => Algo::SacV1(VSacConfig { hidden: hidden.clone(), ..VSacConfig::default() }),
+        };
+        let plain = run(config(&default, Engine::Fast, 400, &dir.join("default"), None));
+        assert_eq!(pi(&given), pi(&plain), "{name}: the rates given one by one at 3e-4 are the default run");
     }
     std::fs::remove_dir_all(&root).ok();
 }

@@ -210,6 +210,6 @@ pub fn learner_state(dir: &Path) -> (std::collections::BTreeMap<String, Vec<u8>>
     let tensors = st.tensors().into_iter().map(|(name, v)| (name, v.data().to_vec())).collect();
     let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes).expect("metadata");
     let meta = meta.metadata().clone().unwrap_or_default();
-    let numbers = meta.into_iter().filter(|(k, _)| k.starts_with("scalar.") || k == "rng.agent" || k == "rng.replay" || k == "replay.position").collect();
+    let numbers = meta.into_iter().filter(|(k, _)| k.starts_with("scalar.") || ["rng.agent", "rng.replay", "replay.position", "replay.nstep", "obs_norm"].contains(&k.as_str())).collect();
     (tensors, numbers)
 }

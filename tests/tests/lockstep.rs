@@ -1,7 +1,9 @@
 //! `learner --lockstep`: a distributed run of 2 actors x 2 envs ends with
 //! the weights, optimiser state, RNGs and replay buffer of `learner train
 //! --envs 4` with the same seed, bit for bit, and an actor that joins late
-//! changes when ticks go in, never what goes in.
+//! changes when ticks go in, never what goes in; with every learning option
+//! (n-step returns, observation normalisation, delayed policy updates,
+//! separate rates) and a resume too.
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -122,4 +124,44 @@ fn a_resumed_lockstep_run_is_the_unbroken_one() {
     let resume = first.display().to_string();
     let resumed = lockstep_run_until(&dir.join("run"), 0, UPDATES, &["--checkpoint-every", "400", "--resume", &resume]);
     assert!(learner_state(&resumed) == learner_state(&train), "the resumed lockstep run is not learner train --envs 4's");
+}
+
+/// The learning options of the distributed learner, all at once: 3-step
+/// returns, observation normalisation, delayed policy updates, separate
+/// rates for the critics and the temperature.
+const OPTIONS: [&str; 9] = ["--n-step", "3", "--normalize-obs", "--policy-frequency", "2", "--q-lr", "1e-3", "--alpha-lr", "1e-3"];
+
+/// A lockstep run with [`OPTIONS`], stopped after its checkpoint at tick
+/// 400 (which holds the 4 streams' n-step windows and the observation
+/// statistics) and resumed from it, ends as `learner train --envs 4` with
+/// the same options, bit for bit: the distributed learner's n-step adder,
+/// statistics, delayed updates and rates are `learner train`'s.
+#[test]
+fn a_resumed_lockstep_run_with_every_learning_option_is_learner_trains() {
+    let dir = maxent_tests::temp_dir("lockstep-options");
+    let train = dir.join("train");
+    train_with_four_envs(&train, &OPTIONS);
+    let expected = learner_state(&train);
+    assert!(expected.1.contains_key("replay.nstep") && expected.1.contains_key("obs_norm"), "{:?}", expected.1.keys());
+    // The comparison can fail: the options make another run.
+    let plain = dir.join("plain");
+    train_with_four_envs(&plain, &[]);
+    let plain = learner_state(&plain);
+    assert!(plain.0.iter().any(|(k, v)| expected.0.get(k).is_some_and(|e| e != v)), "the options made no difference");
+
+    let mut first_args = OPTIONS.to_vec();
+    first_args.extend(["--checkpoint-every", "400"]);
+    let first = lockstep_run_until(&dir.join("run"), 0, 1200, &first_args);
+    let meta = std::fs::read_to_string(first.join("meta.json")).unwrap();
+    assert!(meta.contains("\"lockstep.tick\": \"400\"") && meta.contains("replay.nstep"), "the checkpoint of tick 400 holds the n-step windows: {}", &meta[..meta.len().min(600)]);
+    let resume = first.display().to_string();
+    let mut more = first_args.clone();
+    more.extend(["--resume", &resume]);
+    let resumed = lockstep_run_until(&dir.join("run"), 0, UPDATES, &more);
+    let got = learner_state(&resumed);
+    assert_eq!(got.1, expected.1, "scalars, RNGs, the replay position, the n-step windows, the statistics");
+    for (name, bytes) in &expected.0 {
+        assert!(got.0.get(name) == Some(bytes), "tensor {name} differs from learner train --envs 4's");
+    }
+    assert_eq!(got.0.len(), expected.0.len());
 }

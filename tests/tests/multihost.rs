@@ -57,7 +57,13 @@ fn learner_flags(tls: &str) -> Vec<&str> {
 
 /// The `wan` emulator in router namespace `w`, impairing `subnets`.
 fn start_wan(lab: &Lab, w: &str, subnets: &[&str], dir: &Path) -> Proc {
+    start_wan_with(lab, w, subnets, dir, &[])
+}
+
+/// [`start_wan`] with more of the emulator's flags (e.g. `--reorder P`).
+fn start_wan_with(lab: &Lab, w: &str, subnets: &[&str], dir: &Path, extra: &[&str]) -> Proc {
     let mut args = vec!["--dev".to_string(), "tun0".into(), "--seed".into(), "1".into()];
+    args.extend(extra.iter().map(|a| a.to_string()));
     for s in subnets {
         args.extend(["--impair".to_string(), format!("{s}:{WAN}")]);
     }
@@ -66,11 +72,18 @@ fn start_wan(lab: &Lab, w: &str, subnets: &[&str], dir: &Path) -> Proc {
 
 /// The wan emulator's last counters: (read, lost).
 fn wan_counters(dir: &Path) -> (u64, u64) {
+    let c = wan_counter(dir);
+    (c("read"), c("lost"))
+}
+
+/// The wan emulator's last value of each counter (`read`, `lost`, `reordered`, ...).
+fn wan_counter(dir: &Path) -> impl Fn(&str) -> u64 {
     let log = std::fs::read_to_string(dir.join("wan.log")).unwrap_or_default();
-    let line = log.lines().rev().find(|l| l.starts_with("wan: read")).unwrap_or("");
-    let w: Vec<&str> = line.split_whitespace().collect();
-    let num = |k: &str| w.iter().position(|x| *x == k).and_then(|i| w.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(0);
-    (num("read"), num("lost"))
+    let line = log.lines().rev().find(|l| l.starts_with("wan: read")).unwrap_or("").to_string();
+    move |k: &str| {
+        let w: Vec<&str> = line.split_whitespace().collect();
+        w.iter().position(|x| *x == k).and_then(|i| w.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(0)
+    }
 }
 
 /// Seconds for a TCP handshake from namespace `ns` to `addr:port` (one round trip).
@@ -288,17 +301,21 @@ fn actors_behind_a_site_router_reach_the_learner_only_through_it_and_learn() {
     assert_eq!(s.rejected, 0, "nothing from behind the router was rejected: {:?}", s.rejections);
 }
 
+/// Across a WAN that delays (50 ± 10 ms each way), loses (1%) and reorders
+/// (5% of packets overtake the ones held before them), a lockstep run of 2
+/// actors x 2 envs ends after 2000 updates with `learner train --envs 4`'s
+/// weights, optimiser state, RNGs and buffer, bit for bit.
 #[test]
 fn a_lockstep_run_across_the_lossy_wan_equals_learner_train_bit_for_bit() {
     let _g = serial();
     let dir = temp_dir("multihost-lockstep");
-    // 401 random env steps, then 100 ticks of 4 envs with the policy copied every 2 ticks: 400 updates.
+    // 401 random env steps, then 500 ticks of 4 envs with the policy copied every 2 ticks: 2000 updates.
     let shared = ["--env", "Hopper-v5", "--hidden", "64,64", "--batch-size", "64", "--start-steps", "401", "--seed", "3", "--threads", "1", "--sync-ticks", "2"];
     let train = dir.join("train");
     let o = Command::new(bin_dir().join("learner"))
         .arg("train")
         .args(shared)
-        .args(["--envs", "4", "--steps", "800", "--eval-every", "0", "--eval-episodes", "1", "--checkpoint-buffer", "--out"])
+        .args(["--envs", "4", "--steps", "2400", "--eval-every", "0", "--eval-episodes", "1", "--checkpoint-buffer", "--out"])
         .arg(&train)
         .output()
         .expect("learner train");
@@ -309,27 +326,29 @@ fn a_lockstep_run_across_the_lossy_wan_equals_learner_train_bit_for_bit() {
     let tls = pki.display().to_string();
     let mut lab = Lab::new();
     let (a, b, c, w) = wan_lab(&mut lab);
-    let mut wan = start_wan(&lab, &w, &["10.213.2.0/24", "10.213.3.0/24"], &dir);
+    let mut wan = start_wan_with(&lab, &w, &["10.213.2.0/24", "10.213.3.0/24"], &dir, &["--reorder", "0.05"]);
     let run = "mh-lockstep";
     let ep = format!("tls/{LEARNER_ADDR}:7447");
     let out = dir.join("learner");
     let mut flags: Vec<&str> = vec!["--tls", &tls];
     flags.extend(shared);
-    flags.extend(["--lockstep", "b1,c1", "--lockstep-envs", "2", "--max-updates", "400", "--checkpoint-buffer", "--checkpoint-every", "0"]);
+    flags.extend(["--lockstep", "b1,c1", "--lockstep-envs", "2", "--max-updates", "2000", "--checkpoint-buffer", "--checkpoint-every", "0"]);
     let mut l = lab.spawn(&a, &bin_dir().join("learner"), &learner_args(&ep, run, &out, &flags), &dir.join("learner.log"), "learner");
     let mut b1 = start_actor(&lab, &b, &ep, run, "b1", &dir, &["--tls", &tls, "--envs", "2"]);
     let mut c1 = start_actor(&lab, &c, &ep, run, "c1", &dir, &["--tls", &tls, "--envs", "2"]);
     let started = Instant::now();
-    wait_for("the lockstep learner stops at --max-updates", Duration::from_secs(400), &dir, || (!l.alive()).then_some(()));
-    eprintln!("lockstep across the WAN: 200 ticks of 4 envs, 400 updates in {:.1} s", started.elapsed().as_secs_f64());
+    wait_for("the lockstep learner stops at --max-updates", Duration::from_secs(900), &dir, || (!l.alive()).then_some(()));
+    eprintln!("lockstep across the WAN: 600 ticks of 4 envs, 2000 updates in {:.1} s", started.elapsed().as_secs_f64());
     let (read, lost) = wan_counters(&dir);
+    let reordered = wan_counter(&dir)("reordered");
     let resends: u64 = ["b1", "c1"].iter().filter_map(|id| actor_status(&dir, id)).map(|s| s.lockstep_resends).sum();
     b1.kill();
     c1.kill();
     wan.kill();
     let st = learner_status(&out).expect("status.json");
-    assert_eq!(st.updates, 400, "{st:?}");
+    assert_eq!(st.updates, 2000, "{st:?}");
     assert!(read > 0, "the WAN carried nothing: not in the path");
-    eprintln!("the WAN read {read} packets and lost {lost}; the actors resent {resends} batches, {} arrived twice", st.lockstep_duplicates);
+    assert!(reordered > 0 && lost > 0, "the WAN reordered {reordered} and lost {lost} packets: not the link this test is about");
+    eprintln!("the WAN read {read} packets, lost {lost} and reordered {reordered}; the actors resent {resends} batches, {} arrived twice", st.lockstep_duplicates);
     assert!(learner_state(&out) == learner_state(&train), "the lockstep run across the WAN is not learner train --envs 4's");
 }

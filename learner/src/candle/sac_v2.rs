@@ -391,6 +391,48 @@ mod tests {
         }
     }
 
+    /// n-step rows (`--n-step`): `y = R + gamma^m (1 - terminated) V(s_{t+m})`
+    /// with each row's own `gamma^m` (`Batch::discount`), in both engines.
+    /// From the same noise, a row's bootstrapped part `y - R` is its
+    /// discount times the soft value `V(s') = min_j Qbar_j(s', a') - alpha
+    /// log pi(a'|s')`, which the 1-step target gives as `(y_1 - R) / gamma`;
+    /// a terminated row is its sum of rewards alone, whatever its discount.
+    #[test]
+    fn n_step_targets_bootstrap_with_each_rows_discount() {
+        let gamma = cfg().gamma;
+        let mut fast = SacV2::new(OD, AD, cfg(), 13);
+        let mut cand = CandleSacV2::from_fast(&fast, &Device::Cpu).unwrap();
+        let mut b = batch(6, 17, false);
+        // A full window of 3 (gamma^3), two shortened by a truncation (gamma^2, gamma), a termination inside windows.
+        b.terminated = vec![0.0, 0.0, 0.0, 1.0, 1.0, 0.0];
+        b.discount = vec![gamma.powi(3), gamma.powi(2), gamma, gamma.powi(3), gamma, gamma.powi(3)];
+        let one_step = Batch { discount: vec![], ..b.clone() };
+        let (fast_rng, cand_rng) = (fast.rng.clone(), cand.rng.clone());
+        let y_fast = fast.next_q_value(&b, 0.2);
+        fast.rng = fast_rng;
+        let y1_fast = fast.next_q_value(&one_step, 0.2);
+        let t = |v: &[f32], s: (usize, usize)| Tensor::from_slice(v, s, &Device::Cpu).unwrap();
+        let mut target = |d: Option<&[f32]>| {
+            cand.rng = cand_rng.clone();
+            let d = d.map(|d| t(d, (6, 1)).squeeze(1).unwrap());
+            cand.next_q_value(&t(&b.next_obs, (6, OD)), &t(&b.rewards, (6, 1)).squeeze(1).unwrap(), &t(&b.terminated, (6, 1)).squeeze(1).unwrap(), d.as_ref(), 0.2).unwrap().to_vec1::<f32>().unwrap()
+        };
+        let (y_cand, y1_cand) = (target(Some(&b.discount)), target(None));
+        for (engine, y, y1) in [("fast", &y_fast, &y1_fast), ("candle", &y_cand, &y1_cand)] {
+            for k in 0..6 {
+                let soft_value = (y1[k] - b.rewards[k]) / gamma;
+                let expected = b.rewards[k] + b.discount[k] * (1.0 - b.terminated[k]) * soft_value;
+                assert!((y[k] - expected).abs() <= 1e-5 * (1.0 + expected.abs()), "{engine}, row {k}: y {} against {expected}", y[k]);
+                if b.terminated[k] == 1.0 {
+                    assert_eq!(y[k], b.rewards[k], "{engine}, row {k}: terminated, no bootstrap");
+                } else {
+                    assert!((y[k] - b.rewards[k]).abs() > 1e-4, "{engine}, row {k}: bootstraps");
+                }
+            }
+        }
+        assert_close("candle's n-step targets against the fast engine's", &y_cand, &y_fast, 1e-4);
+    }
+
     /// The oracle checked: autograd's gradient of the critic loss and of
     /// the actor loss (through both critics) against central finite
     /// differences of the same loss, on a tiny network.

@@ -292,15 +292,20 @@ impl Trainer {
         let checkpoint_ticks = self.p.cfg.lockstep.as_ref().map_or(0, |l| l.checkpoint_ticks);
         let checkpoint_tick = checkpoint_ticks > 0 && (tick + 1) % checkpoint_ticks == 0;
         let mut states = Vec::new();
+        // The observation statistics take the tick's observations in one
+        // merge, as `learner train --envs K` takes its tick's (the merge's
+        // rounding depends on how the rows are grouped).
+        let mut tick_obs = Vec::new();
         for (first, b) in batches {
             if checkpoint_tick {
                 states.push(b.lockstep_state.clone());
             }
             self.inserted += self.p.replay.push_batch(&b, |e| first + u64::from(e)) as u64;
-            self.p.agent.observe_inserted(&b.obs);
+            tick_obs.extend_from_slice(&b.obs);
             self.p.acks.record(&b.actor_id, b.incarnation, b.seq);
             self.count_inserted(b.actor_id.clone(), b.len() as u64);
         }
+        self.p.agent.observe_inserted(&tick_obs);
         self.p.stats.inserted.store(self.inserted, Ordering::Relaxed);
         let global_step = match self.lockstep.as_mut() {
             Some((_, steps)) => {

@@ -10,11 +10,13 @@
 //!
 //! Unlike netem's default, jitter never reorders packets of one direction of
 //! one rule (a packet leaves no earlier than the one before it), as on a
-//! real path. Like netem, the queue holds at most `--limit` packets; a
-//! packet arriving at a full queue is dropped and counted.
+//! real path. `--reorder P` reorders as netem's `reorder P` does: an
+//! impaired packet is, with probability P, sent at once, overtaking the
+//! packets held before it. Like netem, the queue holds at most `--limit`
+//! packets; a packet arriving at a full queue is dropped and counted.
 //!
 //! ```text
-//! wan --dev tun0 --seed 1 --impair 10.213.2.0/24:50:10:0.01 [--impair ...] [--limit 1000]
+//! wan --dev tun0 --seed 1 --impair 10.213.2.0/24:50:10:0.01 [--impair ...] [--limit 1000] [--reorder 0.05]
 //! ```
 //!
 //! A packet is impaired by the first rule whose subnet holds its source or
@@ -78,10 +80,12 @@ struct Args {
     seed: u64,
     limit: usize,
     rules: Vec<Rule>,
+    /// Probability that an impaired packet overtakes the held ones.
+    reorder: f64,
 }
 
 fn parse_args() -> Result<Args> {
-    let mut a = Args { dev: String::new(), seed: 0, limit: 1000, rules: vec![] };
+    let mut a = Args { dev: String::new(), seed: 0, limit: 1000, rules: vec![], reorder: 0.0 };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
         let mut val = || it.next().with_context(|| format!("{flag} needs a value"));
@@ -90,6 +94,12 @@ fn parse_args() -> Result<Args> {
             "--seed" => a.seed = val()?.parse().context("--seed")?,
             "--limit" => a.limit = val()?.parse().context("--limit")?,
             "--impair" => a.rules.push(parse_rule(&val()?)?),
+            "--reorder" => {
+                a.reorder = val()?.parse().context("--reorder")?;
+                if !(0.0..=1.0).contains(&a.reorder) {
+                    bail!("--reorder must be in [0, 1]");
+                }
+            }
             other => bail!("unknown argument {other:?}"),
         }
     }
@@ -130,6 +140,7 @@ struct Counters {
     written: AtomicU64,
     lost: AtomicU64,
     overflow: AtomicU64,
+    reordered: AtomicU64,
 }
 
 struct Queue {
@@ -139,11 +150,12 @@ struct Queue {
 
 fn report(c: &Counters) {
     eprintln!(
-        "wan: read {} written {} lost {} overflow {}",
+        "wan: read {} written {} lost {} overflow {} reordered {}",
         c.read.load(Ordering::Relaxed),
         c.written.load(Ordering::Relaxed),
         c.lost.load(Ordering::Relaxed),
-        c.overflow.load(Ordering::Relaxed)
+        c.overflow.load(Ordering::Relaxed),
+        c.reordered.load(Ordering::Relaxed)
     );
 }
 
@@ -224,9 +236,14 @@ fn main() -> Result<()> {
                     counters.lost.fetch_add(1, Ordering::Relaxed);
                     continue;
                 }
-                let d = r.delay + if r.jitter > 0.0 { rng.random_range(-r.jitter..=r.jitter) } else { 0.0 };
-                due = (now + Duration::from_secs_f64(d.max(0.0))).max(last[slot]);
-                last[slot] = due;
+                if args.reorder > 0.0 && rng.random::<f64>() < args.reorder && now < last[slot] {
+                    // Sent at once, ahead of the packets held before it.
+                    counters.reordered.fetch_add(1, Ordering::Relaxed);
+                } else {
+                    let d = r.delay + if r.jitter > 0.0 { rng.random_range(-r.jitter..=r.jitter) } else { 0.0 };
+                    due = (now + Duration::from_secs_f64(d.max(0.0))).max(last[slot]);
+                    last[slot] = due;
+                }
             }
         }
         let mut heap = queue.heap.lock().unwrap_or_else(|e| e.into_inner());
