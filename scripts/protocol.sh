@@ -55,16 +55,20 @@ GRIDS=(
 # Xeons do 270-360 a cell (bf16): 1M in about an hour. So a machine with
 # AMX runs the 1M grids first (only it can finish them), any other the
 # grids of at most 300k env steps first; each in the order of GRIDS.
+# URGENT grids run first on any machine: an open issue waits for them.
+URGENT=(experiments/issue27-hopper-300k.toml)
 grid_steps() { sed -n 's/^steps *= *\([0-9]*\).*/\1/p' "$1" | head -1; }
 session_order() {
   local g long_first=false
   grep -qw amx_bf16 /proc/cpuinfo && long_first=true
+  for g in "${URGENT[@]}"; do echo "$g"; done
+  rest() { for g in "${GRIDS[@]}"; do case " ${URGENT[*]} " in *" $g "*) ;; *) echo "$g" ;; esac; done; }
   if $long_first; then
-    for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
-    for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -le 300000 ] && echo "$g"; done
+    for g in $(rest); do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
+    for g in $(rest); do [ "$(grid_steps "$g")" -le 300000 ] && echo "$g"; done
   else
-    for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -le 300000 ] && echo "$g"; done
-    for g in "${GRIDS[@]}"; do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
+    for g in $(rest); do [ "$(grid_steps "$g")" -le 300000 ] && echo "$g"; done
+    for g in $(rest); do [ "$(grid_steps "$g")" -gt 300000 ] && echo "$g"; done
   fi
   return 0
 }
