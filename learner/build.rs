@@ -20,6 +20,10 @@ fn git_provenance() {
         std::process::Command::new("git")
             .args(args)
             .current_dir(&root)
+            // `git status` may rewrite the index to refresh its stat cache: the
+            // index is a rerun-if-changed input below, so every build would
+            // rerun this script and rebuild the learner. No optional locks, no write.
+            .env("GIT_OPTIONAL_LOCKS", "0")
             .output()
             .ok()
             .filter(|o| o.status.success())
@@ -37,11 +41,14 @@ fn git_provenance() {
     };
     println!("cargo::rustc-env=MAXENT_GIT_COMMIT={}", commit.unwrap_or_else(|| "unknown".into()));
     println!("cargo::rustc-env=MAXENT_GIT_DIRTY={dirty}");
-    // A new commit, a staged change, or an edit to the sources reruns this.
+    // A new commit or an edit to the sources reruns this. Not the index: `git
+    // status` rewrites it to refresh its stat cache, and staging a change does
+    // not change what differs from HEAD.
     if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
         let dir = std::path::Path::new(&dir);
-        for f in ["HEAD", "index", "packed-refs", "refs/heads"] {
-            println!("cargo::rerun-if-changed={}", dir.join(f).display());
+        // Only those that exist: cargo takes a missing file as always changed.
+        for f in ["HEAD", "packed-refs", "refs/heads"].map(|f| dir.join(f)).into_iter().filter(|p| p.exists()) {
+            println!("cargo::rerun-if-changed={}", f.display());
         }
     }
     for s in sources {

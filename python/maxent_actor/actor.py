@@ -27,6 +27,7 @@ batches wait in the outbox (bounded by the same window) and go when it is back.
 """
 import json
 import logging
+import math
 import os
 import threading
 import time
@@ -141,6 +142,12 @@ class ActorConfig:
     max_episodes: Optional[int] = None  # stop after this many episodes (an evaluator's, say)
     log_every: float = 5.0  # seconds between progress lines
     multicast_scouting: bool = False
+    # Seconds without a word from the learner after which the actor closes its
+    # zenoh session and opens a new one (a new zenoh id: a learner still holding
+    # the old, half-dead transport cannot swallow the new link); 0: never (the
+    # learner is then taken as away after SILENCE seconds). The Rust actor's
+    # --relink-after-s.
+    relink_after_s: float = 20.0
 
 
 def zenoh_config(cfg, ident):
@@ -342,6 +349,9 @@ class Link:
         self.heard = time.monotonic()  # when the learner last said something this actor accepted
         self.weights_applied = 0  # the env loop's count (the refetch looks at it)
         self.send_failures = 0
+        self.links = 0  # sessions opened so far
+        self.zconf = None
+        self.hello = None  # the Hello this actor said, said again on every new session
 
     def open_body(self, payload):
         if self.verifier is None:
@@ -378,19 +388,51 @@ class Link:
                 waited = time.monotonic()
         if "error" in opened:
             raise RuntimeError(f"zenoh open: {opened['error']}")
-        self.session = opened["session"]
-        s, k = self.session, self.keys
-        self.token = s.liveliness().declare_token(k.alive(self.id))
-        self.subs = [
-            s.liveliness().declare_subscriber(k.alive(LEARNER_ALIVE_ID), self.on_learner, history=True),
+        self.zconf = zconf
+        s, k = opened["session"], self.keys
+        self.links += 1
+        link = self.links
+        # A session's callbacks speak for it only while it is the current one
+        # (a closing session's liveliness can still say "gone").
+        token = s.liveliness().declare_token(k.alive(self.id))
+        subs = [
+            s.liveliness().declare_subscriber(k.alive(LEARNER_ALIVE_ID), lambda sample: self.on_learner(sample, link), history=True),
             s.declare_subscriber(k.policy(), lambda sample: self.offer(sample.payload.to_bytes())),
             s.declare_subscriber(k.control(), lambda sample: self.on_control(sample.payload.to_bytes())),
         ]
-        self.tx = s.declare_publisher(k.transitions(self.id), congestion_control=self.zenoh.CongestionControl.BLOCK)
-        self.episodes = s.declare_publisher(k.evaluations(self.id) if self.cfg.eval else k.episodes(self.id))
+        tx = s.declare_publisher(k.transitions(self.id), congestion_control=self.zenoh.CongestionControl.BLOCK)
+        episodes = s.declare_publisher(k.evaluations(self.id) if self.cfg.eval else k.episodes(self.id))
+        self.session, self.token, self.subs, self.tx, self.episodes = s, token, subs, tx, episodes
         return True
 
-    def on_learner(self, sample):
+    def relink(self, stop):
+        """Closes the session (bounded: a half-dead transport must not hold
+        the actor) and opens a new one with a new zenoh id, then says hello
+        again; the learner is away meanwhile (batches wait in the outbox).
+        Retries every second until it is open or `stop` is set."""
+        old = self.session
+        with self.lock:
+            self.learner_alive = False
+        closer = threading.Thread(target=_close_quietly, args=(old,), name="zenoh-close", daemon=True)
+        closer.start()
+        closer.join(2.0)
+        while not stop.is_set():
+            try:
+                if not self.connect(self.zconf, stop):
+                    return
+                break
+            except RuntimeError as e:
+                log.warning("opening a new zenoh session failed: %s; trying again", e)
+                stop.wait(1.0)
+        with self.lock:
+            self.heard = time.monotonic()
+        if self.hello is not None:
+            self.put(self.episodes, self.hello)
+        log.info("new zenoh session (%d so far): waiting for the learner", self.links)
+
+    def on_learner(self, sample, link):
+        if link != self.links:
+            return
         up = sample.kind == self.zenoh.SampleKind.PUT
         with self.lock:
             self.learner_alive = up
@@ -412,6 +454,8 @@ class Link:
             self.refused.count("invalid/policy_version", "policy", "policy version must be at least 1")
             return
         with self.lock:
+            if self.epoch == 0:
+                return  # before the first info reply: no epoch to hold it to yet (the weights are fetched after it)
             if m.epoch != self.epoch:
                 self.refused.count("epoch/other", "policy", f"weights of epoch {m.epoch}, the learner's is {self.epoch}")
                 return
@@ -427,6 +471,10 @@ class Link:
             self.refused.count("invalid/kind", "control", f"unexpected {codec.kind(c)} message on this key (expected control)")
             return
         with self.lock:
+            if self.epoch == 0:
+                # Before the first info reply (the Rust actor subscribes to
+                # control only after it): not a refusal, nothing to hold it to yet.
+                return
             if c.epoch != self.epoch:
                 self.refused.count("epoch/other", "control", f"control of epoch {c.epoch}, the learner's is {self.epoch}")
                 self.other_epoch += 1
@@ -508,8 +556,12 @@ class Link:
         (its liveliness token back, controls of another epoch), retrying
         every 200 ms while the learner is there until `info` answers, then
         fetches its latest weights; past the warm-up without any weights it
-        asks `policy/latest` every 5 s; after 20 s without a word from the
-        learner it takes it as away (batches wait in the outbox)."""
+        asks `policy/latest` every 5 s; after `relink_after_s` without a word
+        from the learner (SILENCE where that is 0) it takes it as away
+        (batches wait in the outbox) and, unless it is 0, closes the zenoh
+        session and opens a new one (`Link.relink`)."""
+        relink_after = self.cfg.relink_after_s
+        away_after = relink_after if relink_after > 0 else SILENCE
 
         def loop():
             last_fetch = time.monotonic()
@@ -528,9 +580,13 @@ class Link:
                 with self.lock:
                     warm = self.control is None or self.control.warmup
                     silent = now - self.heard
-                    if self.learner_alive and silent > SILENCE:
+                    if self.learner_alive and silent > away_after:
                         self.learner_alive = False
                         log.warning("no word from the learner for %.0f s: taken as away until it is heard again", silent)
+                if relink_after > 0 and silent > relink_after:
+                    log.warning("no word from the learner for %.0f s: closing this zenoh session and opening a new one", silent)
+                    self.relink(stop)
+                    continue
                 if not warm and self.weights_applied == 0 and now - last_fetch > REFETCH_EVERY:
                     last_fetch = now
                     self.fetch_latest()
@@ -550,11 +606,15 @@ class Link:
                 self.offer(reply.ok.payload.to_bytes())
 
     def close(self):
-        if self.session is not None:
-            try:
-                self.session.close()
-            except Exception:  # closing a half-dead session must not hold the actor
-                pass
+        _close_quietly(self.session)
+
+
+def _close_quietly(session):
+    if session is not None:
+        try:
+            session.close()
+        except Exception:  # closing a half-dead session must not hold the actor
+            pass
 
 
 def check_run_info(i, run):
@@ -607,6 +667,9 @@ def run(cfg, stop=None):
         raise ValueError("--envs, --batch-size and --max-unacked must be at least 1")
     if cfg.eval and cfg.envs != 1:
         raise ValueError("--eval: an evaluator steps one env (--envs 1)")
+    r = cfg.relink_after_s
+    if not (math.isfinite(r) and (r == 0 or 1 <= r <= 86_400)):
+        raise ValueError(f"--relink-after-s must be 0 (off) or between 1 and 86400 seconds, got {r}")
     ident = cfg.id or default_id()
     check_id("actor id", ident, extra=".")
     if ident == LEARNER_ALIVE_ID:
@@ -657,7 +720,8 @@ def _loop(cfg, link, keys, ident, stop, stats, info, venv):
     n = venv.num_envs
     seed = cfg.seed if cfg.seed is not None else (info.seed ^ fnv1a(ident))
     seed &= 0xFFFFFFFFFFFFFFFF
-    link.put(link.episodes, codec.encode(Hello(ident, n, cfg.eval)))
+    link.hello = codec.encode(Hello(ident, n, cfg.eval))
+    link.put(link.episodes, link.hello)
     link.fetch_latest()
     link.start_relearner(stop, spec.id)
     log.info("joined run %s: env %s, %d envs, seed %d, epoch %d%s", info.run, spec.id, n, seed, info.epoch, " (evaluator)" if cfg.eval else "")
@@ -789,6 +853,7 @@ def write_status(path, ident, actor, stats, link):
         "unstable_steps": actor.unstable,
         "out_of_bounds_steps": actor.out_of_bounds,
         "send_failures": link.send_failures,
+        "links": link.links,
         "refused": dict(link.refused.counts),
     }
     tmp = f"{path}.{os.getpid()}.tmp"

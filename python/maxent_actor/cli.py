@@ -32,6 +32,8 @@ def parser():
     p.add_argument("--max-steps", type=int, help="stop after this many env steps")
     p.add_argument("--max-episodes", type=int, help="stop after this many episodes")
     p.add_argument("--log-every", type=float, default=5.0, help="seconds between progress lines (default: 5)")
+    p.add_argument("--relink-after-s", type=float, default=20.0,
+                   help="seconds without a word from the learner after which the actor closes its zenoh session and opens a new one (a new zenoh id); 0: never (default: 20)")
     p.add_argument("--import", dest="imports", action="append", default=[], help="import this module first (one that registers your env ids; repeatable)")
     return p
 
@@ -71,6 +73,7 @@ def main(argv=None):
             max_episodes=args.max_episodes,
             log_every=args.log_every,
             multicast_scouting=args.multicast_scouting,
+            relink_after_s=args.relink_after_s,
         )
         stats = run(cfg, stop)
     except (ValueError, RuntimeError, ImportError, OSError) as e:

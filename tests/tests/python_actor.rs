@@ -380,3 +380,42 @@ fn a_python_actor_goes_on_with_a_restarted_learner() {
     assert!(py["refused"].as_object().is_some_and(|m| m.keys().all(|k| k == "epoch/other")), "the actor refused only controls that came before it relearned the epoch: {py}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The Python actor's watchdog, as the Rust actor's
+/// (`distributed::an_actor_that_hears_nothing_opens_a_new_session_and_carries_on`):
+/// a learner that says nothing (SIGSTOP: its transports stay open, its
+/// control stops) makes the actor close its zenoh session and open a new
+/// one; when the learner speaks again the actor is on the new session,
+/// sends what it kept, and the learner sees every batch once.
+#[test]
+fn a_python_actor_that_hears_nothing_opens_a_new_session_and_carries_on() {
+    let dir = temp_dir("py-relink");
+    let port = free_port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let out = dir.join("out");
+    let l = learner(port, "pyrelink", &out, &["--env", "InvertedPendulum-v5", "--hidden", "32,32", "--start-steps", "500", "--checkpoint-every", "0"]);
+    let st = dir.join("p1.json").display().to_string();
+    let _py = py_actor(&dir, "p1", &["--connect", &ep, "--run", "pyrelink", "--id", "p1", "--env", "InvertedPendulum-v5", "--relink-after-s", "2", "--status", &st]);
+    wait_for("the Python actor sends and the learner trains", Duration::from_secs(90), &dir, || {
+        let (s, p) = (learner_status(&out)?, py_status(&dir, "p1")?);
+        (s.updates > 0 && p["batches_sent"].as_u64()? > 0 && p["links"].as_u64()? == 1).then_some(())
+    });
+    l.signal(libc::SIGSTOP);
+    let silent = wait_for("the actor takes the silent learner as away", Duration::from_secs(30), &dir, || py_status(&dir, "p1").filter(|p| p["learner_alive"] == false));
+    std::thread::sleep(Duration::from_secs(6));
+    l.signal(libc::SIGCONT);
+    let before = learner_status(&out).expect("learner status");
+    let p = wait_for("the actor is back on a new session and sends again", Duration::from_secs(60), &dir, || {
+        let (s, p) = (learner_status(&out)?, py_status(&dir, "p1")?);
+        let back = p["links"].as_u64()? >= 2 && p["learner_alive"] == true && p["batches_sent"].as_u64()? > silent["batches_sent"].as_u64()?;
+        (back && s.actors_alive == vec!["p1".to_string()] && s.inserted > before.inserted).then_some(p)
+    });
+    eprintln!("relinked: {p}");
+    assert_eq!(p["batches_dropped"].as_u64(), Some(0), "the outbox kept everything over a 6 s silence: {p}");
+    let log = std::fs::read_to_string(dir.join("p1.log")).unwrap_or_default();
+    assert!(log.contains("closing this zenoh session and opening a new one"), "{log}");
+    let s = learner_status(&out).expect("learner status");
+    assert_eq!(s.rejected, 0, "nothing was rejected: {:?}", s.rejections);
+    assert_eq!(s.lost_batches, 0, "no gap in the actor's sequence numbers");
+    let _ = std::fs::remove_dir_all(&dir);
+}
