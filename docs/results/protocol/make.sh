@@ -16,13 +16,16 @@ d=docs/results/protocol
 train_refs=$(mktemp)
 trap 'rm -f "$train_refs"' EXIT
 { grep -v '^#' "$d/published.csv" | head -1; grep 'training return' "$d/published.csv"; } > "$train_refs"
+# A grid's cells that have their meta.json (a cell's first one comes with
+# its first checkpoint; before it, its labels are unknown): drawn.
+with_meta() { local c; for c in "$@"; do [ -f "$c/metrics.csv" ] && [ -f "$c/meta.json" ] && echo "$c"; done; return 0; }
 for g in "$d"/*/; do
   name=$(basename "$g")
-  m=("$g"/*/metrics.csv); [ ${#m[@]} -gt 0 ] || continue
+  mapfile -t m < <(with_meta "$g"*/); [ ${#m[@]} -gt 0 ] || continue
   [ "$name" = peer-cleanrl ] && continue # training episodes only: drawn below, beside maxent's
-  "$learner" plot "$g" --every 10000 --reference "$d/published.csv" --out "$d/eval-$name.png" \
+  "$learner" plot "${m[@]}" --every 10000 --reference "$d/published.csv" --out "$d/eval-$name.png" \
     --title "$name: deterministic evaluation (10 episodes every 10k env steps), mean and min-max over seeds" >/dev/null
-  "$learner" plot "$g" --metric charts/episodic_return --bin 10000 --reference "$train_refs" --out "$d/train-$name.png" \
+  "$learner" plot "${m[@]}" --metric charts/episodic_return --bin 10000 --reference "$train_refs" --out "$d/train-$name.png" \
     --title "$name: training episodic return (stochastic policy), mean per 10k env steps, min-max over seeds" >/dev/null
 done
 # The peer run (CleanRL's SAC on PyTorch, this machine; peer-cleanrl/README.md)
@@ -37,9 +40,9 @@ if [ ${#peer[@]} -gt 0 ]; then
 fi
 # Issue 27's options (n-step 3, --normalize-obs) beside SAC v2's own Hopper
 # cells (1-step, raw observations) read on the same first 300k env steps.
-opts=("$d"/issue27-hopper-300k/*/metrics.csv)
+mapfile -t opts < <(with_meta "$d"/issue27-hopper-300k/*/)
 if [ ${#opts[@]} -gt 0 ]; then
-  "$learner" plot "$d"/benchmark-sac-v2/env=Hopper-v5,* "$d"/issue27-hopper-300k/*/ --every 10000 --max-step 300000 \
+  "$learner" plot "$d"/benchmark-sac-v2/env=Hopper-v5,* "${opts[@]}" --every 10000 --max-step 300000 \
     --out "$d/eval-issue27-vs-sac-v2.png" \
     --title "Hopper-v5, SAC v2: n-step 3 and --normalize-obs against the defaults, deterministic evaluation, mean and min-max over seeds" >/dev/null
 fi
