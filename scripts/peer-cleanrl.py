@@ -14,9 +14,11 @@ replacement that must match once, or the script stops and says which), and
 runs the result in `RUNS_DIR/<env>-seed<S>/` with CleanRL's defaults and
 only `--env-id`, `--seed`, `--total-timesteps` and `--no-cuda` passed, on
 one CPU thread (OMP/MKL_NUM_THREADS=1). Each finished training episode is
-appended to `episodes.csv` there, and `done` is written when the run ends;
-`scripts/peer-import.py RUNS_DIR docs/results/protocol/peer-cleanrl` turns
-the folders into cells. A run cannot resume (CleanRL has no checkpoints): a
+appended to `episodes.csv` there, `run.json` records what ran and where
+(the CleanRL commit, the four changes, the command, the CPU model, the
+interpreter's torch, gymnasium, mujoco and numpy versions, the start time),
+and `done` is written when the run ends; `scripts/peer-import.py RUNS_DIR
+docs/results/protocol/peer-cleanrl` turns the folders into cells. A run cannot resume (CleanRL has no checkpoints): a
 folder without `done` is started again from step 0.
 
 PY needs torch, gymnasium 1.x with its MuJoCo envs, tyro and tensorboard,
@@ -26,6 +28,9 @@ imageio tyro==1.0.17 tensorboard` after scripts/bench-learner.sh made
 Python 3 standard library only.
 """
 import argparse
+import datetime
+import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -96,6 +101,59 @@ def patched(script):
     return script
 
 
+def cpu_model():
+    """The CPU's model name as /proc/cpuinfo gives it ("?" elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "?"
+
+
+def resolved_commit(cleanrl, commit):
+    """The commit `source` reads: the given one, the work tree's HEAD, or the default."""
+    if commit is None and os.path.exists(os.path.join(cleanrl, "cleanrl", "sac_continuous_action.py")):
+        head = subprocess.run(["git", "--git-dir", git_dir(cleanrl), "rev-parse", "HEAD"],
+                              capture_output=True, text=True).stdout.strip()
+        return f"{head or '?'} (its work tree)"
+    return commit or DEFAULT_COMMIT
+
+
+def sha256(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def describe(python, commit, cmd, run="."):
+    """What `run.json` records: the peer's code, its versions, the machine, the start time."""
+    probe = ("import json, importlib.metadata as m; print(json.dumps({k: m.version(k) for k in "
+             "('torch', 'gymnasium', 'mujoco', 'numpy', 'tyro')}))")
+    versions = subprocess.run([python, "-c", probe], check=True, capture_output=True, text=True).stdout
+    return {
+        "peer": "CleanRL cleanrl/sac_continuous_action.py",
+        "cleanrl_commit": commit,
+        "changes": [why for why, _, _ in CHANGES],
+        "sha256": {p: sha256(os.path.join(run, p)) for p in ("sac_continuous_action.py", "cleanrl_utils/buffers.py")},
+        "command": cmd[1:],
+        "threads": 1,
+        "cpu": cpu_model(),
+        "versions": json.loads(versions),
+        # The run starts right after its script is written (peer-import takes
+        # the wall-clock from the same file times).
+        "started": datetime.datetime.fromtimestamp(os.path.getmtime(os.path.join(run, "sac_continuous_action.py")),
+                                                   datetime.timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def write_run_json(run, python, commit, cmd):
+    with open(os.path.join(run, "run.json"), "w") as f:
+        json.dump(describe(python, commit, cmd, run), f, indent=2)
+        f.write("\n")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cleanrl", required=True, help="a clone of vwxyzjn/cleanrl (work tree or bare git dir)")
@@ -127,6 +185,7 @@ def main():
         sys.exit(f"peer-cleanrl: no interpreter {a.python!r}")
     cmd = [python, "sac_continuous_action.py", "--env-id", a.env, "--seed", str(a.seed),
            "--total-timesteps", str(a.steps), "--no-cuda"]
+    write_run_json(run, python, resolved_commit(a.cleanrl, a.commit), cmd)
     with open(os.path.join(run, "log.txt"), "w") as log:
         rc = subprocess.run(cmd, cwd=run, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
     if rc != 0:

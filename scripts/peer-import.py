@@ -9,8 +9,11 @@ training episode, as CleanRL's sac_continuous_action.py logs them with its
 0-based step index). Each becomes `OUT/env=<Env>,algo=cleanrl-sac,seed=<S>/`
 with a metrics.csv (`global_step` made 1-based, maxent's count of env
 steps taken, the random warm-up included; `charts/episodic_return`,
-`charts/episodic_length`) and a meta.json naming the env, and a `done`
-marker when the run's folder has one. Python 3 standard library only.
+`charts/episodic_length`), a meta.json naming the env with the run's
+`run.json` (what ran, the CPU, the versions; peer-cleanrl.py writes it)
+under "run" and its wall-clock in "wall_s" (from the folder's file times:
+the script written at the start to `done`, or to the last episode of a run
+that has not finished), and a `done` marker when the run's folder has one. Python 3 standard library only.
 """
 import csv
 import json
@@ -35,8 +38,19 @@ def main():
             f.write("global_step,charts/episodic_return,charts/episodic_length\n")
             for r in rows:
                 f.write(f"{int(r['global_step']) + 1},{r['episodic_return']},{r['episodic_length']}\n")
+        meta = {"env_id": env, "source": "CleanRL sac_continuous_action.py (see README.md here)"}
+        run_json = os.path.join(src, name, "run.json")
+        if os.path.exists(run_json):
+            with open(run_json) as f:
+                meta["run"] = json.load(f)
+        start = os.path.join(src, name, "sac_continuous_action.py")
+        end = os.path.join(src, name, "done")
+        if not os.path.exists(end):
+            end = path
+        if os.path.exists(start):
+            meta["wall_s"] = round(os.path.getmtime(end) - os.path.getmtime(start), 1)
         with open(os.path.join(cell, "meta.json"), "w") as f:
-            json.dump({"env_id": env, "source": "CleanRL sac_continuous_action.py (see README.md here)"}, f, indent=2)
+            json.dump(meta, f, indent=2)
             f.write("\n")
         if os.path.exists(os.path.join(src, name, "done")):
             open(os.path.join(cell, "done"), "w").close()
