@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # SAC v2 updates per second on CPU: the Rust learner's two engines
 # (`learner bench --engine fast|candle`; the fast one also with
-# `--matmul amx`, bf16 operands on AMX, where the CPU has AMX) vs the same
+# `--matmul amx`, bf16 operands on AMX, where the CPU has AMX, else
+# `--matmul avx512-bf16` where it has AVX-512 BF16) vs the same
 # update in PyTorch (tests/bench/torch_sac_update.py; also with
 # `--autocast-bf16`, its own bf16 path), at Hopper sizes
 # (obs 11, act 3, batch 256, 256 x 256 hidden). A benchmark, not a test: it
@@ -130,17 +131,22 @@ run_torch() { # threads [--autocast-bf16]
     "$py" tests/bench/torch_sac_update.py --updates "$updates" --threads "$1" ${2:-} --json)
   echo "$side $1 $line" >>"$out"
 }
-# The AMX path only where this CPU and kernel run it (`--matmul amx` is an error elsewhere).
+# The fast-bf16 rows on this CPU's bf16 hardware: AMX where the CPU and
+# kernel run it, else AVX-512 BF16 (each forced mode is an error where it
+# cannot run); none where the CPU has neither.
 if amx_err=$("$learner" bench --algo sac --updates 1 --matmul amx --json 2>&1 >/dev/null); then
-  amx=1
+  bf16=amx
+elif avx_err=$("$learner" bench --algo sac --updates 1 --matmul avx512-bf16 --json 2>&1 >/dev/null); then
+  bf16=avx512-bf16
 else
-  amx=
-  echo "bench-learner: no fast-bf16 rows: ${amx_err##*Error: }" >&2
+  bf16=
+  echo "bench-learner: no fast-bf16 rows: ${amx_err##*Error: }; ${avx_err##*Error: }" >&2
 fi
+[ -z "$bf16" ] || echo "bench-learner: fast-bf16 rows are --matmul $bf16" >&2
 rust_all() { # threads
   run_rust fast "$1"
   [ -z "$baseline" ] || run_rust fast "$1" f32 "$baseline"
-  [ -z "$amx" ] || run_rust fast "$1" amx
+  [ -z "$bf16" ] || run_rust fast "$1" "$bf16"
   run_rust candle "$1"
 }
 torch_all() { # threads

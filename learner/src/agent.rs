@@ -204,8 +204,8 @@ impl Agent {
         self.learner.set_threads(t)
     }
 
-    /// How the fast engine's matmuls run (fp32, or bf16 operands on AMX or
-    /// emulated); the candle engine always runs fp32 and ignores it.
+    /// How the fast engine's matmuls run (fp32, or bf16 operands on AMX, with
+    /// AVX-512 BF16 or emulated); the candle engine always runs fp32 and ignores it.
     pub fn set_matmul(&mut self, m: crate::nn::bf16::Matmul) {
         self.learner.set_matmul(m)
     }

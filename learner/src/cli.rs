@@ -1036,9 +1036,10 @@ pub struct EngineArgs {
     #[arg(long, default_value = "cpu")]
     pub device: crate::candle::DeviceSpec,
     /// The fast engine's matmuls: f32 (default); bf16 (bf16 operands, fp32 accumulation,
-    /// on Intel AMX where the CPU and kernel allow it, else f32 with a warning); amx
-    /// (AMX or an error); bf16-emulated (bf16 rounding in software on any CPU: slow,
-    /// the reference). Weights, Adam and Polyak stay fp32.
+    /// on Intel AMX where the CPU and kernel allow it, else with AVX-512 BF16 where the
+    /// CPU has it (AMD Zen 4 and later), else f32 with a warning); amx (AMX or an error);
+    /// avx512-bf16 (AVX-512 BF16 or an error); bf16-emulated (bf16 rounding in software
+    /// on any CPU: slow, the reference). Weights, Adam and Polyak stay fp32.
     #[arg(long, value_enum, default_value_t = crate::nn::bf16::MatmulMode::F32)]
     pub matmul: crate::nn::bf16::MatmulMode,
     /// Subnormal floats on the threads that train: flush (to zero, FTZ + DAZ on

@@ -162,7 +162,7 @@ pub struct Compute {
     pub engine: Engine,
     /// The candle engine's device: `cpu`, `cuda:N` or `metal` (cargo features `cuda`/`metal`).
     pub device: DeviceSpec,
-    /// The fast engine's matmuls: fp32, or bf16 operands (AMX or emulated).
+    /// The fast engine's matmuls: fp32, or bf16 operands (AMX, AVX-512 BF16 or emulated).
     pub matmul: Matmul,
     /// Subnormal floats on the threads that run the updates: flushed to zero or kept ([`crate::fpu`]).
     pub denormals: crate::fpu::Denormals,

@@ -32,7 +32,7 @@ pub struct Cpu {
     /// Physical cores among them (logical CPUs that are SMT siblings count once).
     pub physical: usize,
     /// Of the instruction sets the fast engine can use, those this CPU has:
-    /// `amx-bf16` (with the kernel's permission), `avx512f`, `avx2`, `fma`.
+    /// `amx-bf16` (with the kernel's permission), `avx512-bf16`, `avx512f`, `avx2`, `fma`.
     pub features: Vec<&'static str>,
 }
 
@@ -51,6 +51,9 @@ fn features() -> Vec<&'static str> {
     let mut f = Vec::new();
     if crate::nn::bf16::amx_available().is_ok() {
         f.push("amx-bf16");
+    }
+    if crate::nn::bf16::avx512_bf16_available().is_ok() {
+        f.push("avx512-bf16");
     }
     #[cfg(target_arch = "x86_64")]
     {

@@ -300,24 +300,29 @@ fn distance(a: &Agent, b: &Agent) -> f64 {
 /// on the same minibatches, for SAC v2 and TAC:
 /// - fp32 with the twin critics on two threads is fp32 on one, bit for bit
 ///   (the same arithmetic in the same order);
-/// - AMX against the software emulation of the same numerics (bf16 operands,
-///   fp32 accumulation): they differ in accumulation order only; the distance
-///   between them is bounded by 2% of the distance the updates moved the
-///   variables (measured on an AMX Xeon: 0.005% for SAC v2, 0.3% for TAC);
+/// - AMX and AVX-512 BF16 (each where the CPU has it) against the software
+///   emulation of the same numerics (bf16 operands, fp32 accumulation): they
+///   differ in accumulation order only; the distance between them is bounded
+///   by 2% of the distance the updates moved the variables (measured AMX on
+///   an AMX Xeon: 0.005% for SAC v2, 0.3% for TAC);
 /// - bf16 against fp32: printed (the size of the bf16 effect: measured 0.9%
 ///   for SAC v2, 6% for TAC), and bounded
 ///   by 50% of the travel, so that a path that ignored the rounding, or
 ///   broke the update, fails.
 #[test]
 fn every_fast_matmul_path_gives_the_reference_update() {
-    use maxent_learner::nn::bf16::{amx_available, Matmul};
+    use maxent_learner::nn::bf16::{amx_available, avx512_bf16_available, Matmul};
     use maxent_learner::candle::{DeviceSpec, Engine};
     use maxent_learner::nn::Threads;
     const HOPPER_OBS: usize = 11;
     const HOPPER_ACT: usize = 3;
     let amx = amx_available();
     if let Err(e) = &amx {
-        eprintln!("no AMX here ({e}): fp32 paths and the emulated bf16 path only");
+        eprintln!("no AMX here ({e}): the AMX path is checked where the CPU has it");
+    }
+    let avx = avx512_bf16_available();
+    if let Err(e) = &avx {
+        eprintln!("{e}: the AVX-512 BF16 path is checked where the CPU has it");
     }
     let tac = TacConfig { q: 1.5, ..TacConfig::default() };
     for algo in [Algo::Sac(SacV2Config::default()), Algo::Tac(tac)] {
@@ -350,6 +355,13 @@ fn every_fast_matmul_path_gives_the_reference_update() {
             eprintln!("{name}: |AMX - emulated| = {d:.5} of the travel");
             assert!(d < 0.02, "{name}: AMX vs emulated bf16: {d} of the travel");
             assert_bitwise_equal(&amx_run, &run(Matmul::Amx, Threads::TwinCritics), &format!("{name}: AMX on 1 vs 2 threads"));
+        }
+        if avx.is_ok() {
+            let avx_run = run(Matmul::Avx512Bf16, Threads::One);
+            let d = distance(&avx_run, &emulated) / distance(&emulated, &start);
+            eprintln!("{name}: |AVX-512 BF16 - emulated| = {d:.5} of the travel");
+            assert!(d < 0.02, "{name}: AVX-512 BF16 vs emulated bf16: {d} of the travel");
+            assert_bitwise_equal(&avx_run, &run(Matmul::Avx512Bf16, Threads::TwinCritics), &format!("{name}: AVX-512 BF16 on 1 vs 2 threads"));
         }
     }
 }

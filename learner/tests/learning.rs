@@ -49,15 +49,16 @@ fn sac_learns_inverted_pendulum_within_30k_steps() {
 }
 
 /// bf16 matmul operands with fp32 accumulation and fp32 weights (`--matmul
-/// bf16`): on AMX where this CPU has it, else the same numerics emulated.
+/// bf16`): what bf16 resolves to on this CPU (AMX, else AVX-512 BF16), else
+/// the same numerics emulated.
 #[test]
 fn sac_learns_inverted_pendulum_with_bf16_matmuls() {
-    let matmul = match maxent_learner::nn::bf16::amx_available() {
-        Ok(()) => Matmul::Amx,
-        Err(e) => {
-            eprintln!("no AMX here ({e}): bf16 emulated in software");
+    let matmul = match maxent_learner::nn::bf16::MatmulMode::Bf16.resolve() {
+        Ok(Matmul::F32) | Err(_) => {
+            eprintln!("no AMX and no AVX512-BF16 here: bf16 emulated in software");
             Matmul::Bf16Emulated
         }
+        Ok(m) => m,
     };
     learns_inverted_pendulum(&format!("fast-{matmul:?}"), Engine::Fast, matmul, vec![256, 256]);
 }

@@ -43,7 +43,8 @@ fn learner_and_two_actors_learn_inverted_pendulum() {
 /// `--max-updates N`: the learner stops by itself after N updates, exits 0
 /// and leaves its final status and checkpoint (it panicked here once: the
 /// finished training task was polled twice). Run with `--matmul bf16`, which
-/// is AMX where the CPU has it and fp32 with a warning elsewhere.
+/// is AMX where the CPU has it, else AVX-512 BF16 where it has that, and fp32
+/// with a warning elsewhere.
 #[test]
 fn the_learner_stops_by_itself_at_max_updates() {
     let _g = serial();

@@ -11,17 +11,24 @@
 //!   whole tiles. Linux hands AMX's tile state to a process only on request
 //!   (`arch_prctl(ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)`), so availability
 //!   is the CPU's CPUID bits, the OS's XCR0 bits, and that request.
+//! - [`Matmul::Avx512Bf16`]: the same packed operands multiplied with
+//!   AVX-512 BF16's `vdpbf16ps` (each fp32 lane adds the products of one
+//!   bf16 pair), 8 rows x 32 columns of C in registers at a time. For CPUs
+//!   with AVX512-BF16 but no AMX: AMD Zen 4 and later, Intel Cooper Lake.
+//!   Nothing to ask of the kernel (the zmm state is the AVX-512 one).
 //! - [`Matmul::Bf16Emulated`]: the operands rounded to bf16 and multiplied
-//!   with the fp32 kernels; runs on any CPU. It is the reference the AMX path
-//!   is tested against (they differ only in accumulation order), and lets the
-//!   bf16 learning test run where there is no AMX.
+//!   with the fp32 kernels; runs on any CPU. It is the reference the AMX
+//!   and AVX-512 BF16 paths are tested against (they differ only in
+//!   accumulation order), and lets the bf16 learning test run where there is
+//!   neither.
 //!
 //! Matmuls with a dimension under [`MIN_DIM`] (output layers, a small input
 //! layer) stay fp32 in both, so observations reach the first layer unrounded.
 //!
 //! [`MatmulMode`] is what the user asks for; [`MatmulMode::resolve`] turns it
-//! into a [`Matmul`] on this CPU: `bf16` falls back to fp32 with a log line,
-//! `amx` without AMX is an error (never an illegal instruction).
+//! into a [`Matmul`] on this CPU: `bf16` takes AMX, else AVX-512 BF16, else
+//! falls back to fp32 with a log line; `amx` without AMX and `avx512-bf16`
+//! without AVX512-BF16 are errors (never an illegal instruction).
 use std::sync::OnceLock;
 
 use crate::nn::matmul::{matmul_f32, Gemm, Threads};
@@ -33,11 +40,15 @@ pub enum MatmulMode {
     /// fp32 operands and accumulation (the default; what is learned is unchanged).
     #[default]
     F32,
-    /// bf16 operands with fp32 accumulation on AMX where the CPU and kernel allow it;
-    /// otherwise fp32, with a log line.
+    /// bf16 operands with fp32 accumulation on AMX where the CPU and kernel allow it,
+    /// else with AVX-512 BF16 where the CPU has it; otherwise fp32, with a log line.
     Bf16,
     /// AMX bf16, or an error where this CPU or kernel cannot run it.
     Amx,
+    /// AVX-512 BF16 dot products (`vdpbf16ps`), or an error where this CPU has none.
+    #[value(name = "avx512-bf16")]
+    #[serde(rename = "avx512-bf16")]
+    Avx512Bf16,
     /// bf16 operands rounded in software, fp32 kernels (any CPU; slow; the reference).
     Bf16Emulated,
 }
@@ -49,12 +60,16 @@ pub enum Matmul {
     F32,
     /// AMX tiles; only constructed by [`MatmulMode::resolve`] after [`amx_available`].
     Amx,
+    /// AVX-512 BF16; only constructed by [`MatmulMode::resolve`] after [`avx512_bf16_available`].
+    Avx512Bf16,
     Bf16Emulated,
 }
 
-/// Why AMX cannot run here.
+/// Why a bf16 path cannot run here.
 #[derive(Debug, Clone, thiserror::Error, PartialEq, Eq)]
 pub enum AmxError {
+    #[error("this CPU has no AVX512-BF16 (with AVX-512 F and BW); use --matmul f32 or bf16")]
+    NoAvx512Bf16,
     #[error("this CPU has no AMX-BF16 (CPUID.7.0:EDX bits 22 and 24, with AVX512-BF16); use --matmul f32 or bf16")]
     NoCpuSupport,
     #[error("the operating system does not enable AMX tile state (XCR0 bits 17-18); use --matmul f32 or bf16")]
@@ -75,10 +90,15 @@ impl MatmulMode {
                 amx_available()?;
                 Matmul::Amx
             }
-            MatmulMode::Bf16 => match amx_available() {
-                Ok(()) => Matmul::Amx,
-                Err(e) => {
-                    tracing::warn!("--matmul bf16: {e}; running fp32 matmuls");
+            MatmulMode::Avx512Bf16 => {
+                avx512_bf16_available()?;
+                Matmul::Avx512Bf16
+            }
+            MatmulMode::Bf16 => match (amx_available(), avx512_bf16_available()) {
+                (Ok(()), _) => Matmul::Amx,
+                (Err(_), Ok(())) => Matmul::Avx512Bf16,
+                (Err(e), Err(_)) => {
+                    tracing::warn!("--matmul bf16: {e}, and no AVX512-BF16; running fp32 matmuls");
                     Matmul::F32
                 }
             },
@@ -91,6 +111,18 @@ impl MatmulMode {
 pub fn amx_available() -> Result<(), AmxError> {
     static AVAILABLE: OnceLock<Result<(), AmxError>> = OnceLock::new();
     AVAILABLE.get_or_init(detect).clone()
+}
+
+/// Whether the AVX-512 BF16 path may run on this CPU (AVX-512 F, BW and BF16).
+pub fn avx512_bf16_available() -> Result<(), AmxError> {
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    if std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512bf16")
+    {
+        return Ok(());
+    }
+    Err(AmxError::NoAvx512Bf16)
 }
 
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
@@ -233,6 +265,108 @@ pub fn matmul_amx(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm) {
             tiles(c, &p.a, &p.b, (m, n), (mp, kp, np), accumulate)
         }
     });
+}
+
+/// `C[m, n] (+)= A[m, k] . B[k, n]` with AVX-512 BF16 (`vdpbf16ps`), bf16
+/// operands rounded to nearest even, fp32 accumulation: the operands packed
+/// as for AMX (see [`matmul_amx`]), then 8 rows x 32 columns of C at a time
+/// in 16 zmm accumulators. Per bf16 pair `j` of a 32-wide k block, row `r`
+/// broadcasts its pair `A[r, 2j..2j + 2]` (one u32) and multiplies it with
+/// the B tile's pair row `j` (16 columns x 2 halves, one zmm): lane `x`
+/// adds `A[r, 2j] B[2j, x] + A[r, 2j + 1] B[2j + 1, x]`.
+///
+/// # Panics
+/// If AVX512-BF16 is not available (callers hold a [`Matmul::Avx512Bf16`],
+/// which [`MatmulMode::resolve`] only returns after [`avx512_bf16_available`]).
+pub fn matmul_avx512_bf16(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm) {
+    let Gemm { m, k, n, a_trans, b_trans, accumulate } = g;
+    assert_eq!(c.len(), m * n, "C is not m x n");
+    assert_eq!(a.len(), m * k, "A is not m x k");
+    assert_eq!(b.len(), k * n, "B is not k x n");
+    assert!(avx512_bf16_available().is_ok(), "matmul_avx512_bf16 without AVX512-BF16");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            c.fill(0.0);
+        }
+        return;
+    }
+    let (mp, kp, np) = (round_up(m, BM), round_up(k, TK), round_up(n, BN));
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    PACKS.with_borrow_mut(|p| {
+        p.a.resize(mp * kp, 0);
+        p.b.resize(kp * np, 0);
+        // SAFETY: AVX-512 F/BW/BF16 are available (asserted). The slices'
+        // lengths are asserted above; the packs hold whole padded tiles, which
+        // is all the packing writes and the kernel reads; C is written only at
+        // rows < m and columns < n.
+        unsafe {
+            if a_trans { pack_a_trans(a, m, k, (mp, kp), &mut p.a) } else { pack_a(a, m, k, (mp, kp), &mut p.a) }
+            if b_trans { pack_b_trans(b, k, n, (kp, np), &mut p.b) } else { pack_b(b, k, n, (kp, np), &mut p.b) }
+            dots(c, &p.a, &p.b, (m, n), (mp, kp, np), accumulate)
+        }
+    });
+}
+
+/// Rows of C per register block of [`dots`] (two blocks per 16-row A tile).
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+const DR: usize = 8;
+
+/// The kernel of [`matmul_avx512_bf16`] on the packs.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+unsafe fn dots(c: &mut [f32], ap: &[u16], bp: &[u16], (m, n): (usize, usize), (mp, kp, np): (usize, usize, usize), accumulate: bool) {
+    debug_assert_eq!(ap.len(), mp * kp);
+    debug_assert_eq!(bp.len(), kp * np);
+    let kbs = kp / TK;
+    // The packs as u32 pairs: an A tile row is 16 pairs, a B tile pair row
+    // 16 lanes. (Read unaligned: a Vec<u16> is only 2-aligned.)
+    let (a32, b32) = (ap.as_ptr() as *const u32, bp.as_ptr() as *const u32);
+    const PAIRS: usize = TK / 2;
+    for r0 in (0..m).step_by(DR) {
+        let (mb, rr0) = (r0 / TM, r0 % TM);
+        let rows = (m - r0).min(DR);
+        for n0 in (0..n).step_by(BN) {
+            let (nb0, nb1) = (n0 / TM, n0 / TM + 1);
+            let mut acc = [[_mm512_setzero_ps(); 2]; DR];
+            for kb in 0..kbs {
+                // SAFETY: tile (x, kb) of a pack holds TILE u16 from
+                // ((x * kbs + kb) * TILE); mb < mp / 16 and nb1 < np / 16
+                // (m <= mp, n <= np, both padded to 32), and the A tile row
+                // rr0 + r < 16 and the B pair row j < 16 lie inside a tile.
+                unsafe {
+                    let at = a32.add(((mb * kbs + kb) * TILE) / 2 + rr0 * PAIRS);
+                    let (bt0, bt1) = (b32.add(((nb0 * kbs + kb) * TILE) / 2), b32.add(((nb1 * kbs + kb) * TILE) / 2));
+                    for j in 0..PAIRS {
+                        let b0: __m512bh = std::mem::transmute(_mm512_loadu_si512(bt0.add(j * TM) as *const __m512i));
+                        let b1: __m512bh = std::mem::transmute(_mm512_loadu_si512(bt1.add(j * TM) as *const __m512i));
+                        for (r, acc_r) in acc.iter_mut().enumerate() {
+                            let pair: __m512bh = std::mem::transmute(_mm512_set1_epi32(at.add(r * PAIRS + j).read_unaligned() as i32));
+                            acc_r[0] = _mm512_dpbf16_ps(acc_r[0], pair, b0);
+                            acc_r[1] = _mm512_dpbf16_ps(acc_r[1], pair, b1);
+                        }
+                    }
+                }
+            }
+            for (r, acc_r) in acc.iter().enumerate().take(rows) {
+                for (h, v) in acc_r.iter().enumerate() {
+                    let x0 = n0 + h * TM;
+                    if x0 >= n {
+                        break;
+                    }
+                    let mask = lanes(n - x0);
+                    // SAFETY: row r0 + r < m and the masked columns x0.. < n.
+                    unsafe {
+                        let dst = c.as_mut_ptr().add((r0 + r) * n + x0);
+                        let out = if accumulate { _mm512_add_ps(_mm512_maskz_loadu_ps(mask, dst), *v) } else { *v };
+                        _mm512_mask_storeu_ps(dst, mask, out);
+                    }
+                }
+            }
+        }
+    }
 }
 
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
@@ -540,13 +674,33 @@ mod tests {
             (Err(e), Err(d)) => {
                 assert_eq!(e, d);
                 assert!(e.to_string().contains("--matmul f32"), "{e}");
-                // bf16 falls back to fp32 instead of failing.
-                assert_eq!(MatmulMode::Bf16.resolve(), Ok(Matmul::F32));
+                // bf16 takes AVX-512 BF16 where there is no AMX, else fp32, instead of failing.
+                let fallback = if avx512_bf16_available().is_ok() { Matmul::Avx512Bf16 } else { Matmul::F32 };
+                assert_eq!(MatmulMode::Bf16.resolve(), Ok(fallback));
                 eprintln!("no AMX here ({e}): checked the error and the fallback");
             }
             other => panic!("resolve and detection disagree: {other:?}"),
         }
         assert_eq!(MatmulMode::F32.resolve(), Ok(Matmul::F32));
         assert_eq!(MatmulMode::Bf16Emulated.resolve(), Ok(Matmul::Bf16Emulated));
+    }
+
+    #[test]
+    fn forcing_avx512_bf16_is_an_error_exactly_where_it_is_unavailable_and_bf16_prefers_amx() {
+        match (MatmulMode::Avx512Bf16.resolve(), avx512_bf16_available()) {
+            (Ok(Matmul::Avx512Bf16), Ok(())) => eprintln!("AVX512-BF16 available: --matmul avx512-bf16 resolves to it"),
+            (Err(e), Err(d)) => {
+                assert_eq!(e, d);
+                assert!(e.to_string().contains("--matmul f32"), "{e}");
+                eprintln!("no AVX512-BF16 here ({e}): checked the error");
+            }
+            other => panic!("resolve and detection disagree: {other:?}"),
+        }
+        let want = match (amx_available(), avx512_bf16_available()) {
+            (Ok(()), _) => Matmul::Amx,
+            (Err(_), Ok(())) => Matmul::Avx512Bf16,
+            (Err(_), Err(_)) => Matmul::F32,
+        };
+        assert_eq!(MatmulMode::Bf16.resolve(), Ok(want));
     }
 }

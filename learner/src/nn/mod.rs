@@ -80,6 +80,7 @@ fn matmul(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm, threads: Threads, mm: Ma
     }
     match mm {
         Matmul::Amx => crate::nn::bf16::matmul_amx(c, a, b, g),
+        Matmul::Avx512Bf16 => crate::nn::bf16::matmul_avx512_bf16(c, a, b, g),
         _ => crate::nn::bf16::matmul_emulated(c, a, b, g, threads),
     }
 }
@@ -350,17 +351,22 @@ mod tests {
     }
 
     /// The bf16 paths against fp32 and each other, every transpose and odd
-    /// shapes (edges of the 16 x 32 tiles): AMX and the emulation differ only in
-    /// fp32 accumulation order (measured below 1e-6 of sum |a||b|; bound 1e-5);
-    /// bf16 against fp32 within two bf16 roundings (2^-8 each) of sum |a||b|.
+    /// shapes (edges of the 16 x 32 tiles): AMX, AVX-512 BF16 and the
+    /// emulation differ only in fp32 accumulation order (measured below 1e-6
+    /// of sum |a||b|; bound 1e-5); bf16 against fp32 within two bf16
+    /// roundings (2^-8 each) of sum |a||b|.
     #[test]
     fn bf16_matmuls_match_their_reference_within_bounds() {
         let amx = crate::nn::bf16::amx_available();
         if let Err(e) = &amx {
-            eprintln!("no AMX here ({e}): the emulated path only (the AMX path is checked where the CPU has it)");
+            eprintln!("no AMX here ({e}): the AMX path is checked where the CPU has it");
+        }
+        let avx = crate::nn::bf16::avx512_bf16_available();
+        if let Err(e) = &avx {
+            eprintln!("{e}: the AVX-512 BF16 path is checked where the CPU has it");
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let mut worst = (0.0f32, 0.0f32);
+        let mut worst = (0.0f32, 0.0f32, 0.0f32);
         for &(m, k, n) in &[(1, 1, 1), (5, 14, 3), (17, 33, 31), (256, 14, 256), (256, 256, 256), (256, 256, 1), (1, 256, 256), (6, 256, 256), (256, 256, 17)] {
             for (at, bt, acc) in [(false, false, false), (false, true, false), (true, false, true), (true, true, true)] {
                 let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
@@ -376,6 +382,7 @@ mod tests {
                     c
                 };
                 let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_amx(&mut c, &a, &b, g); c });
+                let v = avx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_avx512_bf16(&mut c, &a, &b, g); c });
                 let routed = |mm: Matmul| { let mut c = c0.clone(); matmul(&mut c, &a, &b, g, Threads::One, mm); c };
                 let narrow = m.min(k).min(n) < crate::nn::bf16::MIN_DIM;
                 let r = routed(Matmul::Bf16Emulated);
@@ -383,6 +390,10 @@ mod tests {
                 if amx.is_ok() {
                     let ra = routed(Matmul::Amx);
                     assert!(ra == if narrow { f.clone() } else { x.clone().unwrap() }, "{m}x{k}x{n}: AMX routing (narrow: {narrow})");
+                }
+                if avx.is_ok() {
+                    let rv = routed(Matmul::Avx512Bf16);
+                    assert!(rv == if narrow { f.clone() } else { v.clone().unwrap() }, "{m}x{k}x{n}: AVX-512 BF16 routing (narrow: {narrow})");
                 }
                 for i in 0..m {
                     for j in 0..n {
@@ -396,11 +407,19 @@ mod tests {
                             assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AMX {} vs emulated {}", x[idx], e[idx]);
                             worst.1 = worst.1.max(d);
                         }
+                        if let Some(v) = &v {
+                            let d = (v[idx] - e[idx]).abs() / scale;
+                            assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AVX-512 BF16 {} vs emulated {}", v[idx], e[idx]);
+                            worst.2 = worst.2.max(d);
+                        }
                     }
                 }
             }
         }
-        eprintln!("worst |bf16 - fp32| / sum|a||b| = {:.2e}; worst |AMX - emulated| / sum|a||b| = {:.2e}", worst.0, worst.1);
+        eprintln!(
+            "worst |bf16 - fp32| / sum|a||b| = {:.2e}; worst |AMX - emulated| = {:.2e}; worst |AVX-512 BF16 - emulated| = {:.2e}",
+            worst.0, worst.1, worst.2
+        );
     }
 
     #[test]
