@@ -134,7 +134,7 @@ running_pid() {
 cpu_json() {
   local model feats=""
   model=$(sed -n 's/^model name[[:space:]]*: //p' /proc/cpuinfo | head -1)
-  for f in amx_bf16 avx512f avx2; do grep -qw "$f" /proc/cpuinfo && feats="$feats\"$f\","; done
+  for f in amx_bf16 avx512_bf16 avx512f avx2; do grep -qw "$f" /proc/cpuinfo && feats="$feats\"$f\","; done
   printf '{"model":"%s","cores":%s,"threads_per_core":%s,"features":[%s]}' \
     "$model" "$(nproc)" "$(lscpu 2>/dev/null | sed -n 's/^Thread(s) per core: *//p' | head -1 || echo 1)" "${feats%,}"
 }
