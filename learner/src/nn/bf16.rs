@@ -68,7 +68,7 @@ pub enum Matmul {
 /// Why a bf16 path cannot run here.
 #[derive(Debug, Clone, thiserror::Error, PartialEq, Eq)]
 pub enum AmxError {
-    #[error("this CPU has no AVX512-BF16 (with AVX-512 F and BW); use --matmul f32 or bf16")]
+    #[error("this CPU has no AVX512-BF16 (with AVX-512 F and BW), or this is not x86-64 Linux; use --matmul f32 or bf16")]
     NoAvx512Bf16,
     #[error("this CPU has no AMX-BF16 (CPUID.7.0:EDX bits 22 and 24, with AVX512-BF16); use --matmul f32 or bf16")]
     NoCpuSupport,

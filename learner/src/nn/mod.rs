@@ -367,50 +367,55 @@ mod tests {
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
         let mut worst = (0.0f32, 0.0f32, 0.0f32);
-        for &(m, k, n) in &[(1, 1, 1), (5, 14, 3), (17, 33, 31), (256, 14, 256), (256, 256, 256), (256, 256, 1), (1, 256, 256), (6, 256, 256), (256, 256, 17)] {
-            for (at, bt, acc) in [(false, false, false), (false, true, false), (true, false, true), (true, true, true)] {
-                let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
-                let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-2.0..2.0)).collect();
-                let c0: Vec<f32> = (0..m * n).map(|_| rng.random_range(-1.0..1.0)).collect();
-                // The kernels themselves, at every shape (nn::matmul keeps the
-                // narrow ones fp32; checked below).
-                let g = Gemm { m, k, n, a_trans: at, b_trans: bt, accumulate: acc };
-                let f = { let mut c = c0.clone(); matmul_f32(&mut c, &a, &b, g, Threads::One); c };
-                let e = {
-                    let mut c = c0.clone();
-                    crate::nn::bf16::matmul_emulated(&mut c, &a, &b, g, Threads::One);
-                    c
-                };
-                let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_amx(&mut c, &a, &b, g); c });
-                let v = avx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_avx512_bf16(&mut c, &a, &b, g); c });
-                let routed = |mm: Matmul| { let mut c = c0.clone(); matmul(&mut c, &a, &b, g, Threads::One, mm); c };
-                let narrow = m.min(k).min(n) < crate::nn::bf16::MIN_DIM;
-                let r = routed(Matmul::Bf16Emulated);
-                assert!(r == if narrow { f.clone() } else { e.clone() }, "{m}x{k}x{n}: bf16 routing (narrow: {narrow})");
-                if amx.is_ok() {
-                    let ra = routed(Matmul::Amx);
-                    assert!(ra == if narrow { f.clone() } else { x.clone().unwrap() }, "{m}x{k}x{n}: AMX routing (narrow: {narrow})");
-                }
-                if avx.is_ok() {
-                    let rv = routed(Matmul::Avx512Bf16);
-                    assert!(rv == if narrow { f.clone() } else { v.clone().unwrap() }, "{m}x{k}x{n}: AVX-512 BF16 routing (narrow: {narrow})");
-                }
-                for i in 0..m {
-                    for j in 0..n {
-                        let scale = abs_product(&a, &b, (m, k, n), i, j, at, bt) + 1e-30;
-                        let idx = i * n + j;
-                        let d_bf = (e[idx] - f[idx]).abs() / scale;
-                        assert!(d_bf <= 2.0 / 256.0, "{m}x{k}x{n} at={at} bt={bt}: emulated {} vs fp32 {}", e[idx], f[idx]);
-                        worst.0 = worst.0.max(d_bf);
-                        if let Some(x) = &x {
-                            let d = (x[idx] - e[idx]).abs() / scale;
-                            assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AMX {} vs emulated {}", x[idx], e[idx]);
-                            worst.1 = worst.1.max(d);
-                        }
-                        if let Some(v) = &v {
-                            let d = (v[idx] - e[idx]).abs() / scale;
-                            assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AVX-512 BF16 {} vs emulated {}", v[idx], e[idx]);
-                            worst.2 = worst.2.max(d);
+        // (25, 40, 300) and (300, 33, 70): partial blocks after the first
+        // ones (a second A tile's half block, a last 32-column block).
+        let shapes = [(1, 1, 1), (5, 14, 3), (17, 33, 31), (256, 14, 256), (256, 256, 256), (256, 256, 1), (1, 256, 256), (6, 256, 256), (256, 256, 17), (25, 40, 300), (300, 33, 70)];
+        for &(m, k, n) in &shapes {
+            for (at, bt) in [(false, false), (false, true), (true, false), (true, true)] {
+                for acc in [false, true] {
+                    let a: Vec<f32> = (0..m * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-2.0..2.0)).collect();
+                    let c0: Vec<f32> = (0..m * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+                    // The kernels themselves, at every shape (nn::matmul keeps the
+                    // narrow ones fp32; checked below).
+                    let g = Gemm { m, k, n, a_trans: at, b_trans: bt, accumulate: acc };
+                    let f = { let mut c = c0.clone(); matmul_f32(&mut c, &a, &b, g, Threads::One); c };
+                    let e = {
+                        let mut c = c0.clone();
+                        crate::nn::bf16::matmul_emulated(&mut c, &a, &b, g, Threads::One);
+                        c
+                    };
+                    let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_amx(&mut c, &a, &b, g); c });
+                    let v = avx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_avx512_bf16(&mut c, &a, &b, g); c });
+                    let routed = |mm: Matmul| { let mut c = c0.clone(); matmul(&mut c, &a, &b, g, Threads::One, mm); c };
+                    let narrow = m.min(k).min(n) < crate::nn::bf16::MIN_DIM;
+                    let r = routed(Matmul::Bf16Emulated);
+                    assert!(r == if narrow { f.clone() } else { e.clone() }, "{m}x{k}x{n}: bf16 routing (narrow: {narrow})");
+                    if amx.is_ok() {
+                        let ra = routed(Matmul::Amx);
+                        assert!(ra == if narrow { f.clone() } else { x.clone().unwrap() }, "{m}x{k}x{n}: AMX routing (narrow: {narrow})");
+                    }
+                    if avx.is_ok() {
+                        let rv = routed(Matmul::Avx512Bf16);
+                        assert!(rv == if narrow { f.clone() } else { v.clone().unwrap() }, "{m}x{k}x{n}: AVX-512 BF16 routing (narrow: {narrow})");
+                    }
+                    for i in 0..m {
+                        for j in 0..n {
+                            let scale = abs_product(&a, &b, (m, k, n), i, j, at, bt) + 1e-30;
+                            let idx = i * n + j;
+                            let d_bf = (e[idx] - f[idx]).abs() / scale;
+                            assert!(d_bf <= 2.0 / 256.0, "{m}x{k}x{n} at={at} bt={bt}: emulated {} vs fp32 {}", e[idx], f[idx]);
+                            worst.0 = worst.0.max(d_bf);
+                            if let Some(x) = &x {
+                                let d = (x[idx] - e[idx]).abs() / scale;
+                                assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AMX {} vs emulated {}", x[idx], e[idx]);
+                                worst.1 = worst.1.max(d);
+                            }
+                            if let Some(v) = &v {
+                                let d = (v[idx] - e[idx]).abs() / scale;
+                                assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AVX-512 BF16 {} vs emulated {}", v[idx], e[idx]);
+                                worst.2 = worst.2.max(d);
+                            }
                         }
                     }
                 }
