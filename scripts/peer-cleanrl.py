@@ -154,6 +154,23 @@ def write_run_json(run, python, commit, cmd):
         f.write("\n")
 
 
+def lower_priority(nice):
+    """In the child, after its new session: its nice, and its autogroup's.
+
+    With the kernel's autogroup scheduling, CPU time is shared between
+    sessions first and by nice only within one, so a nice-19 process of an
+    interactive session still outweighs the protocol's cells (whose driver
+    sets its own session's autogroup to 19) about 68 to 1. In a session of its
+    own with autogroup nice 19 the run shares the CPU with them as an equal.
+    """
+    os.nice(nice)
+    try:
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(nice))
+    except OSError:
+        pass  # no autogroups here: nice alone decides
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cleanrl", required=True, help="a clone of vwxyzjn/cleanrl (work tree or bare git dir)")
@@ -163,9 +180,13 @@ def main():
     p.add_argument("--steps", type=int, default=100_000, help="--total-timesteps (env steps)")
     p.add_argument("--runs", required=True, help="folder of the runs: RUNS/<env>-seed<S>/ is this one")
     p.add_argument("--python", default=sys.executable, help="the interpreter with torch and gymnasium")
+    p.add_argument("--nice", type=int, default=19,
+                   help="the run's nice and its session's autogroup nice (default 19: beside the protocol's cells as an equal)")
     a = p.parse_args()
     if a.steps <= 0:
         sys.exit("peer-cleanrl: --steps must be positive")
+    if not 0 <= a.nice <= 19:
+        sys.exit("peer-cleanrl: --nice must be 0 to 19")
     run = os.path.join(a.runs, f"{a.env}-seed{a.seed}")
     if os.path.exists(os.path.join(run, "done")):
         print(f"{run}: done already")
@@ -187,7 +208,8 @@ def main():
            "--total-timesteps", str(a.steps), "--no-cuda"]
     write_run_json(run, python, resolved_commit(a.cleanrl, a.commit), cmd)
     with open(os.path.join(run, "log.txt"), "w") as log:
-        rc = subprocess.run(cmd, cwd=run, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
+        rc = subprocess.run(cmd, cwd=run, env=env, stdout=log, stderr=subprocess.STDOUT,
+                            start_new_session=True, preexec_fn=lambda: lower_priority(a.nice)).returncode
     if rc != 0:
         sys.exit(f"peer-cleanrl: {run}: exit {rc}, see log.txt there")
     open(os.path.join(run, "done"), "w").close()
