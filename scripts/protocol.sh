@@ -52,15 +52,19 @@ GRIDS=(
 # counts if it finishes within one session (~3 h). Two one-thread cells at
 # once do about 100 updates/s each on the AMD EPYCs (fp32): a 300k cell in
 # ~50 min, a 1M cell in ~2.8 h, which a session does not hold. The AMX
-# Xeons do 270-360 a cell (bf16): 1M in about an hour. So a machine with
-# AMX runs the 1M grids first (only it can finish them), any other the
-# grids of at most 300k env steps first; each in the order of GRIDS.
-# URGENT grids run first on any machine: an open issue waits for them.
-URGENT=(experiments/issue27-hopper-300k.toml)
+# Xeons do 270-360 a cell (bf16): 1M in about an hour. The Zen 5 EPYCs
+# (AVX-512 BF16, no AMX) did 166 a cell in bf16 with the two cells sharing
+# one core beside two PyTorch runs (2026-12-24), so about 300 with a core
+# each: 1M in about an hour too. So a machine with bf16 instructions (AMX
+# or AVX512-BF16) runs the 1M grids first (only it can finish them), any
+# other the grids of at most 300k env steps first; each in the order of
+# GRIDS. URGENT grids run first on any machine: an open issue waits for
+# them (none now: issue 27's grid is done).
+URGENT=()
 grid_steps() { sed -n 's/^steps *= *\([0-9]*\).*/\1/p' "$1" | head -1; }
 session_order() {
   local g long_first=false
-  grep -qw amx_bf16 /proc/cpuinfo && long_first=true
+  grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo && long_first=true
   for g in "${URGENT[@]}"; do echo "$g"; done
   rest() { for g in "${GRIDS[@]}"; do case " ${URGENT[*]} " in *" $g "*) ;; *) echo "$g" ;; esac; done; }
   if $long_first; then
