@@ -11,7 +11,8 @@ with a metrics.csv (`global_step` made 1-based, maxent's count of env
 steps taken, the random warm-up included; `charts/episodic_return`,
 `charts/episodic_length`), a meta.json naming the env with the run's
 `run.json` (what ran, the CPU, the versions; peer-cleanrl.py writes it)
-under "run" and its wall-clock in "wall_s" (from the folder's file times:
+as JSON text under "run" and its wall-clock in seconds under "wall_s" (every
+value a string, as in a checkpoint's meta.json, which `learner plot` reads) (from the folder's file times:
 the script written at the start to `done`, or to the last episode of a run
 that has not finished), and a `done` marker when the run's folder has one. Python 3 standard library only.
 """
@@ -42,13 +43,14 @@ def main():
         run_json = os.path.join(src, name, "run.json")
         if os.path.exists(run_json):
             with open(run_json) as f:
-                meta["run"] = json.load(f)
+                # meta.json is a map of strings (as a checkpoint's): the record as JSON text.
+                meta["run"] = json.dumps(json.load(f), sort_keys=True)
         start = os.path.join(src, name, "sac_continuous_action.py")
         end = os.path.join(src, name, "done")
         if not os.path.exists(end):
             end = path
         if os.path.exists(start):
-            meta["wall_s"] = round(os.path.getmtime(end) - os.path.getmtime(start), 1)
+            meta["wall_s"] = f"{os.path.getmtime(end) - os.path.getmtime(start):.1f}"
         with open(os.path.join(cell, "meta.json"), "w") as f:
             json.dump(meta, f, indent=2)
             f.write("\n")

@@ -101,9 +101,10 @@ def load(cell):
     # An imported peer run (scripts/peer-import.py): its wall-clock and CPU in meta.json.
     if not wall and meta.get("wall_s"):
         wall = float(meta["wall_s"])
-    if not cpus and meta.get("run", {}).get("cpu"):
-        cpus.add(meta["run"]["cpu"])
-        modes.add("f32 (PyTorch " + meta["run"].get("versions", {}).get("torch", "?") + ")")
+    peer = json.loads(meta["run"]) if isinstance(meta.get("run"), str) else {}
+    if not cpus and peer.get("cpu"):
+        cpus.add(peer["cpu"])
+        modes.add("f32 (PyTorch " + peer.get("versions", {}).get("torch", "?") + ")")
     reached = max([int(r["global_step"]) for r in rows] or [0])
     return {"env": meta.get("env_id", "?"), "evals": evals, "episodes": episodes, "reached": reached, "wall_s": wall,
             "done": os.path.exists(os.path.join(cell, "done")), "cpus": cpus, "modes": modes}

@@ -29,12 +29,21 @@ for g in "$d"/*/; do
     --title "$name: training episodic return (stochastic policy), mean per 10k env steps, min-max over seeds" >/dev/null
 done
 # The peer run (CleanRL's SAC on PyTorch, this machine; peer-cleanrl/README.md)
-# beside maxent's SAC v2, training return, on the env steps both have.
+# beside maxent's SAC v2 (the papers' settings, and on HalfCheetah also the
+# critics at CleanRL's 1e-3), training return, on the env steps both have.
 peer=("$d"/peer-cleanrl/*/metrics.csv)
 if [ ${#peer[@]} -gt 0 ]; then
   peer_envs=$(ls -d "$d"/peer-cleanrl/*/ | sed -n 's/.*env=\([^,]*\),.*/\1/p' | sort -u)
   cells=()
-  for e in $peer_envs; do cells+=("$d"/benchmark-sac-v2/env="$e",* "$d"/peer-cleanrl/env="$e",*); done
+  for e in $peer_envs; do
+    # maxent's papers' settings: the HalfCheetah question's 3 seeds of them
+    # where it ran them (its 300k cells), else the benchmark's own cells;
+    # and the critics at CleanRL's 1e-3 where that grid ran it.
+    mapfile -t own < <(with_meta "$d"/halfcheetah-gap/env="$e",algo=sac,seed=*/)
+    [ ${#own[@]} -gt 0 ] || mapfile -t own < <(with_meta "$d"/benchmark-sac-v2/env="$e",*/)
+    mapfile -t qlr < <(with_meta "$d"/halfcheetah-gap/env="$e",algo=sac,q-lr=0.001,seed=*/)
+    cells+=("${own[@]}" "${qlr[@]}" "$d"/peer-cleanrl/env="$e",*)
+  done
   "$learner" plot "${cells[@]}" --metric charts/episodic_return --bin 10000 --max-step 100000 --out "$d/train-vs-cleanrl.png" \
     --title "SAC v2: maxent (fast engine) against CleanRL (PyTorch), training episodic return per 10k env steps, same machine" >/dev/null
 fi
