@@ -21,7 +21,7 @@ import sys
 import tempfile
 import time
 
-from benchlib import BIN, ROOT, free_port, read_json
+from benchlib import BIN, ROOT, cpu_model, free_port, read_json
 
 
 def start(cmd, log, env=None):
@@ -85,7 +85,7 @@ def main():
     ap.add_argument("--actor-envs", type=int, default=1, help="envs per actor")
     ap.add_argument("--fed", default="1,2,4", help="Python actors at once for the 'kept fed' measurement ('' to skip)")
     a = ap.parse_args()
-    cpu = next((l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name")), "?")
+    cpu = cpu_model()
     print(f"CPU: {cpu}, {os.cpu_count()} cores; binaries {BIN}; {a.seconds:.0f} s a measurement, {a.actor_envs} env(s) per actor")
     d = tempfile.mkdtemp(prefix="maxent-bench-py-")
     for env_id in a.envs.split(","):

@@ -1,4 +1,4 @@
-"""What the benchmark scripts share (bench-scaling.py, bench-python-actor.py).
+"""What the benchmark scripts share (bench-scaling.py, bench-python-actor.py, peer-cleanrl.py).
 
 Imported by the scripts beside it (`scripts/` is first on `sys.path` when one
 of them runs).
@@ -19,6 +19,15 @@ def free_port():
     p = s.getsockname()[1]
     s.close()
     return p
+
+
+def cpu_model():
+    """The CPU's model name as /proc/cpuinfo gives it ("?" where there is none)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return next((l.split(":", 1)[1].strip() for l in f if l.startswith("model name")), "?")
+    except OSError:
+        return "?"
 
 
 def read_json(path):

@@ -36,6 +36,8 @@ import shutil
 import subprocess
 import sys
 
+from benchlib import cpu_model
+
 DEFAULT_COMMIT = "fe8d8a03c41a7ef5b523e2e354bd01c363e786bb"
 
 # (what the change is for, the text in the script, what it becomes)
@@ -99,18 +101,6 @@ def patched(script):
                      "(another CleanRL commit? pass --commit)")
         script = script.replace(old, new)
     return script
-
-
-def cpu_model():
-    """The CPU's model name as /proc/cpuinfo gives it ("?" elsewhere)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "?"
 
 
 def resolved_commit(cleanrl, commit):

@@ -316,13 +316,13 @@ fn every_fast_matmul_path_gives_the_reference_update() {
     use maxent_learner::nn::Threads;
     const HOPPER_OBS: usize = 11;
     const HOPPER_ACT: usize = 3;
-    let amx = amx_available();
-    if let Err(e) = &amx {
-        eprintln!("no AMX here ({e}): the AMX path is checked where the CPU has it");
-    }
-    let avx = avx512_bf16_available();
-    if let Err(e) = &avx {
-        eprintln!("{e}: the AVX-512 BF16 path is checked where the CPU has it");
+    // The bf16 hardware paths this CPU runs (each is checked where the CPU has it).
+    let mut hardware = Vec::new();
+    for (label, matmul, available) in [("AMX", Matmul::Amx, amx_available()), ("AVX-512 BF16", Matmul::Avx512Bf16, avx512_bf16_available())] {
+        match available {
+            Ok(()) => hardware.push((label, matmul)),
+            Err(e) => eprintln!("{e}: the {label} path is checked where the CPU has it"),
+        }
     }
     let tac = TacConfig { q: 1.5, ..TacConfig::default() };
     for algo in [Algo::Sac(SacV2Config::default()), Algo::Tac(tac)] {
@@ -349,19 +349,12 @@ fn every_fast_matmul_path_gives_the_reference_update() {
         let bf16_effect = distance(&emulated, &f32_one) / travel;
         eprintln!("{name}: |bf16 - fp32| = {:.4} of the travel", bf16_effect);
         assert!(bf16_effect > 0.0 && bf16_effect < 0.5, "{name}: bf16 vs fp32 {bf16_effect}");
-        if amx.is_ok() {
-            let amx_run = run(Matmul::Amx, Threads::One);
-            let d = distance(&amx_run, &emulated) / distance(&emulated, &start);
-            eprintln!("{name}: |AMX - emulated| = {d:.5} of the travel");
-            assert!(d < 0.02, "{name}: AMX vs emulated bf16: {d} of the travel");
-            assert_bitwise_equal(&amx_run, &run(Matmul::Amx, Threads::TwinCritics), &format!("{name}: AMX on 1 vs 2 threads"));
-        }
-        if avx.is_ok() {
-            let avx_run = run(Matmul::Avx512Bf16, Threads::One);
-            let d = distance(&avx_run, &emulated) / distance(&emulated, &start);
-            eprintln!("{name}: |AVX-512 BF16 - emulated| = {d:.5} of the travel");
-            assert!(d < 0.02, "{name}: AVX-512 BF16 vs emulated bf16: {d} of the travel");
-            assert_bitwise_equal(&avx_run, &run(Matmul::Avx512Bf16, Threads::TwinCritics), &format!("{name}: AVX-512 BF16 on 1 vs 2 threads"));
+        for &(label, matmul) in &hardware {
+            let hw_run = run(matmul, Threads::One);
+            let d = distance(&hw_run, &emulated) / distance(&emulated, &start);
+            eprintln!("{name}: |{label} - emulated| = {d:.5} of the travel");
+            assert!(d < 0.02, "{name}: {label} vs emulated bf16: {d} of the travel");
+            assert_bitwise_equal(&hw_run, &run(matmul, Threads::TwinCritics), &format!("{name}: {label} on 1 vs 2 threads"));
         }
     }
 }

@@ -235,11 +235,36 @@ fn round_up(x: usize, to: usize) -> usize {
 /// If AMX is not available (callers hold a [`Matmul::Amx`], which
 /// [`MatmulMode::resolve`] only returns after [`amx_available`]).
 pub fn matmul_amx(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm) {
+    assert!(amx_available().is_ok(), "matmul_amx without AMX");
+    // SAFETY: AMX is available (asserted), and every CPU with AMX-BF16 has
+    // AVX-512 F/BW/BF16 (Sapphire Rapids and later), which the packing uses;
+    // `tiles` stores edge blocks through a local block.
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    unsafe {
+        packed_matmul(c, a, b, g, tiles)
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+    let _ = (c, a, b, g);
+}
+
+/// A kernel on the packs: `(c, a pack, b pack, (m, n), (mp, kp, np), accumulate)`.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+type PackedKernel = unsafe fn(&mut [f32], &[u16], &[u16], (usize, usize), (usize, usize, usize), bool);
+
+/// What both bf16 paths do around their kernel: the shape checks, the
+/// empty cases, the operands packed into the padded tiles (see
+/// [`matmul_amx`]), then `kernel` on the packs.
+///
+/// # Safety
+/// The CPU runs AVX-512 F/BW/BF16 (the packing) and what `kernel` needs.
+/// `kernel` may read the packs' whole padded tiles (all the packing
+/// writes) and must write C only at rows < m and columns < n.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+unsafe fn packed_matmul(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm, kernel: PackedKernel) {
     let Gemm { m, k, n, a_trans, b_trans, accumulate } = g;
     assert_eq!(c.len(), m * n, "C is not m x n");
     assert_eq!(a.len(), m * k, "A is not m x k");
     assert_eq!(b.len(), k * n, "B is not k x n");
-    assert!(amx_available().is_ok(), "matmul_amx without AMX");
     if m == 0 || n == 0 {
         return;
     }
@@ -250,19 +275,16 @@ pub fn matmul_amx(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm) {
         return;
     }
     let (mp, kp, np) = (round_up(m, BM), round_up(k, TK), round_up(n, BN));
-    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
     PACKS.with_borrow_mut(|p| {
         // Every element (padding included) is written by the packing.
         p.a.resize(mp * kp, 0);
         p.b.resize(kp * np, 0);
-        // SAFETY: AMX is available (asserted), and every CPU with AMX-BF16 has
-        // AVX-512 F/BW/BF16 (Sapphire Rapids and later). The slices' lengths are
-        // asserted above; the packs hold whole padded tiles, which is all the
-        // packing writes and the tile loads read; stores go to a local block.
+        // SAFETY: the caller's CPU features; the slices' lengths are asserted
+        // above, and the packs hold whole padded tiles.
         unsafe {
             if a_trans { pack_a_trans(a, m, k, (mp, kp), &mut p.a) } else { pack_a(a, m, k, (mp, kp), &mut p.a) }
             if b_trans { pack_b_trans(b, k, n, (kp, np), &mut p.b) } else { pack_b(b, k, n, (kp, np), &mut p.b) }
-            tiles(c, &p.a, &p.b, (m, n), (mp, kp, np), accumulate)
+            kernel(c, &p.a, &p.b, (m, n), (mp, kp, np), accumulate)
         }
     });
 }
@@ -279,35 +301,15 @@ pub fn matmul_amx(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm) {
 /// If AVX512-BF16 is not available (callers hold a [`Matmul::Avx512Bf16`],
 /// which [`MatmulMode::resolve`] only returns after [`avx512_bf16_available`]).
 pub fn matmul_avx512_bf16(c: &mut [f32], a: &[f32], b: &[f32], g: Gemm) {
-    let Gemm { m, k, n, a_trans, b_trans, accumulate } = g;
-    assert_eq!(c.len(), m * n, "C is not m x n");
-    assert_eq!(a.len(), m * k, "A is not m x k");
-    assert_eq!(b.len(), k * n, "B is not k x n");
     assert!(avx512_bf16_available().is_ok(), "matmul_avx512_bf16 without AVX512-BF16");
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        if !accumulate {
-            c.fill(0.0);
-        }
-        return;
-    }
-    let (mp, kp, np) = (round_up(m, BM), round_up(k, TK), round_up(n, BN));
+    // SAFETY: AVX-512 F/BW/BF16 are available (asserted): all the packing and
+    // `dots` use; `dots` writes C only at rows < m and columns < n.
     #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
-    PACKS.with_borrow_mut(|p| {
-        p.a.resize(mp * kp, 0);
-        p.b.resize(kp * np, 0);
-        // SAFETY: AVX-512 F/BW/BF16 are available (asserted). The slices'
-        // lengths are asserted above; the packs hold whole padded tiles, which
-        // is all the packing writes and the kernel reads; C is written only at
-        // rows < m and columns < n.
-        unsafe {
-            if a_trans { pack_a_trans(a, m, k, (mp, kp), &mut p.a) } else { pack_a(a, m, k, (mp, kp), &mut p.a) }
-            if b_trans { pack_b_trans(b, k, n, (kp, np), &mut p.b) } else { pack_b(b, k, n, (kp, np), &mut p.b) }
-            dots(c, &p.a, &p.b, (m, n), (mp, kp, np), accumulate)
-        }
-    });
+    unsafe {
+        packed_matmul(c, a, b, g, dots)
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_os = "linux")))]
+    let _ = (c, a, b, g);
 }
 
 /// Rows of C per register block of [`dots`] (two blocks per 16-row A tile).

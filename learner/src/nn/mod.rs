@@ -357,16 +357,24 @@ mod tests {
     /// roundings (2^-8 each) of sum |a||b|.
     #[test]
     fn bf16_matmuls_match_their_reference_within_bounds() {
-        let amx = crate::nn::bf16::amx_available();
-        if let Err(e) = &amx {
-            eprintln!("no AMX here ({e}): the AMX path is checked where the CPU has it");
-        }
-        let avx = crate::nn::bf16::avx512_bf16_available();
-        if let Err(e) = &avx {
-            eprintln!("{e}: the AVX-512 BF16 path is checked where the CPU has it");
+        use crate::nn::bf16::{amx_available, avx512_bf16_available, matmul_amx, matmul_avx512_bf16};
+        // The bf16 hardware paths this CPU runs, with their kernels (each is
+        // checked where the CPU has it).
+        type Kernel = fn(&mut [f32], &[f32], &[f32], Gemm);
+        let mut hardware: Vec<(&str, Matmul, Kernel)> = Vec::new();
+        for (label, mm, kernel, available) in [
+            ("AMX", Matmul::Amx, matmul_amx as Kernel, amx_available()),
+            ("AVX-512 BF16", Matmul::Avx512Bf16, matmul_avx512_bf16 as Kernel, avx512_bf16_available()),
+        ] {
+            match available {
+                Ok(()) => hardware.push((label, mm, kernel)),
+                Err(e) => eprintln!("{e}: the {label} path is checked where the CPU has it"),
+            }
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let mut worst = (0.0f32, 0.0f32, 0.0f32);
+        // Worst |bf16 - fp32|, then worst |path - emulated| per hardware path.
+        let mut worst_bf16 = 0.0f32;
+        let mut worst_hw = vec![0.0f32; hardware.len()];
         // (25, 40, 300) and (300, 33, 70): partial blocks after the first
         // ones (a second A tile's half block, a last 32-column block).
         let shapes = [(1, 1, 1), (5, 14, 3), (17, 33, 31), (256, 14, 256), (256, 256, 256), (256, 256, 1), (1, 256, 256), (6, 256, 256), (256, 256, 17), (25, 40, 300), (300, 33, 70)];
@@ -385,19 +393,14 @@ mod tests {
                         crate::nn::bf16::matmul_emulated(&mut c, &a, &b, g, Threads::One);
                         c
                     };
-                    let x = amx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_amx(&mut c, &a, &b, g); c });
-                    let v = avx.is_ok().then(|| { let mut c = c0.clone(); crate::nn::bf16::matmul_avx512_bf16(&mut c, &a, &b, g); c });
+                    let hw: Vec<Vec<f32>> = hardware.iter().map(|(_, _, kernel)| { let mut c = c0.clone(); kernel(&mut c, &a, &b, g); c }).collect();
                     let routed = |mm: Matmul| { let mut c = c0.clone(); matmul(&mut c, &a, &b, g, Threads::One, mm); c };
                     let narrow = m.min(k).min(n) < crate::nn::bf16::MIN_DIM;
                     let r = routed(Matmul::Bf16Emulated);
                     assert!(r == if narrow { f.clone() } else { e.clone() }, "{m}x{k}x{n}: bf16 routing (narrow: {narrow})");
-                    if amx.is_ok() {
-                        let ra = routed(Matmul::Amx);
-                        assert!(ra == if narrow { f.clone() } else { x.clone().unwrap() }, "{m}x{k}x{n}: AMX routing (narrow: {narrow})");
-                    }
-                    if avx.is_ok() {
-                        let rv = routed(Matmul::Avx512Bf16);
-                        assert!(rv == if narrow { f.clone() } else { v.clone().unwrap() }, "{m}x{k}x{n}: AVX-512 BF16 routing (narrow: {narrow})");
+                    for ((label, mm, _), x) in hardware.iter().zip(&hw) {
+                        let rx = routed(*mm);
+                        assert!(rx == if narrow { f.clone() } else { x.clone() }, "{m}x{k}x{n}: {label} routing (narrow: {narrow})");
                     }
                     for i in 0..m {
                         for j in 0..n {
@@ -405,26 +408,21 @@ mod tests {
                             let idx = i * n + j;
                             let d_bf = (e[idx] - f[idx]).abs() / scale;
                             assert!(d_bf <= 2.0 / 256.0, "{m}x{k}x{n} at={at} bt={bt}: emulated {} vs fp32 {}", e[idx], f[idx]);
-                            worst.0 = worst.0.max(d_bf);
-                            if let Some(x) = &x {
+                            worst_bf16 = worst_bf16.max(d_bf);
+                            for (((label, _, _), x), w) in hardware.iter().zip(&hw).zip(&mut worst_hw) {
                                 let d = (x[idx] - e[idx]).abs() / scale;
-                                assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AMX {} vs emulated {}", x[idx], e[idx]);
-                                worst.1 = worst.1.max(d);
-                            }
-                            if let Some(v) = &v {
-                                let d = (v[idx] - e[idx]).abs() / scale;
-                                assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): AVX-512 BF16 {} vs emulated {}", v[idx], e[idx]);
-                                worst.2 = worst.2.max(d);
+                                assert!(d <= 1e-5, "{m}x{k}x{n} at={at} bt={bt} ({i},{j}): {label} {} vs emulated {}", x[idx], e[idx]);
+                                *w = w.max(d);
                             }
                         }
                     }
                 }
             }
         }
-        eprintln!(
-            "worst |bf16 - fp32| / sum|a||b| = {:.2e}; worst |AMX - emulated| = {:.2e}; worst |AVX-512 BF16 - emulated| = {:.2e}",
-            worst.0, worst.1, worst.2
-        );
+        eprintln!("worst |bf16 - fp32| / sum|a||b| = {worst_bf16:.2e}");
+        for ((label, _, _), w) in hardware.iter().zip(&worst_hw) {
+            eprintln!("worst |{label} - emulated| / sum|a||b| = {w:.2e}");
+        }
     }
 
     #[test]
