@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The long experiment protocol (issue 24): its grids, one after another, in
+# The long experiment protocol (issue 24): its grids, as one queue, in
 # the background at the lowest CPU and I/O priority, resumable across kills
 # and sessions.
 #
@@ -188,15 +188,21 @@ case "${1:-}" in
     syncer=$!
     mapfile -t order < <(session_order)
     echo "$(date -u +%FT%TZ) grids in this order: ${order[*]}"
+    # One queue across the grids (`learner experiment A B ...`): a grid's
+    # last cell runs beside the next grid's first instead of leaving a core
+    # idle. Each grid's copy names its output directory (`out`).
+    mkdir -p "$bin/queue"
+    queue=()
     for g in "${order[@]}"; do
-      [ "$stop" = 1 ] && break
       name=$(grid_name "$g")
-      echo "$(date -u +%FT%TZ) grid $name ($g) with $bin"
-      "$bin/learner" experiment "$g" --out "$home/runs/$(out_name "$name")" --parallel "$PARALLEL" &
-      exp=$!
-      wait "$exp" || true
-      wait "$exp" 2>/dev/null || true
+      { printf 'out = "%s"\n' "$home/runs/$(out_name "$name")"; cat "$g"; } > "$bin/queue/$name.toml"
+      queue+=("$bin/queue/$name.toml")
     done
+    echo "$(date -u +%FT%TZ) grids ${order[*]} as one queue, $PARALLEL cells at a time, with $bin"
+    "$bin/learner" experiment "${queue[@]}" --parallel "$PARALLEL" &
+    exp=$!
+    wait "$exp" || true
+    wait "$exp" 2>/dev/null || true
     kill "$syncer" 2>/dev/null || true
     sync_results
     echo "$(date -u +%FT%TZ) driver ends (stopped: $stop)"

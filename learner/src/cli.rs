@@ -549,9 +549,12 @@ pub struct RerunArgs {
 /// `learner experiment`.
 #[derive(Debug, Clone, Args)]
 pub struct ExperimentArgs {
-    /// The grid file (see experiments/ and the README).
-    #[arg(required_unless_present = "status")]
-    pub grid: Option<PathBuf>,
+    /// The grid file (see experiments/ and the README). Several grids run
+    /// as one queue, in their order, `--parallel` cells at a time across
+    /// them, each in its own output directory (the file's `out` or
+    /// runs/<name>).
+    #[arg(required_unless_present = "status", num_args = 1..)]
+    pub grid: Vec<PathBuf>,
     /// Report every cell of the experiment in this output directory (done,
     /// partial with its env steps and checkpoint, not started; the Slurm
     /// jobs' tasks where squeue is on the PATH), whoever ran it.
@@ -1200,26 +1203,38 @@ fn experiment(e: ExperimentArgs, shutdown: &std::sync::Arc<AtomicBool>) -> anyho
     if let Some(dir) = &e.status {
         return experiment_status(dir);
     }
-    let path = e.grid.clone().ok_or_else(|| anyhow::anyhow!("learner experiment: a grid file, or --status DIR"))?;
-    let text = std::fs::read_to_string(&path).map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))?;
-    let mut grid = crate::experiment::GridFile::parse(&text).map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))?;
+    anyhow::ensure!(!e.grid.is_empty(), "learner experiment: a grid file, or --status DIR");
+    if e.grid.len() > 1 {
+        for (given, flag) in [(e.out.is_some(), "--out"), (e.cell.is_some(), "--cell"), (e.slurm, "--slurm")] {
+            anyhow::ensure!(!given, "{flag} takes one grid file ({} given): each grid's output directory is its file's `out` or runs/<name>", e.grid.len());
+        }
+    }
     if let Some(n) = e.parallel {
         anyhow::ensure!(n >= 1, "--parallel must be at least 1");
-        grid.parallel = Some(n);
-    }
-    if let Some(o) = e.out {
-        grid.out = Some(o);
     }
     if let Some(n) = e.steps {
         anyhow::ensure!(n >= 1, "--steps must be at least 1");
-        grid.steps = n;
+    }
+    let mut grids = Vec::new();
+    for path in &e.grid {
+        let text = std::fs::read_to_string(path).map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))?;
+        let mut grid = crate::experiment::GridFile::parse(&text).map_err(|err| anyhow::anyhow!("{}: {err}", path.display()))?;
+        grid.parallel = e.parallel.or(grid.parallel);
+        if let Some(o) = &e.out {
+            grid.out = Some(o.clone());
+        }
+        if let Some(n) = e.steps {
+            grid.steps = n;
+        }
+        grids.push(grid);
     }
     let learner = std::env::current_exe()?;
+    let grid = &grids[0];
     if let Some(name) = &e.cell {
         let cell = grid.cell(name)?;
         // SIGUSR1: Slurm's warning before the time limit (requeue); SIGTERM: scancel or a preemption (no requeue).
         let requeue = crate::slurm::requeue_signal(shutdown.clone());
-        return match crate::experiment::run_one(&grid, &cell, &learner, shutdown)? {
+        return match crate::experiment::run_one(grid, &cell, &learner, shutdown)? {
             crate::experiment::CellEnd::Done => Ok(()),
             crate::experiment::CellEnd::Stopped if requeue.load(std::sync::atomic::Ordering::Relaxed) => {
                 println!("{}", crate::slurm::requeue_this_task()?);
@@ -1234,7 +1249,7 @@ fn experiment(e: ExperimentArgs, shutdown: &std::sync::Arc<AtomicBool>) -> anyho
     }
     if e.slurm {
         let opts = crate::slurm::SlurmOptions { partition: e.partition, time: e.time, cpus_per_cell: e.cpus_per_cell, signal_before_s: e.signal_before, sbatch_args: e.sbatch_arg };
-        if let Some(s) = crate::slurm::submit(&grid, &learner, &opts)? {
+        if let Some(s) = crate::slurm::submit(grid, &learner, &opts)? {
             println!(
                 "experiment {}: submitted {} cells as Slurm job array {} (script and task logs in {}); `learner experiment --status {}` follows it",
                 grid.name,
@@ -1246,10 +1261,10 @@ fn experiment(e: ExperimentArgs, shutdown: &std::sync::Arc<AtomicBool>) -> anyho
         }
         return Ok(());
     }
-    let s = crate::experiment::run(&grid, &learner, shutdown)?;
+    let s = crate::experiment::run_all(&grids, e.parallel, &learner, shutdown)?;
     println!(
         "experiment {}: {} done before, {} finished now ({} resumed), {} failed, {} left",
-        grid.name,
+        grids.iter().map(|g| g.name.as_str()).collect::<Vec<_>>().join(" + "),
         s.skipped,
         s.finished,
         s.resumed,

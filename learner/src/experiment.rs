@@ -25,7 +25,10 @@
 //! `checkpoint-every` env steps, default a tenth of the run, with the replay
 //! buffer, so a resumed cell continues as if never stopped; a cell stopped by
 //! SIGTERM checkpoints on its way out). A cell's process gets SIGTERM if the
-//! experiment dies. On a terminal each running cell has a progress bar;
+//! experiment dies. `learner experiment A.toml B.toml` runs several grids
+//! as one queue (A's cells, then B's), `--parallel` at a time across them,
+//! so B starts on the cores A's last cells leave free; each grid keeps its
+//! output directory and its summary. On a terminal each running cell has a progress bar;
 //! otherwise a status line every 30 s says where the running cells are. At the end the experiment writes `OUT/summary.md` (mean,
 //! min, max of the final evaluations over seeds) and `OUT/curves.png`.
 use std::collections::BTreeMap;
@@ -200,6 +203,8 @@ pub struct Summary {
 
 struct Running {
     cell: String,
+    /// Its grid (an index into the grids being run).
+    grid: usize,
     dir: PathBuf,
     child: Child,
     started: Instant,
@@ -242,20 +247,42 @@ fn reached(dir: &Path) -> u64 {
 /// is done or `shutdown` is set (running cells then get SIGTERM, checkpoint
 /// and stop; they resume at the next start).
 pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Result<Summary> {
-    let out = grid.out_dir();
-    std::fs::create_dir_all(&out)?;
-    grid.record(&out)?;
-    let parallel = grid.parallel.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
+    run_all(std::slice::from_ref(grid), None, learner, shutdown)
+}
+
+/// Runs several grids as one queue: their unfinished cells in the order of
+/// the grids, `parallel` at a time (default: the first grid's `parallel`,
+/// else the cores), so a grid's last cells run beside the next grid's first
+/// instead of leaving cores idle. Each grid keeps its own output directory
+/// and gets its summary once all its cells are done. A cell two grids share
+/// (the same name in the same output directory) runs once.
+pub fn run_all(grids: &[GridFile], parallel: Option<usize>, learner: &Path, shutdown: &AtomicBool) -> anyhow::Result<Summary> {
+    anyhow::ensure!(!grids.is_empty(), "no grid to run");
+    let parallel = parallel.or(grids[0].parallel).unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1)).max(1);
     let mut summary = Summary::default();
     let mut queue = std::collections::VecDeque::new();
-    for c in grid.cells().map_err(|e| anyhow::anyhow!("grid: {e}"))? {
-        if out.join(c.name()).join("done").exists() {
-            summary.skipped += 1;
-        } else {
-            queue.push_back(c);
+    let mut seen = std::collections::BTreeSet::new();
+    for (g, grid) in grids.iter().enumerate() {
+        let out = grid.out_dir();
+        std::fs::create_dir_all(&out)?;
+        grid.record(&out)?;
+        let (mut done, mut to_run, mut shared) = (0, 0, 0);
+        for c in grid.cells().map_err(|e| anyhow::anyhow!("grid {}: {e}", grid.name))? {
+            if !seen.insert(out.join(c.name())) {
+                shared += 1;
+                continue;
+            }
+            if out.join(c.name()).join("done").exists() {
+                done += 1;
+            } else {
+                to_run += 1;
+                queue.push_back((g, c));
+            }
         }
+        summary.skipped += done;
+        let shared = if shared > 0 { format!(" ({shared} shared with a grid before it)") } else { String::new() };
+        println!("experiment {}: {done} cells done, {to_run} to run{shared}, {parallel} at a time, in {}", grid.name, out.display());
     }
-    println!("experiment {}: {} cells done, {} to run, {parallel} at a time, in {}", grid.name, summary.skipped, queue.len(), out.display());
     let mut running: Vec<Running> = Vec::new();
     let mut last_report = Instant::now();
     let out_lines = {
@@ -264,8 +291,8 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
     };
     loop {
         while running.len() < parallel && !shutdown.load(Ordering::Relaxed) {
-            let Some(cell) = queue.pop_front() else { break };
-            running.push(start_cell(grid, &cell, learner, parallel, &out_lines, &mut summary)?);
+            let Some((g, cell)) = queue.pop_front() else { break };
+            running.push(start_cell(&grids[g], g, &cell, learner, parallel, &out_lines, &mut summary)?);
         }
         if running.is_empty() {
             break;
@@ -276,7 +303,7 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
                 unsafe { libc::kill(r.child.id() as i32, libc::SIGTERM) };
             }
         }
-        reap(&mut running, grid, shutdown, &out_lines, &mut summary)?;
+        reap(&mut running, grids, shutdown, &out_lines, &mut summary)?;
         for r in &running {
             if let Some(b) = &r.bar {
                 b.set_position(reached(&r.dir));
@@ -284,14 +311,17 @@ pub fn run(grid: &GridFile, learner: &Path, shutdown: &AtomicBool) -> anyhow::Re
         }
         if out_lines.0.is_none() && last_report.elapsed() > Duration::from_secs(30) && !running.is_empty() {
             last_report = Instant::now();
-            let now: Vec<String> = running.iter().map(|r| format!("{} at {}/{}", r.cell, reached(&r.dir), grid.steps)).collect();
+            let now: Vec<String> = running.iter().map(|r| format!("{} at {}/{}", r.cell, reached(&r.dir), grids[r.grid].steps)).collect();
             println!("running: {} | {} queued", now.join(" | "), queue.len());
         }
         std::thread::sleep(Duration::from_millis(200));
     }
     summary.stopped += queue.len();
-    if summary.stopped == 0 {
-        write_summary(grid, &out)?;
+    let mut summarized = std::collections::BTreeSet::new();
+    for grid in grids {
+        if summarized.insert((grid.out_dir(), grid.name.clone())) {
+            summarize_if_done(grid)?;
+        }
     }
     Ok(summary)
 }
@@ -351,7 +381,7 @@ pub fn run_one(grid: &GridFile, cell: &Cell, learner: &Path, shutdown: &AtomicBo
     // `--threads auto` in the cell: the CPUs Slurm gave this task, not the node's.
     let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     let sharing = std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|c| c.parse::<usize>().ok()).filter(|&c| c >= 1).map_or(1, |c| (cpus / c).max(1));
-    let mut running = vec![start_cell(grid, cell, learner, sharing, &out_lines, &mut summary)?];
+    let mut running = vec![start_cell(grid, 0, cell, learner, sharing, &out_lines, &mut summary)?];
     let mut signalled = false;
     while !running.is_empty() {
         if shutdown.load(Ordering::Relaxed) && !signalled {
@@ -359,7 +389,7 @@ pub fn run_one(grid: &GridFile, cell: &Cell, learner: &Path, shutdown: &AtomicBo
             // SAFETY: kill(2) on our own child.
             unsafe { libc::kill(running[0].child.id() as i32, libc::SIGTERM) };
         }
-        reap(&mut running, grid, shutdown, &out_lines, &mut summary)?;
+        reap(&mut running, std::slice::from_ref(grid), shutdown, &out_lines, &mut summary)?;
         std::thread::sleep(Duration::from_millis(200));
     }
     Ok(if summary.finished == 1 {
@@ -433,7 +463,7 @@ fn last_eval(dir: &Path) -> Option<f64> {
 }
 
 /// Starts one cell's `learner train` (resuming from its checkpoint if it has one), logging to its `train.log`.
-fn start_cell(grid: &GridFile, cell: &Cell, learner: &Path, parallel: usize, out_lines: &Out, summary: &mut Summary) -> anyhow::Result<Running> {
+fn start_cell(grid: &GridFile, g: usize, cell: &Cell, learner: &Path, parallel: usize, out_lines: &Out, summary: &mut Summary) -> anyhow::Result<Running> {
     let dir = grid.out_dir().join(cell.name());
     std::fs::create_dir_all(&dir)?;
     let args = grid.train_args(cell, &dir).map_err(|e| anyhow::anyhow!("grid: {e}"))?;
@@ -456,11 +486,11 @@ fn start_cell(grid: &GridFile, cell: &Cell, learner: &Path, parallel: usize, out
     let child = cmd.spawn().map_err(|e| anyhow::anyhow!("starting {}: {e}", learner.display()))?;
     out_lines.line(format!("start  {}{}", cell.name(), if resumed { " (resuming from its checkpoint)" } else { "" }));
     let bar = out_lines.bar(&cell.name(), grid.steps, reached(&dir));
-    Ok(Running { cell: cell.name(), dir, child, started: Instant::now(), bar })
+    Ok(Running { cell: cell.name(), grid: g, dir, child, started: Instant::now(), bar })
 }
 
 /// Collects the cells that ended: done (reached the grid's steps), paused (shutdown) or failed.
-fn reap(running: &mut Vec<Running>, grid: &GridFile, shutdown: &AtomicBool, out_lines: &Out, summary: &mut Summary) -> anyhow::Result<()> {
+fn reap(running: &mut Vec<Running>, grids: &[GridFile], shutdown: &AtomicBool, out_lines: &Out, summary: &mut Summary) -> anyhow::Result<()> {
     let mut k = 0;
     while k < running.len() {
         let Some(status) = running[k].child.try_wait()? else {
@@ -472,7 +502,7 @@ fn reap(running: &mut Vec<Running>, grid: &GridFile, shutdown: &AtomicBool, out_
             b.finish_and_clear();
         }
         let secs = r.started.elapsed().as_secs_f64();
-        if status.success() && reached(&r.dir) >= grid.steps {
+        if status.success() && reached(&r.dir) >= grids[r.grid].steps {
             std::fs::write(r.dir.join("done"), format!("finished in {secs:.0} s\n"))?;
             summary.finished += 1;
             out_lines.line(format!("done   {} ({secs:.0} s)", r.cell));

@@ -90,3 +90,49 @@ fn a_grid_runs_survives_a_kill_and_resumes_without_redoing_finished_cells() {
     assert_eq!((info.width, info.height), (1200, 800));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A grid file of one InvertedPendulum cell (`algo`, seed 1) writing into `out`.
+fn one_cell_grid(dir: &Path, name: &str, algo: &str, out: &Path) -> PathBuf {
+    let p = dir.join(format!("{name}.toml"));
+    let text = format!(
+        "name = \"{name}\"\nout = \"{}\"\nsteps = 3000\nseeds = [1]\nparallel = 1\n[common]\nstart-steps = 500\neval-every = 1000\neval-episodes = 2\nhidden = \"32,32\"\n[[grid]]\nenv = [\"InvertedPendulum-v5\"]\nalgo = [\"{algo}\"]\n",
+        out.display()
+    );
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn several_grids_run_as_one_queue_each_in_its_own_directory() {
+    let dir = temp_dir("experiment-queue");
+    let (out_a, out_b) = (dir.join("a"), dir.join("b"));
+    let a = one_cell_grid(&dir, "a", "sac", &out_a);
+    let b = one_cell_grid(&dir, "b", "tac", &out_b);
+    // Grid a twice: its cell is the same cell (same name, same directory) and runs once.
+    let o = Command::new(bin_dir().join("learner")).arg("experiment").args([&a, &b, &a]).args(["--parallel", "2"]).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    let at = |line: &str| text.lines().position(|l| l.starts_with(line)).unwrap_or_else(|| panic!("no line {line:?} in:\n{text}"));
+    // Both grids' cells at once: b's starts before a's is done, though each file says `parallel = 1`.
+    assert!(at("start  env=InvertedPendulum-v5,algo=tac,seed=1") < at("done   env=InvertedPendulum-v5,algo=sac,seed=1"), "{text}");
+    assert_eq!(text.lines().filter(|l| l.starts_with("start ")).count(), 2, "two cells ran, the shared one once:\n{text}");
+    assert!(text.contains("experiment a: 0 cells done, 0 to run (1 shared with a grid before it)"), "{text}");
+    for (out, algo) in [(&out_a, "sac"), (&out_b, "tac")] {
+        let cell = out.join(format!("env=InvertedPendulum-v5,algo={algo},seed=1"));
+        assert!(cell.join("done").exists(), "{} done:\n{text}", cell.display());
+        let summary = std::fs::read_to_string(out.join("summary.md")).unwrap();
+        assert!(summary.contains(&format!("| InvertedPendulum-v5 | algo={algo} | 3000 |")), "{}:\n{summary}", out.display());
+        assert_eq!(cells(out).len(), 1, "{}: only its own grid's cell", out.display());
+    }
+    // Started again: nothing to run.
+    let again = Command::new(bin_dir().join("learner")).arg("experiment").args([&a, &b]).output().unwrap();
+    let again_text = String::from_utf8_lossy(&again.stdout);
+    assert!(again.status.success() && again_text.contains("2 done before, 0 finished now"), "{again_text}");
+    // One output directory cannot hold two grids' cells.
+    for flag in [&["--out", "x"][..], &["--cell", "c"], &["--slurm"]] {
+        let o = Command::new(bin_dir().join("learner")).arg("experiment").args([&a, &b]).args(flag).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(&format!("{} takes one grid file (2 given)", flag[0])), "{flag:?}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
