@@ -78,6 +78,16 @@ session_order() {
 }
 # Cells at once: one per core (each cell trains on one thread).
 PARALLEL=${MAXENT_PROTOCOL_PARALLEL:-$(nproc)}
+# Cells at once in the grids past 300k env steps. Without bf16 two such
+# cells at once do not finish in a session; one cell alone does on two real
+# cores: its `--threads auto` then runs the twin critics on two threads
+# where that pays (AMD Zen 3: 206 against 137 updates/s, fp32), 1M env steps
+# in about 1.5 h. With bf16, two at once, as the short grids.
+if grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo; then
+  LONG_PARALLEL=${MAXENT_PROTOCOL_LONG_PARALLEL:-$PARALLEL}
+else
+  LONG_PARALLEL=${MAXENT_PROTOCOL_LONG_PARALLEL:-1}
+fi
 
 # seed 001's grids share cells (SAC v1 alpha 0.2 on Hopper): one output directory.
 out_name() { case "$1" in seed001-*) echo seed001 ;; *) echo "$1" ;; esac; }
@@ -155,8 +165,8 @@ case "${1:-}" in
     restore_done
     cp target/release/learner "$bin/learner.tmp" && mv "$bin/learner.tmp" "$bin/learner"
     cp -L .deps/mujoco/libmujoco.so* "$bin/" 2>/dev/null || true
-    printf '{"time":"%s","commit":"%s","dirty":%s,"cpu":%s,"parallel":%s}\n' \
-      "$(date -u +%FT%TZ)" "$commit" "$dirty" "$(cpu_json)" "$PARALLEL" >> "$results/resumes.jsonl"
+    printf '{"time":"%s","commit":"%s","dirty":%s,"cpu":%s,"parallel":%s,"long_parallel":%s}\n' \
+      "$(date -u +%FT%TZ)" "$commit" "$dirty" "$(cpu_json)" "$PARALLEL" "$LONG_PARALLEL" >> "$results/resumes.jsonl"
     # The driver runs from a copy of this script and of the grids (bash reads
     # a script as it goes: an edit of the work tree's copy must not reach a
     # running driver); setsid (its own process group, so `stop` reaches
@@ -191,18 +201,26 @@ case "${1:-}" in
     # One queue across the grids (`learner experiment A B ...`): a grid's
     # last cell runs beside the next grid's first instead of leaving a core
     # idle. Each grid's copy names its output directory (`out`).
+    # Where the long grids run fewer cells at once (LONG_PARALLEL), the
+    # queue splits where the session's order changes from one kind to the other.
     mkdir -p "$bin/queue"
-    queue=()
+    files=(); pars=()
     for g in "${order[@]}"; do
       name=$(grid_name "$g")
       { printf 'out = "%s"\n' "$home/runs/$(out_name "$name")"; cat "$g"; } > "$bin/queue/$name.toml"
-      queue+=("$bin/queue/$name.toml")
+      files+=("$bin/queue/$name.toml")
+      if [ "$(grid_steps "$g")" -gt 300000 ]; then pars+=("$LONG_PARALLEL"); else pars+=("$PARALLEL"); fi
     done
-    echo "$(date -u +%FT%TZ) grids ${order[*]} as one queue, $PARALLEL cells at a time, with $bin"
-    "$bin/learner" experiment "${queue[@]}" --parallel "$PARALLEL" &
-    exp=$!
-    wait "$exp" || true
-    wait "$exp" 2>/dev/null || true
+    i=0
+    while [ "$i" -lt "${#files[@]}" ] && [ "$stop" = 0 ]; do
+      par=${pars[$i]}; queue=()
+      while [ "$i" -lt "${#files[@]}" ] && [ "${pars[$i]}" = "$par" ]; do queue+=("${files[$i]}"); i=$((i + 1)); done
+      echo "$(date -u +%FT%TZ) grids$(printf ' %s' "${queue[@]##*/}") as one queue, $par cells at a time, with $bin"
+      "$bin/learner" experiment "${queue[@]}" --parallel "$par" &
+      exp=$!
+      wait "$exp" || true
+      wait "$exp" 2>/dev/null || true
+    done
     kill "$syncer" 2>/dev/null || true
     sync_results
     echo "$(date -u +%FT%TZ) driver ends (stopped: $stop)"
