@@ -38,7 +38,8 @@ cd "$root"
 # 300k first (the last thing that issue waits for: six cells, about three
 # quiet hours at two a time), then issue 24's order: (a) SAC v2 at 1M, the
 # HalfCheetah question (item 4) at 300k, (b) seed 001's SAC v1 and
-# REINFORCE at 1M, (c) the Hopper ablations at 300k.
+# REINFORCE at 1M, (c) the Hopper ablations at 300k, then the critics at
+# 1e-3 on Hopper, Walker2d and Ant at 300k (whether `--q-lr` should default to it).
 GRIDS=(
   experiments/issue27-hopper-300k.toml
   experiments/benchmark-sac-v2.toml
@@ -46,6 +47,7 @@ GRIDS=(
   experiments/seed001-sac-v1.toml
   experiments/seed001-reinforce.toml
   experiments/protocol-hopper-300k.toml
+  experiments/critic-lr-300k.toml
 )
 # Which grids a session's machine runs first. The checkpoints stay on the
 # machine that wrote them and a session's machine is new, so a cell only

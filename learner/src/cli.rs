@@ -1465,4 +1465,32 @@ mod tests {
             assert!(e.contains(flag), "{args:?}: {e}");
         }
     }
+
+    /// Every committed grid (`experiments/*.toml`) parses, and each of its
+    /// cells' `learner train` command lines parses and checks out: the
+    /// algorithm and its rates, the data flags, the engine, the env's name.
+    /// A typo in a grid fails CI here, not hours into the protocol.
+    #[test]
+    fn every_committed_grid_gives_cells_that_learner_train_accepts() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let (mut grids, mut cells) = (0, 0);
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_none_or(|e| e != "toml") {
+                continue;
+            }
+            let grid = crate::experiment::GridFile::parse(&std::fs::read_to_string(&path).unwrap()).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            for cell in grid.cells().unwrap_or_else(|e| panic!("{}: {e}", path.display())) {
+                let args = grid.train_args(&cell, std::path::Path::new("cell-dir")).unwrap();
+                let what = format!("{}, cell {}: learner {}", path.display(), cell.name(), args.join(" "));
+                let cli = Cli::try_parse_from(std::iter::once("learner".to_string()).chain(args.iter().cloned())).unwrap_or_else(|e| panic!("{what}: {e}"));
+                let Some(Command::Train(t)) = cli.command else { panic!("{what}: not `learner train`") };
+                let checked = t.algo.algo().and_then(|_| t.data.check()).and_then(|()| t.engine.check());
+                checked.and_then(|()| Ok(maxent_proto::EnvSpec::lookup(&t.env)?)).unwrap_or_else(|e| panic!("{what}: {e:#}"));
+                cells += 1;
+            }
+            grids += 1;
+        }
+        assert!(grids >= 10 && cells >= 100, "{grids} grids, {cells} cells in {}", dir.display());
+    }
 }
