@@ -196,7 +196,10 @@ case "${1:-}" in
     export LD_LIBRARY_PATH="$bin${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
     stop=0
     trap 'stop=1; kill -TERM "${exp:-}" 2>/dev/null || true' TERM INT
-    ( while sleep 600; do sync_results; done ) &
+    # The syncer takes its sleep with it when it is killed (an orphaned
+    # sleep would hold the driver's output open for up to 10 minutes).
+    ( trap 'kill "${nap:-}" 2>/dev/null; exit 0' TERM
+      while :; do sleep 600 & nap=$!; wait "$nap"; sync_results; done ) &
     syncer=$!
     mapfile -t order < <(session_order)
     echo "$(date -u +%FT%TZ) grids in this order: ${order[*]}"
