@@ -61,12 +61,19 @@ GRIDS=(
 # or AVX512-BF16) runs the 1M grids first (only it can finish them), any
 # other the grids of at most 300k env steps first; each in the order of
 # GRIDS. URGENT grids run first on any machine: an open issue waits for
-# them (none now: issue 27's grid is done).
+# them (none now: issue 27's grid is done). MAXENT_PROTOCOL_FIRST=short
+# (or long) overrides the CPU's choice, e.g. for a session's last hour,
+# when a 1M cell would not finish and 300k ones would.
 URGENT=()
+case ${MAXENT_PROTOCOL_FIRST:=auto} in
+  auto) grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo && FIRST=long || FIRST=short ;;
+  short|long) FIRST=$MAXENT_PROTOCOL_FIRST ;;
+  *) echo "protocol: MAXENT_PROTOCOL_FIRST is auto, short or long, not '$MAXENT_PROTOCOL_FIRST'" >&2; exit 2 ;;
+esac
 grid_steps() { sed -n 's/^steps *= *\([0-9]*\).*/\1/p' "$1" | head -1; }
 session_order() {
   local g long_first=false
-  grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo && long_first=true
+  [ "$FIRST" = long ] && long_first=true
   for g in "${URGENT[@]}"; do echo "$g"; done
   rest() { for g in "${GRIDS[@]}"; do case " ${URGENT[*]} " in *" $g "*) ;; *) echo "$g" ;; esac; done; }
   if $long_first; then
@@ -167,8 +174,8 @@ case "${1:-}" in
     restore_done
     cp target/release/learner "$bin/learner.tmp" && mv "$bin/learner.tmp" "$bin/learner"
     cp -L .deps/mujoco/libmujoco.so* "$bin/" 2>/dev/null || true
-    printf '{"time":"%s","commit":"%s","dirty":%s,"cpu":%s,"parallel":%s,"long_parallel":%s}\n' \
-      "$(date -u +%FT%TZ)" "$commit" "$dirty" "$(cpu_json)" "$PARALLEL" "$LONG_PARALLEL" >> "$results/resumes.jsonl"
+    printf '{"time":"%s","commit":"%s","dirty":%s,"cpu":%s,"parallel":%s,"long_parallel":%s,"first":"%s"}\n' \
+      "$(date -u +%FT%TZ)" "$commit" "$dirty" "$(cpu_json)" "$PARALLEL" "$LONG_PARALLEL" "$FIRST" >> "$results/resumes.jsonl"
     # The driver runs from a copy of this script and of the grids (bash reads
     # a script as it goes: an edit of the work tree's copy must not reach a
     # running driver); setsid (its own process group, so `stop` reaches
