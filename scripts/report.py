@@ -19,7 +19,8 @@ sync` copies it: `<grid>/<env=E,algo=A,...,seed=S>/metrics.csv`, `meta.json`,
 - the training return at 100k: the mean return of the stochastic policy's
   episodes that ended in the last 10k env steps before it (what CleanRL logs;
   the peer run has only this);
-- published values at 1M env steps (docs/results/protocol/published.csv);
+- published values at 100k, 300k and 1M env steps (docs/results/protocol/published.csv;
+  Tianshou's at its 100k, 300k and 1M updates, 10k env steps later here);
 - how far each cell has run, its wall-clock (timing.csv, meta.json), the
   CPUs and matmul modes it ran on (provenance.jsonl).
 
@@ -126,6 +127,9 @@ def train_return(run, step=TRAIN_AT, window=10_000):
 
 
 def published(root):
+    """{env: {step: ["value source", ...]}} for each of STEPS: the published
+    values drawn within 10k env steps of it (Tianshou's, shifted by its 10k
+    random steps, stand at 110k, 310k and 1.01M)."""
     out = {}
     path = os.path.join(root, "published.csv")
     if not os.path.exists(path):
@@ -133,8 +137,9 @@ def published(root):
     with open(path) as f:
         lines = [l for l in f if l.strip() and not l.startswith("#")]
     for r in csv.DictReader(lines):
-        if abs(int(r["step"]) - 1_000_000) <= 10_000:
-            out.setdefault(r["env"], []).append(f"{float(r['value']):.0f} {r['label'].split(' (')[0]}")
+        for s in STEPS:
+            if abs(int(r["step"]) - s) <= 10_000:
+                out.setdefault(r["env"], {}).setdefault(s, []).append(f"{float(r['value']):.0f} {r['label'].split(' (')[0]}")
     return out
 
 
@@ -159,7 +164,7 @@ def main():
         print(f"\n### {grid}\n")
         head = ["setting", "seeds (done)", "env steps reached"]
         head += [f"score @ {s // 1000}k: IQM [95% CI] (seeds)" for s in STEPS]
-        head += ["training return @ 100k: mean (seeds)", "published @ 1M", "wall-clock / cell", "CPU, matmul"]
+        head += ["training return @ 100k: mean (seeds)"] + [f"published @ {s // 1000}k" for s in STEPS] + ["wall-clock / cell", "CPU, matmul"]
         print("| " + " | ".join(head) + " |")
         print("|" + "---|" * len(head))
         for setting, runs in groups.items():
@@ -178,7 +183,7 @@ def main():
             tr = [train_return(r) for r in runs]
             have = [x for x in tr if x is not None]
             cells.append(f"{sum(have) / len(have):.0f} (" + ", ".join("-" if x is None else f"{x:.0f}" for x in tr) + ")" if have else "-")
-            cells.append("; ".join(pub.get(runs[0]["env"], [])) or "-")
+            cells += ["; ".join(pub.get(runs[0]["env"], {}).get(s, [])) or "-" for s in STEPS]
             walls = [r["wall_s"] for r in runs if r["wall_s"] > 0]
             cells.append(hms(sum(walls) / len(walls)) + (" (so far)" if not all(r["done"] for r in runs) else "") if walls else "-")
             cpus = sorted(set().union(*(r["cpus"] for r in runs)))
