@@ -66,8 +66,9 @@ GRIDS=(
 # (or long) overrides the CPU's choice, e.g. for a session's last hour,
 # when a 1M cell would not finish and 300k ones would.
 URGENT=()
+BF16=false; grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo && BF16=true
 case ${MAXENT_PROTOCOL_FIRST:=auto} in
-  auto) grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo && FIRST=long || FIRST=short ;;
+  auto) if $BF16; then FIRST=long; else FIRST=short; fi ;;
   short|long) FIRST=$MAXENT_PROTOCOL_FIRST ;;
   *) echo "protocol: MAXENT_PROTOCOL_FIRST is auto, short or long, not '$MAXENT_PROTOCOL_FIRST'" >&2; exit 2 ;;
 esac
@@ -93,7 +94,7 @@ PARALLEL=${MAXENT_PROTOCOL_PARALLEL:-$(nproc)}
 # cores: its `--threads auto` then runs the twin critics on two threads
 # where that pays (AMD Zen 3: 206 against 137 updates/s, fp32), 1M env steps
 # in about 1.5 h. With bf16, two at once, as the short grids.
-if grep -qwE 'amx_bf16|avx512_bf16' /proc/cpuinfo; then
+if $BF16; then
   LONG_PARALLEL=${MAXENT_PROTOCOL_LONG_PARALLEL:-$PARALLEL}
 else
   LONG_PARALLEL=${MAXENT_PROTOCOL_LONG_PARALLEL:-1}
