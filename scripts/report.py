@@ -97,7 +97,10 @@ def load(cell):
         with open(prov) as f:
             for line in f:
                 p = json.loads(line)
-                cpus.add(p["cpu"]["model"])
+                cpu = p["cpu"]
+                # The model name and, where recorded (from 2026-12-25), the family and model numbers.
+                ident = cpu.get("id", "unknown")
+                cpus.add(cpu["model"] + (" (" + ident.split(" ", 1)[-1] + ")" if ident != "unknown" else ""))
                 modes.add(p["resolved"]["matmul"])
     # An imported peer run (scripts/peer-import.py): its wall-clock and CPU in meta.json.
     if not wall and meta.get("wall_s"):

@@ -27,6 +27,12 @@ pub fn build() -> Build {
 pub struct Cpu {
     /// `model name` of /proc/cpuinfo (e.g. "Intel(R) Xeon(R) Processor", "AMD EPYC 7B13").
     pub model: String,
+    /// `vendor_id`, `cpu family`, `model` and `stepping` of /proc/cpuinfo, as
+    /// "AuthenticAMD family 26 model 2 stepping 1": what tells two CPUs apart
+    /// where a cloud VM's model name is only "AMD EPYC" (family 25 is Zen 3
+    /// or 4, family 26 Zen 5; Intel family 6 model 143 Sapphire Rapids, 207
+    /// Emerald Rapids). "unknown" where /proc/cpuinfo does not say.
+    pub id: String,
     /// Logical CPUs this process may use.
     pub logical: usize,
     /// Physical cores among them (logical CPUs that are SMT siblings count once).
@@ -39,12 +45,28 @@ pub struct Cpu {
 /// Reads this machine's [`Cpu`].
 pub fn cpu() -> Cpu {
     let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let model = info
-        .lines()
-        .find_map(|l| l.strip_prefix("model name").and_then(|r| r.split_once(':')).map(|(_, v)| v.trim().to_string()))
-        .unwrap_or_else(|| "unknown".into());
+    let (model, id) = cpu_names(&info);
     let logical = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    Cpu { model, logical, physical: physical_cores().unwrap_or(logical).clamp(1, logical), features: features() }
+    Cpu { model, id, logical, physical: physical_cores().unwrap_or(logical).clamp(1, logical), features: features() }
+}
+
+/// The first processor's model name and its [`Cpu::id`], from /proc/cpuinfo's text.
+fn cpu_names(info: &str) -> (String, String) {
+    let field = |name: &str| {
+        info.lines().find_map(|l| {
+            let (k, v) = l.split_once(':')?;
+            (k.trim() == name).then(|| v.trim().to_string())
+        })
+    };
+    let model = field("model name").unwrap_or_else(|| "unknown".into());
+    let id = match (field("vendor_id"), field("cpu family"), field("model")) {
+        (Some(vendor), Some(family), Some(number)) => {
+            let stepping = field("stepping").map(|s| format!(" stepping {s}")).unwrap_or_default();
+            format!("{vendor} family {family} model {number}{stepping}")
+        }
+        _ => "unknown".into(),
+    };
+    (model, id)
 }
 
 fn features() -> Vec<&'static str> {
@@ -152,5 +174,18 @@ mod tests {
         let c = cpu();
         assert!(c.physical >= 1 && c.physical <= c.logical, "{c:?}");
         assert!(!c.model.is_empty());
+        #[cfg(all(target_os = "linux", target_arch = "x86_64"))]
+        assert!(c.id.contains(" family "), "{c:?}");
+    }
+
+    #[test]
+    fn the_cpu_id_tells_apart_what_the_model_name_does_not() {
+        let zen5 = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\n\
+                    model name\t: AMD EPYC\nstepping\t: 1\nprocessor\t: 1\nvendor_id\t: AuthenticAMD\n";
+        assert_eq!(cpu_names(zen5), ("AMD EPYC".into(), "AuthenticAMD family 26 model 2 stepping 1".into()));
+        // `model` is not `model name`, whichever comes first.
+        let xeon = "vendor_id\t: GenuineIntel\ncpu family\t: 6\nmodel name\t: Intel(R) Xeon(R) Processor\nmodel\t\t: 207\n";
+        assert_eq!(cpu_names(xeon), ("Intel(R) Xeon(R) Processor".into(), "GenuineIntel family 6 model 207".into()));
+        assert_eq!(cpu_names(""), ("unknown".into(), "unknown".into()));
     }
 }

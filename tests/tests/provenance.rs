@@ -37,6 +37,7 @@ fn a_rerun_from_meta_json_alone_writes_the_same_metrics_byte_for_byte() {
     assert!(commit == "unknown" || commit.len() == 40, "the commit: {build}");
     let cpu: serde_json::Value = serde_json::from_str(m["provenance.cpu"].as_str().unwrap()).unwrap();
     assert!(cpu["model"].as_str().is_some_and(|s| !s.is_empty()) && cpu["features"].is_array(), "the CPU: {cpu}");
+    assert!(cpu["id"].as_str().is_some_and(|s| !s.is_empty()), "the CPU's family and model: {cpu}");
     let args: serde_json::Value = serde_json::from_str(m["train.args"].as_str().unwrap()).unwrap();
     assert_eq!(args["data"]["seed"], 7);
     assert_eq!(args["data"]["batch_size"], 64);
