@@ -30,6 +30,25 @@ def cpu_model():
         return "?"
 
 
+def cpu_id():
+    """The CPU's vendor, family, model and stepping, as the learner's provenance
+    writes them ("AuthenticAMD family 26 model 2 stepping 1"; "unknown" where
+    /proc/cpuinfo does not say): a VM's model name alone ("AMD EPYC") does not
+    tell a Zen 3 from a Zen 5."""
+    fields = {}
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                fields.setdefault(key.strip(), value.strip())
+    except OSError:
+        pass
+    if not all(k in fields for k in ("vendor_id", "cpu family", "model")):
+        return "unknown"
+    stepping = f" stepping {fields['stepping']}" if "stepping" in fields else ""
+    return f"{fields['vendor_id']} family {fields['cpu family']} model {fields['model']}{stepping}"
+
+
 def read_json(path):
     """A status file's JSON, or None while it is absent or half-written."""
     try:

@@ -36,7 +36,7 @@ import shutil
 import subprocess
 import sys
 
-from benchlib import cpu_model
+from benchlib import cpu_id, cpu_model
 
 DEFAULT_COMMIT = "fe8d8a03c41a7ef5b523e2e354bd01c363e786bb"
 
@@ -130,6 +130,7 @@ def describe(python, commit, cmd, run="."):
         "command": cmd[1:],
         "threads": 1,
         "cpu": cpu_model(),
+        "cpu_id": cpu_id(),
         "versions": json.loads(versions),
         # The run starts right after its script is written (peer-import takes
         # the wall-clock from the same file times).

@@ -157,11 +157,14 @@ running_pid() {
 }
 
 cpu_json() {
-  local model feats=""
+  local model id feats=""
   model=$(sed -n 's/^model name[[:space:]]*: //p' /proc/cpuinfo | head -1)
   for f in amx_bf16 avx512_bf16 avx512f avx2; do grep -qw "$f" /proc/cpuinfo && feats="$feats\"$f\","; done
-  printf '{"model":"%s","cores":%s,"threads_per_core":%s,"features":[%s]}' \
-    "$model" "$(nproc)" "$(lscpu 2>/dev/null | sed -n 's/^Thread(s) per core: *//p' | head -1 || echo 1)" "${feats%,}"
+  # vendor, family, model, stepping: a VM's "AMD EPYC" names a Zen 3 and a Zen 5 alike
+  id=$(awk -F': *' '/^vendor_id/&&!v{v=$2} /^cpu family/&&!f{f=$2} /^model[[:space:]]*:/&&!m{m=$2} /^stepping/&&!s{s=$2}
+         END{if(v!=""&&f!=""&&m!="") printf "%s family %s model %s%s", v, f, m, (s!=""?" stepping " s:""); else printf "unknown"}' /proc/cpuinfo)
+  printf '{"model":"%s","id":"%s","cores":%s,"threads_per_core":%s,"features":[%s]}' \
+    "$model" "$id" "$(nproc)" "$(lscpu 2>/dev/null | sed -n 's/^Thread(s) per core: *//p' | head -1 || echo 1)" "${feats%,}"
 }
 
 case "${1:-}" in
