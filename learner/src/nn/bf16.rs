@@ -409,37 +409,80 @@ unsafe fn pack_a(a: &[f32], m: usize, k: usize, (mp, kp): (usize, usize), out: &
     }
 }
 
-/// A stored `[k][m]` (A = S^T): 32 rows of S (16 columns each) converted into
-/// a 32 x 16 block, then transposed into one tile.
+/// A stored `[k][m]` (A = S^T): per tile, the 32 rows of S (16 columns each)
+/// converted two at a time into 16 registers of (row 2p, row 2p + 1) pairs,
+/// lane `rr` holding column `rr`, then transposed (16 x 16 u32) so that a
+/// register holds one tile row. The same bytes as an element-by-element
+/// packing (tested against one).
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 unsafe fn pack_a_trans(a: &[f32], m: usize, k: usize, (mp, kp): (usize, usize), out: &mut [u16]) {
     let kbs = kp / TK;
-    let mut block = [0u16; TK * TM];
     for mb in 0..mp / TM {
         let r0 = mb * TM;
         for kb in 0..kbs {
             let c0 = kb * TK;
             let rows = if r0 < m { (k - c0.min(k)).min(TK) } else { 0 };
-            for cc in 0..rows {
-                unsafe {
-                    let p = a.as_ptr().add((c0 + cc) * m + r0);
-                    let v = _mm512_maskz_loadu_ps(lanes(m - r0), p);
-                    // (r0 < m here: rows is 0 otherwise)
-                    let h = std::mem::transmute::<__m256bh, __m256i>(_mm512_cvtneps_pbh(v));
-                    _mm256_storeu_si256(block.as_mut_ptr().add(cc * TM) as *mut __m256i, h);
+            let mut regs = [_mm512_setzero_si512(); TM];
+            unsafe {
+                let valid = lanes(m.saturating_sub(r0));
+                for (p, reg) in regs.iter_mut().enumerate().take(rows.div_ceil(2)) {
+                    let (q0, q1) = (c0 + 2 * p, c0 + 2 * p + 1);
+                    let lo = _mm512_maskz_loadu_ps(valid, a.as_ptr().add(q0 * m + r0));
+                    let hi = if 2 * p + 1 < rows { _mm512_maskz_loadu_ps(valid, a.as_ptr().add(q1 * m + r0)) } else { _mm512_setzero_ps() };
+                    *reg = pairs(std::mem::transmute::<__m512bh, __m512i>(_mm512_cvtne2ps_pbh(hi, lo)));
                 }
-            }
-            block[rows * TM..].fill(0);
-            let tile = &mut out[(mb * kbs + kb) * TILE..(mb * kbs + kb + 1) * TILE];
-            for rr in 0..TM {
-                for cc in 0..TK {
-                    tile[rr * TK + cc] = block[cc * TM + rr];
+                transpose16(&mut regs);
+                let dst = out.as_mut_ptr().add((mb * kbs + kb) * TILE);
+                for (rr, reg) in regs.iter().enumerate() {
+                    _mm512_storeu_si512(dst.add(rr * TK) as *mut __m512i, *reg);
                 }
             }
         }
     }
 }
+
+/// Transposes 16 registers of 16 u32 in place (`x[i]` lane `l` becomes
+/// `x[l]` lane `i`): four rounds, each swapping bit `s` of the row with bit
+/// `s` of the lane (the off-diagonal `b x b` blocks of every `2b x 2b`
+/// block, `b = 2^s`), 16 two-source permutes a round.
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn transpose16(x: &mut [__m512i; TM]) {
+    for (s, (lo, hi)) in TRANSPOSE_IDX.iter().enumerate() {
+        let b = 1usize << s;
+        // SAFETY: 16 i32 are 64 bytes; AVX-512 F is enabled.
+        let (lo, hi) = unsafe { (_mm512_loadu_si512(lo.as_ptr() as *const __m512i), _mm512_loadu_si512(hi.as_ptr() as *const __m512i)) };
+        for i in (0..TM).filter(|i| i & b == 0) {
+            let (u, v) = (x[i], x[i + b]);
+            x[i] = _mm512_permutex2var_epi32(u, lo, v);
+            x[i + b] = _mm512_permutex2var_epi32(u, hi, v);
+        }
+    }
+}
+
+/// [`transpose16`]'s permutes, per round `s` (`b = 2^s`): row i (bit s clear)
+/// keeps its lanes with bit s clear and takes row i + b's lanes l - b into
+/// the others (`lo`, indices 16.. name the second source); row i + b takes
+/// row i's lanes l + b into those with bit s clear and keeps the rest (`hi`).
+#[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+const TRANSPOSE_IDX: [([i32; 16], [i32; 16]); 4] = {
+    let mut t = [([0i32; 16], [0i32; 16]); 4];
+    let mut s = 0;
+    while s < 4 {
+        let b = 1i32 << s;
+        let mut l = 0;
+        while l < 16 {
+            let set = (l & b) != 0;
+            t[s].0[l as usize] = if set { 16 + l - b } else { l };
+            t[s].1[l as usize] = if set { 16 + l } else { l + b };
+            l += 1;
+        }
+        s += 1;
+    }
+    t
+};
 
 /// Interleaves two rows of 16 bf16 (in one register: row q in the low half,
 /// row q + 1 in the high) into VNNI pairs.
@@ -473,43 +516,28 @@ unsafe fn pack_b(b: &[f32], k: usize, n: usize, (kp, np): (usize, usize), out: &
 }
 
 /// B stored `[n][k]` (B = W^T, W row-major): each (q, q + 1) pair of a
-/// column is adjacent in W's row, so a tile is a 16 x 16 transpose of pairs.
+/// column is adjacent in W's row, so a tile is a 16 x 16 transpose of pairs:
+/// 16 rows of W converted into 16 registers of pairs, transposed in
+/// registers, one tile pair row a register. The same bytes as an
+/// element-by-element packing (tested against one).
 #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
 #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
 unsafe fn pack_b_trans(b: &[f32], k: usize, n: usize, (kp, np): (usize, usize), out: &mut [u16]) {
     let kbs = kp / TK;
-    let mut block = [0u32; TM * TM];
     for nb in 0..np / TM {
         let x0 = nb * TM;
         let cols = n.saturating_sub(x0).min(TM);
         for kb in 0..kbs {
             let c0 = kb * TK;
-            for xx in 0..cols {
-                unsafe {
-                    let v = cvt32(b.as_ptr().add((x0 + xx) * k + c0), k - c0);
-                    _mm512_storeu_si512(block.as_mut_ptr().add(xx * TM) as *mut __m512i, v);
+            let mut regs = [_mm512_setzero_si512(); TM];
+            unsafe {
+                for (xx, reg) in regs.iter_mut().enumerate().take(cols) {
+                    *reg = cvt32(b.as_ptr().add((x0 + xx) * k + c0), k - c0);
                 }
-            }
-            block[cols * TM..].fill(0);
-            // The tile as 16 x 16 pairs (u32): pair j of column xx.
-            let base = (nb * kbs + kb) * TILE;
-            let tile = &mut out[base..base + TILE];
-            // SAFETY: u16 -> u32 reinterpretation of a 1 KiB tile; `align_to_mut`
-            // returns the aligned middle only (checked to be the whole tile).
-            let (pre, tile32, post) = unsafe { tile.align_to_mut::<u32>() };
-            if pre.is_empty() && post.is_empty() {
-                for j in 0..TM {
-                    for xx in 0..TM {
-                        tile32[j * TM + xx] = block[xx * TM + j];
-                    }
-                }
-            } else {
-                for j in 0..TM {
-                    for xx in 0..TM {
-                        let pair = block[xx * TM + j];
-                        tile[j * TK + xx * 2] = pair as u16;
-                        tile[j * TK + xx * 2 + 1] = (pair >> 16) as u16;
-                    }
+                transpose16(&mut regs);
+                let dst = out.as_mut_ptr().add((nb * kbs + kb) * TILE);
+                for (j, reg) in regs.iter().enumerate() {
+                    _mm512_storeu_si512(dst.add(j * TK) as *mut __m512i, *reg);
                 }
             }
         }
@@ -640,6 +668,7 @@ fn round_into(src: &[f32], dst: &mut Vec<f32>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
 
     #[test]
     fn bf16_rounding_is_to_nearest_even() {
@@ -666,6 +695,60 @@ mod tests {
         for (x, y) in xs.iter().zip(&out) {
             let want = round_bf16(*x);
             assert!(want.to_bits() == y.to_bits() || (want.is_nan() && y.is_nan()), "{x:e}: {y:e} vs {want:e}");
+        }
+    }
+
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    /// The packs, element by element from their layout (see [`matmul_amx`]):
+    /// A tile (mb, kb) row rr column cc, B tile (nb, kb) pair j column x half h.
+    fn packs_by_element(a: &[f32], b: &[f32], g: Gemm) -> (Vec<u16>, Vec<u16>) {
+        let Gemm { m, k, n, a_trans, b_trans, .. } = g;
+        let (mp, kp, np) = (round_up(m, BM), round_up(k, TK), round_up(n, BN));
+        let kbs = kp / TK;
+        let at = |r: usize, c: usize| if r < m && c < k { to_bf16(if a_trans { a[c * m + r] } else { a[r * k + c] }) } else { 0 };
+        let bt = |q: usize, x: usize| if q < k && x < n { to_bf16(if b_trans { b[x * k + q] } else { b[q * n + x] }) } else { 0 };
+        let mut ap = vec![0u16; mp * kp];
+        for (r, c) in (0..mp).flat_map(|r| (0..kp).map(move |c| (r, c))) {
+            ap[((r / TM) * kbs + c / TK) * TILE + (r % TM) * TK + c % TK] = at(r, c);
+        }
+        let mut bp = vec![0u16; kp * np];
+        for (q, x) in (0..kp).flat_map(|q| (0..np).map(move |x| (q, x))) {
+            bp[((x / TM) * kbs + q / TK) * TILE + ((q % TK) / 2) * TK + (x % TM) * 2 + q % 2] = bt(q, x);
+        }
+        (ap, bp)
+    }
+
+    #[cfg(all(target_arch = "x86_64", target_os = "linux"))]
+    #[test]
+    fn the_vector_packings_write_the_layout_bit_for_bit() {
+        if let Err(e) = avx512_bf16_available() {
+            eprintln!("{e}: the packings are checked where the CPU has AVX-512 BF16");
+            return;
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let shapes = [(1, 1, 1), (5, 14, 3), (16, 32, 16), (17, 33, 31), (31, 47, 15), (256, 256, 256), (25, 40, 300), (300, 33, 70), (6, 256, 257)];
+        for &(m, k, n) in &shapes {
+            for (a_trans, b_trans) in [(false, false), (false, true), (true, false), (true, true)] {
+                let g = Gemm { m, k, n, a_trans, b_trans, accumulate: false };
+                // Values and exact bf16 halfway points (ties to even).
+                let value = |rng: &mut rand_chacha::ChaCha8Rng| {
+                    let x: f32 = rng.random_range(-2.0..2.0);
+                    if rng.random_range(0..8) == 0 { f32::from_bits((x.to_bits() & 0xFFFF_0000) | 0x8000) } else { x }
+                };
+                let a: Vec<f32> = (0..m * k).map(|_| value(&mut rng)).collect();
+                let b: Vec<f32> = (0..k * n).map(|_| value(&mut rng)).collect();
+                let (mp, kp, np) = (round_up(m, BM), round_up(k, TK), round_up(n, BN));
+                // Start from garbage: every element, padding included, must be written.
+                let (mut ap, mut bp) = (vec![0xBEEFu16; mp * kp], vec![0xBEEFu16; kp * np]);
+                // SAFETY: AVX-512 BF16 (checked above) implies F and BW on every CPU that has it.
+                unsafe {
+                    if a_trans { pack_a_trans(&a, m, k, (mp, kp), &mut ap) } else { pack_a(&a, m, k, (mp, kp), &mut ap) }
+                    if b_trans { pack_b_trans(&b, k, n, (kp, np), &mut bp) } else { pack_b(&b, k, n, (kp, np), &mut bp) }
+                }
+                let (want_a, want_b) = packs_by_element(&a, &b, g);
+                assert!(ap == want_a, "A pack {m}x{k} (a_trans {a_trans}) differs from its layout");
+                assert!(bp == want_b, "B pack {k}x{n} (b_trans {b_trans}) differs from its layout");
+            }
         }
     }
 
