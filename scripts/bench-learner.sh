@@ -21,7 +21,9 @@
 #   EPYC, 17x fp32, a row that measures nothing but the emulation).
 # --baseline BIN: also run the fast engine of another learner binary (e.g.
 #   one built from the commit before a change) in every round, interleaved
-#   with this one's: rows "fast-base", and this build's fast / the baseline's.
+#   with this one's: rows "fast-base" (and "fast-bf16-base" where the CPU has
+#   bf16 instructions), and this build's / the baseline's, as the ratio of the
+#   medians and the median of the per-round ratios.
 #
 # Per round and thread count it runs `learner bench --algo sac --engine fast`,
 # `... --engine candle` and torch_sac_update.py one process at a time, the
@@ -120,7 +122,7 @@ trap 'rm -f "$out"' EXIT
 run_rust() { # engine threads [matmul [binary]]
   local line side=$1 bin=${4:-$learner}
   [ "${3:-f32}" = f32 ] || side="$1-bf16"
-  [ "$bin" = "$learner" ] || side="$1-base"
+  [ "$bin" = "$learner" ] || side="$side-base"
   line=$(RUST_LOG=${RUST_LOG:-warn} "$bin" bench --algo sac --engine "$1" --updates "$updates" --threads "$2" --matmul "${3:-f32}" --json)
   echo "$side $2 $line" >>"$out"
 }
@@ -147,6 +149,7 @@ rust_all() { # threads
   run_rust fast "$1"
   [ -z "$baseline" ] || run_rust fast "$1" f32 "$baseline"
   [ -z "$bf16" ] || run_rust fast "$1" "$bf16"
+  [ -z "$baseline" ] || [ -z "$bf16" ] || run_rust fast "$1" "$bf16" "$baseline"
   run_rust candle "$1"
 }
 torch_all() { # threads
@@ -176,7 +179,7 @@ for line in open(sys.argv[1]):
 threads = sorted({t for _, t in runs})
 med = {k: st.median(v) for k, v in runs.items()}
 print(f"{'impl':<7}{'threads':>8}{'median/s':>11}{'min-max/s':>15}{'runs':>6}")
-sides = [s for s in ("fast", "fast-base", "fast-bf16", "candle", "torch", "torch-bf16") if any(k[0] == s for k in runs)]
+sides = [s for s in ("fast", "fast-base", "fast-bf16", "fast-bf16-base", "candle", "torch", "torch-bf16") if any(k[0] == s for k in runs)]
 engines = [s for s in sides if not s.startswith("torch")]
 for side in sides:
     for t in threads:
@@ -185,9 +188,15 @@ for side in sides:
 for engine in engines:
     for t in threads:
         print(f"{engine}/torch at {t} thread{'s' if t > 1 else ''}: {med[(engine, t)] / med[('torch', t)]:.2f}x")
-if "fast-base" in sides:
-    for t in threads:
-        print(f"fast/fast-base (this build against --baseline) at {t} thread{'s' if t > 1 else ''}: {med[('fast', t)] / med[('fast-base', t)]:.3f}x")
+# This build against --baseline: the ratio of the medians, and the median of
+# the per-round ratios (each round runs the two one after the other, so a
+# burst of load hits both: the steadier of the two on a shared machine).
+for mine, base in (("fast", "fast-base"), ("fast-bf16", "fast-bf16-base")):
+    if base in sides:
+        for t in threads:
+            pairs = st.median(a / b for a, b in zip(runs[(mine, t)], runs[(base, t)]))
+            print(f"{mine}/{base} (this build against --baseline) at {t} thread{'s' if t > 1 else ''}: "
+                  f"{med[(mine, t)] / med[(base, t)]:.3f}x (per round: {pairs:.3f}x)")
 best = {side: max(threads, key=lambda t: med[(side, t)]) for side in sides}
 # PyTorch's best: fp32 or bf16 autocast, at its best thread count.
 torch_best = max([s for s in ("torch", "torch-bf16") if s in sides], key=lambda s: med[(s, best[s])])
