@@ -57,8 +57,9 @@ GRIDS=(
 # Xeons do 270-360 a cell (bf16): 1M in about an hour. The Zen 5 EPYCs
 # (AVX-512 BF16, no AMX) did 166 a cell in bf16 with the two cells sharing
 # one core beside two PyTorch runs (2026-12-24); with a core each, two at
-# once, 1M env steps of Hopper or HalfCheetah took 54-57 min a cell (stop
-# 38). So a machine with bf16 instructions (AMX
+# once, 1M env steps of Hopper or HalfCheetah took 54-59 min a cell (stop
+# 38), Walker2d 84 min beside a session's builds and benchmarks (stop 39);
+# REINFORCE's 1M cells take 4.5-6 min. So a machine with bf16 instructions (AMX
 # or AVX512-BF16) runs the 1M grids first (only it can finish them), any
 # other the grids of at most 300k env steps first; each in the order of
 # GRIDS. URGENT grids run first on any machine: an open issue waits for
