@@ -250,7 +250,17 @@ case "${1:-}" in
       [ -f "$d/metrics.csv" ] || continue
       step=$(tail -1 "$d/metrics.csv" | cut -d, -f1)
       ev=$(awk -F, 'NR==1{for(i=1;i<=NF;i++) if($i=="charts/eval_return") c=i; next} c && $c!="" {e=$c; s=$1} END{if(e!="") printf "%s @ %s", e, s}' "$d/metrics.csv")
-      printf '%-62s %8s steps  %s%s\n' "$(basename "$(dirname "$d")")/$(basename "$d")" "$step" "${ev:+eval $ev}" "$([ -f "$d/done" ] && echo '  (done)')"
+      # Time left, for a cell not done: its steps to go at the rate of its last
+      # 10k env steps (timing.csv: env step, ..., wall-clock seconds).
+      left=""
+      if [ ! -f "$d/done" ] && [ -f "$d/timing.csv" ]; then
+        total=$(sed -n 's/.*"steps":\([0-9]*\).*/\1/p' "$d/provenance.jsonl" 2>/dev/null | tail -1)
+        left=$(tail -n 11 "$d/timing.csv" | awk -F, -v total="${total:-0}" '
+          $1 ~ /^[0-9]+$/ { n++; s[n] = $1; w[n] = $NF }
+          END { if (n >= 2 && w[n] > w[1] && total > s[n]) { r = (s[n] - s[1]) / (w[n] - w[1]);
+                  printf "  (~%d min left at %d steps/s)", (total - s[n]) / r / 60 + 0.5, r } }')
+      fi
+      printf '%-62s %8s steps  %s%s%s\n' "$(basename "$(dirname "$d")")/$(basename "$d")" "$step" "${ev:+eval $ev}" "$([ -f "$d/done" ] && echo '  (done)')" "$left"
     done
     ;;
   sync) sync_results; echo "protocol: synced into ${results#"$root"/}" ;;
