@@ -4,7 +4,7 @@
 # and sessions.
 #
 #   scripts/protocol.sh start     build (release), copy the binaries aside, resume every grid in the background
-#   scripts/protocol.sh status    where each cell is (env steps, wall-clock, last evaluation)
+#   scripts/protocol.sh status    where each cell is (env steps, last evaluation; time left for a running one)
 #   scripts/protocol.sh sync      copy each cell's metrics.csv, meta.json and provenance into docs/results/protocol/
 #   scripts/protocol.sh stop      SIGTERM: running cells checkpoint and stop; `start` resumes them
 #
