@@ -21,20 +21,8 @@ def free_port():
     return p
 
 
-def cpu_model():
-    """The CPU's model name as /proc/cpuinfo gives it ("?" where there is none)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            return next((l.split(":", 1)[1].strip() for l in f if l.startswith("model name")), "?")
-    except OSError:
-        return "?"
-
-
-def cpu_id():
-    """The CPU's vendor, family, model and stepping, as the learner's provenance
-    writes them ("AuthenticAMD family 26 model 2 stepping 1"; "unknown" where
-    /proc/cpuinfo does not say): a VM's model name alone ("AMD EPYC") does not
-    tell a Zen 3 from a Zen 5."""
+def cpuinfo():
+    """The first processor's fields of /proc/cpuinfo ({} where it cannot be read)."""
     fields = {}
     try:
         with open("/proc/cpuinfo") as f:
@@ -43,6 +31,20 @@ def cpu_id():
                 fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
+    return fields
+
+
+def cpu_model(fields=None):
+    """The CPU's model name as /proc/cpuinfo gives it ("?" where there is none)."""
+    return (cpuinfo() if fields is None else fields).get("model name", "?")
+
+
+def cpu_id(fields=None):
+    """The CPU's vendor, family, model and stepping, as the learner's provenance
+    writes them ("AuthenticAMD family 26 model 2 stepping 1"; "unknown" where
+    /proc/cpuinfo does not say): a VM's model name alone ("AMD EPYC") does not
+    tell a Zen 3 from a Zen 5."""
+    fields = cpuinfo() if fields is None else fields
     if not all(k in fields for k in ("vendor_id", "cpu family", "model")):
         return "unknown"
     stepping = f" stepping {fields['stepping']}" if "stepping" in fields else ""

@@ -36,7 +36,7 @@ import shutil
 import subprocess
 import sys
 
-from benchlib import cpu_id, cpu_model
+from benchlib import cpu_id, cpu_model, cpuinfo
 
 DEFAULT_COMMIT = "fe8d8a03c41a7ef5b523e2e354bd01c363e786bb"
 
@@ -122,6 +122,7 @@ def describe(python, commit, cmd, run="."):
     probe = ("import json, importlib.metadata as m; print(json.dumps({k: m.version(k) for k in "
              "('torch', 'gymnasium', 'mujoco', 'numpy', 'tyro')}))")
     versions = subprocess.run([python, "-c", probe], check=True, capture_output=True, text=True).stdout
+    info = cpuinfo()
     return {
         "peer": "CleanRL cleanrl/sac_continuous_action.py",
         "cleanrl_commit": commit,
@@ -129,8 +130,8 @@ def describe(python, commit, cmd, run="."):
         "sha256": {p: sha256(os.path.join(run, p)) for p in ("sac_continuous_action.py", "cleanrl_utils/buffers.py")},
         "command": cmd[1:],
         "threads": 1,
-        "cpu": cpu_model(),
-        "cpu_id": cpu_id(),
+        "cpu": cpu_model(info),
+        "cpu_id": cpu_id(info),
         "versions": json.loads(versions),
         # The run starts right after its script is written (peer-import takes
         # the wall-clock from the same file times).
